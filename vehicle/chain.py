@@ -125,26 +125,47 @@ class EmulationChain:
         self._soc_t, self._ocv_t = np.ascontiguousarray(table[:, 0]), np.ascontiguousarray(table[:, 1])
         self.reset()
 
-    def reset(self, initial_soc_percent: Any = None, initial_temperature_c: Any = None) -> None:
+    def reset(self, initial_soc_percent: Any = None, initial_temperature_c: Any = None,
+              env_ids: Any = None) -> None:
+        """Restart the chain of envs `env_ids` (None: all): disc model at initial_temperature_c (default the
+        ambient), motor at its coolant temperature, battery at initial_soc_percent (default its preset's)."""
         n = self.n
-        self.state = np.zeros(n, dtype=CHAIN_STATE_DTYPE)
-        temp0 = per_env(self.car.sim.ambient_temperature_c if initial_temperature_c is None
-                        else initial_temperature_c, n, "initial_temperature_c")
-        K.init_thermal(self.state, self.kp, self._net, temp0)
-        K.update_friction_all(self.state, self.kp, self._net, self._mu_t, self._mu_v)
-        self.motor_thermal = np.zeros((n, MAX_MOTORS), dtype=D.MOTOR_THERMAL_DTYPE)
+        if not hasattr(self, "state"):  # allocated once: hosts may hold references to these arrays
+            self.state = np.zeros(n, dtype=CHAIN_STATE_DTYPE)
+            self.motor_thermal = np.zeros((n, MAX_MOTORS), dtype=D.MOTOR_THERMAL_DTYPE)
+            self._limits = np.zeros((n, MAX_MOTORS), dtype=D.MOTOR_LIMITS_DTYPE)
+            self._elec = np.zeros((n, MAX_MOTORS), dtype=D.MOTOR_ELECTRICAL_DTYPE)
+            self.battery_state = np.zeros(n, dtype=D.BATTERY_STATE_DTYPE)
+            self.initial_soc_percent = np.zeros(n)
+            self.pressure_request_pa = np.zeros((n, 4))
+        idx = np.arange(n) if env_ids is None else np.asarray(env_ids, dtype=np.int64).reshape(-1)
+        if np.any(idx < 0) or np.any(idx >= n):
+            raise ValueError(f"env_ids = {idx.tolist()}: expected indices in [0, {n})")
+        m = idx.size
+        temp0 = np.zeros(n)
+        temp0[idx] = (self.kp["ambient"][idx] if initial_temperature_c is None
+                      else per_env(initial_temperature_c, m, "initial_temperature_c"))
+        soc0 = self.battery["initial_soc_percent"][idx] if initial_soc_percent is None else \
+            per_env(initial_soc_percent, m, "initial_soc_percent")
+        if not np.all(np.isfinite(soc0)) or np.any(soc0 < 0.0) or np.any(soc0 > 100.0):
+            raise ValueError(f"initial_soc_percent = {np.asarray(soc0).tolist()}: expected numbers in [0, 100]")
+        self.state[idx] = np.zeros(1, dtype=CHAIN_STATE_DTYPE)[0]
+        K.init_thermal(self.state, self.kp, self._net, temp0, idx)
+        K.update_friction_all(self.state, self.kp, self._net, self._mu_t, self._mu_v, idx)
+        for rec, dt in ((self.motor_thermal, D.MOTOR_THERMAL_DTYPE), (self._limits, D.MOTOR_LIMITS_DTYPE),
+                        (self._elec, D.MOTOR_ELECTRICAL_DTYPE)):
+            rec[idx] = np.zeros(1, dtype=dt)[0]
         for f in ("winding_temperature_c", "rotor_temperature_c", "housing_temperature_c"):
-            self.motor_thermal[f] = self.motor["coolant_temperature_c"][:, None]
-        self.motor_thermal["thermal_current_limit_a"] = self.motor["rated_current_a"][:, None]
-        self._limits = np.zeros((n, MAX_MOTORS), dtype=D.MOTOR_LIMITS_DTYPE)
-        self._elec = np.zeros((n, MAX_MOTORS), dtype=D.MOTOR_ELECTRICAL_DTYPE)
-        self.battery_state = np.zeros(n, dtype=D.BATTERY_STATE_DTYPE)
-        soc0 = self.battery["initial_soc_percent"] if initial_soc_percent is None else initial_soc_percent
-        self.battery_state["soc_percent"] = per_env(soc0, n, "initial_soc_percent")
-        self.battery_state["capacity_ah"] = self.battery["capacity_ah"]
-        self.initial_soc_percent = self.battery_state["soc_percent"].copy()
-        D.battery_limits(self.battery, self.battery_state, self._soc_t, self._ocv_t, self.dt_s)
-        self.pressure_request_pa = np.zeros((n, 4))
+            self.motor_thermal[f][idx] = self.motor["coolant_temperature_c"][idx, None]
+        self.motor_thermal["thermal_current_limit_a"][idx] = self.motor["rated_current_a"][idx, None]
+        self.battery_state[idx] = np.zeros(1, dtype=D.BATTERY_STATE_DTYPE)[0]
+        self.battery_state["soc_percent"][idx] = soc0
+        self.battery_state["capacity_ah"][idx] = self.battery["capacity_ah"][idx]
+        self.initial_soc_percent[idx] = soc0
+        sub_b, sub_s = self.battery[idx], self.battery_state[idx]
+        D.battery_limits(sub_b, sub_s, self._soc_t, self._ocv_t, self.dt_s)
+        self.battery_state[idx] = sub_s
+        self.pressure_request_pa[idx] = 0.0
 
     # ------------------------------------------------------------------ stepping
     def _regen(self, regen_request_nm: Any) -> np.ndarray:
@@ -183,6 +204,15 @@ class EmulationChain:
                 raise ValueError(f"chain input {name} holds NaN or inf")
             meas[:, MEASURED_INDEX[name]] = v
         return self.step_measured(meas, regen_request_nm, n_steps)
+
+    def kernel_args(self, regen_wheel_nm: np.ndarray, physics_steps_per_period: int) -> tuple:
+        """(chain arrays, chain thermal network) for Plant.advance(chain=...): the chain then runs inside the
+        plant's step loop every physics_steps_per_period steps on the regen requests held in regen_wheel_nm,
+        an (N, MAX_MOTORS) wheel-torque array (Nm, >= 0) the host may change in place between calls."""
+        chn = (self.state, self.kp, self.motor, self.motor_thermal, self._limits, self._elec, self.battery,
+               self.battery_state, self._soc_t, self._ocv_t, self._mu_t, self._mu_v, regen_wheel_nm, self.dt_s,
+               int(physics_steps_per_period))
+        return chn, self._net
 
     # ------------------------------------------------------------------ outputs
     def outputs(self) -> dict[str, np.ndarray]:
@@ -242,13 +272,11 @@ def advance_plant_and_chain(plant, chain: EmulationChain, regen_request_nm: Any,
         raise ValueError(f"chain period {chain.dt_s} s must be a whole number of physics steps ({plant.dt_s} s)")
     if plant.kp is None:
         raise RuntimeError("Plant.reset(scenario) must be called first")
-    chn = (chain.state, chain.kp, chain.motor, chain.motor_thermal, chain._limits, chain._elec, chain.battery,
-           chain.battery_state, chain._soc_t, chain._ocv_t, chain._mu_t, chain._mu_v,
-           chain._regen(regen_request_nm), chain.dt_s, steps)
+    chn = chain.kernel_args(chain._regen(regen_request_nm), steps)
     if plant.state["step"].min() % steps or plant.state["step"].max() % steps:
         raise ValueError("the plant must stand at a whole chain period (its step count a multiple of "
                          f"{steps}) when the chain joins it")
-    plant.advance(int(n_periods) * steps, log=log, log_stride=log_stride, chain=(chn, chain._net))
+    plant.advance(int(n_periods) * steps, log=log, log_stride=log_stride, chain=chn)
     chain.pressure_request_pa[...] = chain.state["p_req"]
 
 

@@ -86,10 +86,12 @@ M_TWIND = MEASURED_INDEX["motor_winding_temperature_c"]
 # drag, rolling resistance; brake networks: heat in, convected. Battery-electric drive (kind "motor", else 0):
 # motor shaft work T*omega, reduction gear loss (shaft - drive), motor electrical V*I, copper loss I^2 R,
 # inverter loss, auxiliary load, battery terminal V*I, chemical OCV*I and resistive loss (the battery's own
-# accounts, vehicle.driveline.battery_step), and any power the battery could not deliver at its limits.
+# accounts, vehicle.driveline.battery_step), any power the battery could not deliver at its limits, the terminal
+# energy that charged the battery and the regen work at the driven wheels (-drive work where it is negative).
 (E_DRIVE, E_BRAKE_OEM, E_BRAKE_EHB, E_TYRE, E_DRAG, E_ROLL, E_HEAT_IN, E_CONVECTED, E_SHAFT, E_DRIVETRAIN,
- E_MOTOR_ELEC, E_COPPER, E_INVERTER, E_AUX, E_BATT_TERMINAL, E_BATT_CHEM, E_BATT_LOSS, E_BATT_UNSERVED) = range(18)
-N_ENERGY = 18
+ E_MOTOR_ELEC, E_COPPER, E_INVERTER, E_AUX, E_BATT_TERMINAL, E_BATT_CHEM, E_BATT_LOSS, E_BATT_UNSERVED,
+ E_BATT_CHARGED, E_WHEEL_REGEN) = range(20)
+N_ENERGY = 20
 PROP_ENGINE, PROP_MOTOR = 0, 1
 RAD_PER_RPM = 2.0 * math.pi / 60.0
 
@@ -367,8 +369,8 @@ def update_friction(st, kp, i, net_i, mu_t, mu_v):
 
 
 @nb.njit(cache=True)
-def update_friction_all(state, kp, net, mu_t, mu_v):
-    for i in range(state.shape[0]):
+def update_friction_all(state, kp, net, mu_t, mu_v, idx):
+    for i in idx:
         update_friction(state[i], kp[i], i, net, mu_t, mu_v)
 
 
@@ -556,7 +558,7 @@ def chain_on_measured(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_
 
 
 # ---------------------------------------------------------------------------------------------- main loop
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _advance_env(i, st, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle, sc_ehb, sc_dt,
                  sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride, log_count,
                  net_i, tables, ev, chn, c_net):
@@ -907,6 +909,10 @@ def _advance_env(i, st, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_ped
             battery_step_env(bp, bs, soc_t, ocv_t, p_req, dt)
             e_shaft = t_m * w_m_mid * dt
             st.energy_j[E_SHAFT] += e_shaft
+            if e_drive < 0.0:
+                st.energy_j[E_WHEEL_REGEN] -= e_drive
+            if bs.delivered_power_w < 0.0:
+                st.energy_j[E_BATT_CHARGED] -= bs.delivered_power_w * dt
             st.energy_j[E_DRIVETRAIN] += e_shaft - e_drive
             st.energy_j[E_MOTOR_ELEC] += p_el * dt
             st.energy_j[E_COPPER] += me.copper_loss_w * dt
@@ -1048,15 +1054,28 @@ def mean_disc_temperature(st, c, net_i, i):
     return num / den
 
 
+@nb.njit(cache=True)
+def advance_range(lo, hi, state, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle, sc_ehb,
+                  sc_dt, sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride, log_count,
+                  net, tables, ev, chn, c_net):
+    """Advance envs lo..hi-1 by n_steps physics steps (the per-env body inlined: one call for the range)."""
+    for i in range(lo, hi):
+        _advance_env(i, state[i], kp[i], n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle,
+                     sc_ehb, sc_dt, sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride,
+                     log_count, net, tables, ev, chn, c_net)
+
+
 @nb.njit(cache=True, parallel=True)
 def advance(state, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle, sc_ehb, sc_dt, sc_len,
             sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride, log_count, net, tables, ev, chn,
             c_net):
-    """Advance every env by n_steps physics steps, envs spread over the numba threads."""
-    for i in nb.prange(state.shape[0]):
-        _advance_env(i, state[i], kp[i], n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle,
-                     sc_ehb, sc_dt, sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride,
-                     log_count, net, tables, ev, chn, c_net)
+    """Advance every env by n_steps physics steps, ranges of envs spread over the numba threads."""
+    n = state.shape[0]
+    n_ranges = min(n, 64)  # a constant: nb.get_num_threads() here would make the function uncacheable
+    for r in nb.prange(n_ranges):
+        advance_range(r * n // n_ranges, (r + 1) * n // n_ranges, state, kp, n_steps, ext_req, sc_row, sc_speed,
+                      sc_grade, sc_pedal, sc_throttle, sc_ehb, sc_dt, sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf,
+                      sens_buf, meas, log, log_stride, log_count, net, tables, ev, chn, c_net)
 
 
 @nb.njit(cache=True)
@@ -1064,18 +1083,17 @@ def advance_serial(state, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_p
                    sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride, log_count, net,
                    tables, ev, chn, c_net):
     """The same on one thread: small batches do not wait on a thread pool."""
-    for i in range(state.shape[0]):
-        _advance_env(i, state[i], kp[i], n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle,
-                     sc_ehb, sc_dt, sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride,
-                     log_count, net, tables, ev, chn, c_net)
+    advance_range(0, state.shape[0], state, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle,
+                  sc_ehb, sc_dt, sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride,
+                  log_count, net, tables, ev, chn, c_net)
 
 
 @nb.njit(cache=True)
-def init_thermal(state, kp, net, temp0):
-    """Set every node to temp0[i] (degC) and the enthalpies to match."""
+def init_thermal(state, kp, net, temp0, idx):
+    """Set every node of envs idx to temp0[i] (degC) and the enthalpies to match."""
     material, mass = net[1], net[2]
     mat_t, mat_c, mat_h = net[18], net[19], net[20]
-    for i in range(state.shape[0]):
+    for i in idx:
         st = state[i]
         for c in range(4):
             for j in range(N_NODES):
@@ -1089,13 +1107,14 @@ def init_thermal(state, kp, net, temp0):
 
 
 @nb.njit(cache=True)
-def stored_heat(state, net):
-    """Enthalpy (J) held by each env's brake networks, relative to 0 degC."""
+def stored_heat(state, net, idx):
+    """Enthalpy (J) held by the brake networks of envs idx, relative to 0 degC."""
     material = net[1]
-    out = np.zeros(state.shape[0])
-    for i in range(state.shape[0]):
+    out = np.zeros(idx.shape[0])
+    for k in range(idx.shape[0]):
+        i = idx[k]
         for c in range(4):
             for j in range(N_NODES):
                 if material[c, j] >= 0:
-                    out[i] += state[i].h[c, j]
+                    out[k] += state[i].h[c, j]
     return out

@@ -16,6 +16,8 @@ from .signals import LOG_NAMES, MEASURED_NAMES
 from .thermal import build_network
 
 PARALLEL_MIN_ENVS = 64  # below this many envs one thread is faster than waiting on the thread pool
+# parameters an env may change per episode (Plant.reset_envs overrides) -> their kernel record field
+RANDOMISABLE = {"chassis.mass_kg": "mass", "sim.ambient_temperature_c": "ambient"}
 
 
 def _piston_area(d: np.ndarray) -> np.ndarray:
@@ -243,17 +245,27 @@ class Plant:
         scen = [scenario] * self.n if isinstance(scenario, Scenario) else list(scenario)
         if len(scen) != self.n:
             raise ValueError(f"{len(scen)} scenarios for {self.n} envs")
-        self.scenarios = scen
-        road_c = surface_coefficients(road, self.n)
-        self.kp = kernel_params(self.params, self.n, road_c, self.seeds)
-        # one table row per distinct scenario; envs index into it
         uniq: dict[int, int] = {}
         rows = []
         for s in scen:
             if id(s) not in uniq:
                 uniq[id(s)] = len(rows)
                 rows.append(s)
-        self.sc_row = np.array([uniq[id(s)] for s in scen], dtype=np.int64)
+        self.set_scenarios(rows)
+        self.reset_envs(np.arange(self.n), np.array([uniq[id(s)] for s in scen]), road=road,
+                        initial_temperature_c=initial_temperature_c, initial_soc_percent=initial_soc_percent)
+
+    def set_scenarios(self, pool: Sequence[Scenario]) -> None:
+        """Load a pool of scenarios as kernel tables; `reset_envs` then starts envs on rows of it.
+
+        All envs are placed on row 0 at rest until reset_envs starts them (the kernel parameters are rebuilt
+        from the params, so per-env settings from earlier resets are cleared).
+        """
+        rows = list(pool)
+        if not rows or not all(isinstance(s, Scenario) for s in rows):
+            raise ValueError("set_scenarios: expected a non-empty sequence of vehicle.scenario.Scenario")
+        self.pool = rows
+        self.kp = kernel_params(self.params, self.n, surface_coefficients("dry", self.n), self.seeds)
         nr = len(rows)
         kmax = max(len(s.time_s) for s in rows)
 
@@ -279,57 +291,114 @@ class Plant:
         self.sc_mode = np.array([1 if s.mode == "replay" else 0 for s in rows], dtype=np.int64)
         self.sc_neutral = np.array([1 if s.neutral else 0 for s in rows], dtype=np.int64)
         self.sc_aux = table(lambda s: _aux_trace(s))
-        st = self.state
-        st[...] = np.zeros(1, dtype=K.STATE_DTYPE)[0]
-        v0 = np.array([s.initial_speed_mps for s in scen])
-        st["v"] = v0
-        st["omega"] = v0[:, None] / self.kp["radius"]
-        st["gear"] = 1
-        # start in the gear the shift schedule would hold at this speed
-        for i in range(self.n):
-            g = 1
-            w_wh = v0[i] / self.kp["radius"][i, 0]
-            while g < self.kp["n_gears"][i] and w_wh * self.kp["gears"][i, g - 1] * self.kp["final_drive"][i] \
-                    > self.kp["w_up"][i]:
-                g += 1
-            st["gear"][i] = g
-        temp0 = (per_env(self.params.sim.ambient_temperature_c, self.n) if initial_temperature_c is None
-                 else per_env(initial_temperature_c, self.n, "initial_temperature_c"))
-        K.init_thermal(st, self.kp, self._net_tuple, temp0)
-        K.update_friction_all(st, self.kp, self._net_tuple, self._tables[2], self._tables[3])
+        self.sc_row = np.zeros(self.n, dtype=np.int64)
+        self.scenarios = [rows[0]] * self.n
         ke = int(self.kp["ehb_dead_steps"].max()) + 2
         kd = int(self.kp["drv_delay"].max()) + 2
         ks = int(math.ceil(max(self.kp["tw_delay"].max(), self.kp["sig_delay"].max()))) + 3
         self.ehb_buf = np.zeros((self.n, 4, ke))
         self.drv_buf = np.zeros((self.n, 2, kd))
         self.sens_buf = np.zeros((self.n, K.N_MEAS, ks))
-        self.meas[...] = 0.0
-        self.ext_request_pa[...] = 0.0
-        self.ext_regen_nm[...] = 0.0
-        self._reset_driveline(initial_soc_percent)
-        self.heat0_j = K.stored_heat(st, self._net_tuple)
-        self.energy0_j = self.mechanical_energy_j()
+        self.heat0_j = np.zeros(self.n)
+        self.energy0_j = np.zeros(self.n)
 
-    def _reset_driveline(self, initial_soc_percent) -> None:
-        self.motor_thermal[...] = np.zeros(1, dtype=D.MOTOR_THERMAL_DTYPE)[0]
-        self.battery[...] = np.zeros(1, dtype=D.BATTERY_STATE_DTYPE)[0]
-        self._motor_limits[...] = np.zeros(1, dtype=D.MOTOR_LIMITS_DTYPE)[0]
-        self._motor_electrical[...] = np.zeros(1, dtype=D.MOTOR_ELECTRICAL_DTYPE)[0]
+    def reset_envs(self, env_ids: Sequence[int] | np.ndarray, rows: Sequence[int] | np.ndarray | int = 0,
+                   road: str | Sequence | None = None, initial_temperature_c: float | Sequence[float] | None = None,
+                   initial_soc_percent: float | Sequence[float] | None = None,
+                   overrides: dict[str, Sequence[float]] | None = None) -> None:
+        """Restart envs `env_ids` at the start of pool rows `rows`, leaving every other env untouched.
+
+        road: surface spec(s) for these envs (None keeps theirs); overrides: per-env values for the scalar
+        parameters in RANDOMISABLE ("chassis.mass_kg", "sim.ambient_temperature_c", ...), range-checked.
+        All inputs are validated before any state changes.
+        """
+        if self.kp is None:
+            raise RuntimeError("Plant.set_scenarios(pool) or Plant.reset(scenario) must be called first")
+        idx = np.asarray(env_ids, dtype=np.int64).reshape(-1)
+        if idx.size == 0:
+            return
+        if np.any(idx < 0) or np.any(idx >= self.n) or len(np.unique(idx)) != idx.size:
+            raise ValueError(f"env_ids = {idx.tolist()}: expected distinct indices in [0, {self.n})")
+        m = idx.size
+        r = np.broadcast_to(np.asarray(rows, dtype=np.int64), (m,)).copy()
+        if np.any(r < 0) or np.any(r >= len(self.pool)):
+            raise ValueError(f"rows = {r.tolist()}: expected pool rows in [0, {len(self.pool)})")
+        road_c = surface_coefficients(road, m) if road is not None else None
+        temp0 = None if initial_temperature_c is None else per_env(initial_temperature_c, m, "initial_temperature_c")
+        if temp0 is not None and (not np.all(np.isfinite(temp0)) or np.any(temp0 < -60) or np.any(temp0 > 1000)):
+            raise ValueError(f"initial_temperature_c = {np.asarray(temp0).tolist()}: expected degC in [-60, 1000]")
+        soc0 = self._check_soc(initial_soc_percent, m)
+        kp_vals = {}
+        for name, vals in (overrides or {}).items():
+            if name not in RANDOMISABLE:
+                raise ValueError(f"overrides: {name!r} cannot be set per reset; expected one of {list(RANDOMISABLE)}")
+            sec, fld = name.split(".")
+            lo, hi = type(getattr(self.params, sec)).__dataclass_fields__[fld].metadata["range"]
+            v = per_env(vals, m, name)
+            if not np.all(np.isfinite(v)) or np.any(v < lo) or np.any(v > hi):
+                raise ValueError(f"{name} = {np.asarray(v).tolist()}: expected values in [{lo}, {hi}]")
+            kp_vals[RANDOMISABLE[name]] = v
+        # all inputs valid: change state
+        kp, st = self.kp, self.state
+        if road_c is not None:
+            kp["road"][idx] = road_c
+        for f, v in kp_vals.items():
+            kp[f][idx] = v
+        self.sc_row[idx] = r
+        for j, i in enumerate(idx):
+            self.scenarios[i] = self.pool[r[j]]
+        st[idx] = np.zeros(1, dtype=K.STATE_DTYPE)[0]
+        v0 = np.array([self.pool[k].initial_speed_mps for k in r])
+        st["v"][idx] = v0
+        st["omega"][idx] = v0[:, None] / kp["radius"][idx]
+        gear = np.ones(m, dtype=np.int64)  # start in the gear the shift schedule would hold at this speed
+        for j, i in enumerate(idx):
+            w_wh = v0[j] / kp["radius"][i, 0]
+            while gear[j] < kp["n_gears"][i] and w_wh * kp["gears"][i, gear[j] - 1] * kp["final_drive"][i] \
+                    > kp["w_up"][i]:
+                gear[j] += 1
+        st["gear"][idx] = gear
+        t0 = np.zeros(self.n)
+        t0[idx] = kp["ambient"][idx] if temp0 is None else temp0
+        K.init_thermal(st, kp, self._net_tuple, t0, idx)
+        K.update_friction_all(st, kp, self._net_tuple, self._tables[2], self._tables[3], idx)
+        for buf in (self.ehb_buf, self.drv_buf, self.sens_buf, self.meas, self.ext_request_pa, self.ext_regen_nm):
+            buf[idx] = 0.0
+        self._reset_driveline(soc0, idx)
+        # until the first sensor sample the sensors read the initial state, noiseless
+        self.meas[idx, K.M_SPEED] = v0
+        self.meas[idx, K.M_OMEGA:K.M_OMEGA + 4] = st["omega"][idx]
+        if self.is_bev:
+            self.meas[idx, K.M_SOC] = self.battery["soc_percent"][idx]
+            self.meas[idx, K.M_TWIND] = self.motor_thermal["winding_temperature_c"][idx]
+        self.heat0_j[idx] = K.stored_heat(st, self._net_tuple, idx)
+        self.energy0_j[idx] = self.mechanical_energy_j(idx)
+
+    def _check_soc(self, initial_soc_percent, m: int) -> np.ndarray | None:
+        if initial_soc_percent is None:
+            return None
         if not self.is_bev:
-            if initial_soc_percent is not None:
-                raise ValueError("initial_soc_percent: this car has no traction battery (propulsion.kind 'engine')")
+            raise ValueError("initial_soc_percent: this car has no traction battery (propulsion.kind 'engine')")
+        soc0 = per_env(initial_soc_percent, m, "initial_soc_percent")
+        if np.any(~np.isfinite(soc0)) or np.any(soc0 < 0.0) or np.any(soc0 > 100.0):
+            raise ValueError(f"initial_soc_percent = {np.asarray(soc0).tolist()}: expected numbers in [0, 100]")
+        return np.asarray(soc0, dtype=np.float64)
+
+    def _reset_driveline(self, soc0: np.ndarray | None, idx: np.ndarray) -> None:
+        for rec, dt in ((self.motor_thermal, D.MOTOR_THERMAL_DTYPE), (self.battery, D.BATTERY_STATE_DTYPE),
+                        (self._motor_limits, D.MOTOR_LIMITS_DTYPE), (self._motor_electrical, D.MOTOR_ELECTRICAL_DTYPE)):
+            rec[idx] = np.zeros(1, dtype=dt)[0]
+        if not self.is_bev:
             return
         mr, br = self.motor_records, self.battery_records
         for f in ("winding_temperature_c", "rotor_temperature_c", "housing_temperature_c"):
-            self.motor_thermal[f] = mr["coolant_temperature_c"]
-        D.motor_thermal_limits(mr, self.motor_thermal)
-        soc0 = (br["initial_soc_percent"] if initial_soc_percent is None
-                else per_env(initial_soc_percent, self.n, "initial_soc_percent"))
-        if np.any(~np.isfinite(soc0)) or np.any(soc0 < 0.0) or np.any(soc0 > 100.0):
-            raise ValueError(f"initial_soc_percent = {np.asarray(soc0).tolist()}: expected numbers in [0, 100]")
-        self.battery["soc_percent"] = soc0
-        self.battery["capacity_ah"] = br["capacity_ah"]
-        self.initial_soc_percent = np.asarray(soc0, dtype=np.float64).copy()
+            self.motor_thermal[f][idx] = mr["coolant_temperature_c"][idx]
+        sub = self.motor_thermal[idx]
+        D.motor_thermal_limits(mr[idx], sub)
+        self.motor_thermal[idx] = sub
+        self.battery["soc_percent"][idx] = br["initial_soc_percent"][idx] if soc0 is None else soc0
+        self.battery["capacity_ah"][idx] = br["capacity_ah"][idx]
+        self.initial_soc_percent[idx] = self.battery["soc_percent"][idx]
         # the kernel refreshes the battery limits (OCV, current and power limits) at each advance
 
     # ------------------------------------------------------------------ stepping
@@ -362,14 +431,23 @@ class Plant:
             if not np.all(np.isfinite(req)):
                 raise ValueError("ehb_request_pa holds NaN or inf")
             self.ext_request_pa[...] = req
+        self._kernel(int(n_steps))(*self.kernel_args(int(n_steps), log, log_stride, chain))
+
+    def _kernel(self, n_steps: int):
+        return K.advance if self.n >= PARALLEL_MIN_ENVS else K.advance_serial
+
+    def kernel_args(self, n_steps: int, log: np.ndarray | None = None, log_stride: int = 0,
+                    chain: tuple | None = None) -> tuple:
+        """The step kernel's arguments: the plant's arrays by reference, requests from ext_request_pa and
+        ext_regen_nm (what `advance` validated into them)."""
+        if self.kp is None:
+            raise RuntimeError("Plant.reset(scenario) must be called before advance()")
         lg = self._no_log if log is None else log
-        kernel = K.advance if self.n >= PARALLEL_MIN_ENVS else K.advance_serial
-        kernel(self.state, self.kp, int(n_steps), self.ext_request_pa, self.sc_row, self.sc_speed, self.sc_grade,
-                  self.sc_pedal, self.sc_throttle, self.sc_ehb, self.sc_dt, self.sc_len, self.sc_mode,
-                  self.sc_neutral, self.ehb_buf, self.drv_buf, self.sens_buf, self.meas, lg, int(log_stride),
-                  self._log_count, self._net_tuple, self._tables, self._ev(),
-                  self._no_chain if chain is None else chain[0],
-                  self._net_tuple if chain is None else chain[1])
+        return (self.state, self.kp, int(n_steps), self.ext_request_pa, self.sc_row, self.sc_speed, self.sc_grade,
+                self.sc_pedal, self.sc_throttle, self.sc_ehb, self.sc_dt, self.sc_len, self.sc_mode,
+                self.sc_neutral, self.ehb_buf, self.drv_buf, self.sens_buf, self.meas, lg, int(log_stride),
+                self._log_count, self._net_tuple, self._tables, self._ev(),
+                self._no_chain if chain is None else chain[0], self._net_tuple if chain is None else chain[1])
 
     def _ev(self) -> tuple:
         return (self.motor_records, self.battery_records, self.motor_thermal, self.battery, self._motor_limits,
@@ -380,9 +458,9 @@ class Plant:
     def time_s(self) -> np.ndarray:
         return self.state["t"].copy()
 
-    def mechanical_energy_j(self) -> np.ndarray:
-        """Kinetic (translation and wheel rotation) plus potential energy per env."""
-        st, kp = self.state, self.kp
+    def mechanical_energy_j(self, env_ids: np.ndarray | None = None) -> np.ndarray:
+        """Kinetic (translation and wheel rotation) plus potential energy per env (of env_ids; None: all)."""
+        st, kp = (self.state, self.kp) if env_ids is None else (self.state[env_ids], self.kp[env_ids])
         return (0.5 * kp["mass"] * st["v"] ** 2 + 0.5 * (kp["inertia"] * st["omega"] ** 2).sum(axis=1)
                 + kp["mass"] * kp["g"] * st["z"])
 
@@ -395,7 +473,8 @@ class Plant:
         = motor_shaft + copper_loss), copper_loss (I^2 R), inverter_loss, aux, battery_terminal (V I),
         battery_chemical (OCV I = battery_terminal + battery_loss), battery_loss (I^2 R), battery_unserved
         (power the battery could not deliver at its limits; battery_terminal + battery_unserved =
-        motor_electrical + inverter_loss + aux).
+        motor_electrical + inverter_loss + aux), battery_charged (terminal energy into the battery while it
+        charged), wheel_regen (regen work at the driven wheels: drive work where it is negative).
         """
         e = self.state["energy_j"]
         return {"drive": e[:, K.E_DRIVE].copy(), "brake_oem": e[:, K.E_BRAKE_OEM].copy(),
@@ -406,10 +485,11 @@ class Plant:
                 "motor_electrical": e[:, K.E_MOTOR_ELEC].copy(), "copper_loss": e[:, K.E_COPPER].copy(),
                 "inverter_loss": e[:, K.E_INVERTER].copy(), "aux": e[:, K.E_AUX].copy(),
                 "battery_terminal": e[:, K.E_BATT_TERMINAL].copy(), "battery_chemical": e[:, K.E_BATT_CHEM].copy(),
-                "battery_loss": e[:, K.E_BATT_LOSS].copy(), "battery_unserved": e[:, K.E_BATT_UNSERVED].copy()}
+                "battery_loss": e[:, K.E_BATT_LOSS].copy(), "battery_unserved": e[:, K.E_BATT_UNSERVED].copy(),
+                "battery_charged": e[:, K.E_BATT_CHARGED].copy(), "wheel_regen": e[:, K.E_WHEEL_REGEN].copy()}
 
     def stored_heat_j(self) -> np.ndarray:
-        return K.stored_heat(self.state, self._net_tuple) - self.heat0_j
+        return K.stored_heat(self.state, self._net_tuple, np.arange(self.n)) - self.heat0_j
 
     def measured(self) -> dict[str, np.ndarray]:
         """The latest sensor sample of each measured signal (vehicle.signals.MEASURED_SIGNALS)."""
