@@ -1,0 +1,649 @@
+"""Hand-coded regen strategies: the baselines every learned strategy is compared with, and a negative control.
+
+Every strategy here is batched over N envs (numpy, no per-env Python loop) and implements the `Policy`
+protocol of `agents.policy`: `bind(spec, n_envs)` once (looks its observation columns up by name and sizes its
+state), `reset(mask)` at episode starts, `act(obs)` -> (N, n_motors) float64 in [0, 1], each entry the fraction
+of that motor's peak wheel torque requested. The emulation chain saturates a request at what the motor can
+deliver; the strategies that say so also cap it themselves at `motor{m}_regen_available_nm`.
+
+Thesis sections (Lai & Madas 2011):
+    2.1 limitations of additive regen (pedal feel)  -> ProportionalRegen, SpeedScheduledRegen
+    2.2 handling and stability (rear slip, ABS)     -> SlipRampOut
+    2.3 friction / regen transitions (panic)        -> PanicRampOut
+    2.4 coast regen                                 -> CoastRegen
+    7   the example use case: regen = 0.4 x OEM     -> ProportionalRegen(k=0.4)
+
+Strategies whose torque is split over the motors split it equally (each motor gets the same share, so a
+two-motor axle brakes left and right alike); a motor that cannot deliver its share is not topped up by the
+other. A NaN observation gives no regen for that env (NaN actions are never returned).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable
+
+import numpy as np
+
+from agents.policy import ControlSpec, Policy
+
+__all__ = [
+    "BASELINES",
+    "NEGATIVE_CONTROLS",
+    "CoastRegen",
+    "NoRegen",
+    "PanicRampOut",
+    "ProportionalRegen",
+    "RandomToggle",
+    "SlipRampOut",
+    "SpeedScheduledRegen",
+    "make_policy",
+]
+
+# Relative slack on the ramp steps, so that a ramp of T seconds at period dt reaches its end in ceil(T / dt)
+# calls despite rounding (1 - 10 * 0.1 is not exactly 0 in floating point).
+_RAMP_SLACK = 1.0 + 1e-9
+
+
+# ---------------------------------------------------------------------------------------------------------
+# argument checks
+
+
+def _number(name: str, value, *, gt: float | None = None, ge: float | None = None, le: float | None = None,
+            lt: float | None = None, bound_name: str | None = None) -> float:
+    """`value` as a finite float within the stated bounds; ValueError naming the argument otherwise.
+
+    `bound_name` names the argument a bound comes from, in the message ("> fade_speed_mps (1)").
+    """
+    parts = []
+    if gt is not None:
+        parts.append(f"> {bound_name} ({gt:g})" if bound_name else f"> {gt:g}")
+    if ge is not None:
+        parts.append(f">= {ge:g}")
+    if lt is not None:
+        parts.append(f"< {lt:g}")
+    if le is not None:
+        parts.append(f"<= {le:g}")
+    expected = "a finite number" + (" " + " and ".join(parts) if parts else "")
+    if isinstance(value, bool | str | bytes):
+        raise ValueError(f"{name} = {value!r}: expected {expected}")
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {value!r}: expected {expected}") from None
+    ok = math.isfinite(x)
+    ok = ok and (gt is None or x > gt) and (ge is None or x >= ge)
+    ok = ok and (lt is None or x < lt) and (le is None or x <= le)
+    if not ok:
+        raise ValueError(f"{name} = {value!r}: expected {expected}")
+    return x
+
+
+def _check_spec(spec: ControlSpec, n_envs) -> int:
+    """Refuse a spec or batch size no strategy here can work with; returns n_envs as an int."""
+    if not isinstance(spec, ControlSpec):
+        raise TypeError(f"spec = {spec!r}: expected an agents.policy.ControlSpec")
+    if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
+        raise ValueError(f"n_envs = {n_envs!r}: expected an integer >= 1")
+    if isinstance(spec.n_motors, bool) or not isinstance(spec.n_motors, int | np.integer) or spec.n_motors < 1:
+        raise ValueError(f"spec.n_motors = {spec.n_motors!r}: expected an integer >= 1")
+    for field in ("peak_wheel_torque_nm", "peak_regen_power_w"):
+        values = getattr(spec, field)
+        if len(values) != spec.n_motors:
+            raise ValueError(f"spec.{field} = {values!r}: expected {spec.n_motors} values (one per motor)")
+    for m, t in enumerate(spec.peak_wheel_torque_nm):
+        _number(f"spec.peak_wheel_torque_nm[{m}]", t, gt=0.0)
+    for m, p in enumerate(spec.peak_regen_power_w):
+        _number(f"spec.peak_regen_power_w[{m}]", p, ge=0.0)
+    _number("spec.wheel_radius_m", spec.wheel_radius_m, gt=0.0)
+    _number("spec.vehicle_mass_kg", spec.vehicle_mass_kg, gt=0.0)
+    _number("spec.control_period_s", spec.control_period_s, gt=0.0)
+    return int(n_envs)
+
+
+def _check_inner(policy) -> Policy:
+    if not isinstance(policy, Policy):
+        raise TypeError(f"policy = {policy!r}: expected a Policy (name, bind, reset, act)")
+    return policy
+
+
+def _fade(v: np.ndarray, low: float, high: float) -> np.ndarray:
+    """Linear 0 at or below `low` to 1 at or above `high` (NaN -> 0)."""
+    f = np.clip((v - low) / (high - low), 0.0, 1.0)
+    return np.nan_to_num(f, copy=False, nan=0.0)
+
+
+def _finish(a: np.ndarray) -> np.ndarray:
+    """The action as returned: float64, NaN -> 0 (no regen), clipped to [0, 1]."""
+    np.nan_to_num(a, copy=False, nan=0.0)
+    return np.clip(a, 0.0, 1.0, out=a)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# common machinery
+
+
+class _Strategy:
+    """Shared bind / reset / act plumbing: bind-time checks and column look-ups, obs shape checks.
+
+    Subclasses set `name`, list the observation signals they read in `_signals(spec)` (their columns land in
+    `self._col[name]`), size their state in `_init_state()`, clear it in `_reset_state(mask)` and compute the
+    action in `_act(obs)` (obs already checked, float32 or float64 as given).
+    """
+
+    name: str = ""
+
+    def __init__(self) -> None:
+        self.spec: ControlSpec | None = None
+        self.n_envs = 0
+
+    # -- subclass hooks
+    def _signals(self, spec: ControlSpec) -> list[str]:
+        return []
+
+    def _init_state(self) -> None:
+        pass
+
+    def _reset_state(self, mask: np.ndarray) -> None:
+        pass
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    # -- Policy protocol
+    def bind(self, spec: ControlSpec, n_envs: int) -> _Strategy:
+        """Attach to an env's ControlSpec and batch size (sizes the per-env state, resets it); returns self."""
+        n_envs = _check_spec(spec, n_envs)
+        self._col = {s: spec.index(s) for s in self._signals(spec)}
+        self.spec = spec
+        self.n_envs = n_envs
+        self._n_obs = len(spec.observation_names)
+        self._n_motors = int(spec.n_motors)
+        self._dt = float(spec.control_period_s)
+        self._peak = np.asarray(spec.peak_wheel_torque_nm, dtype=np.float64)
+        self._init_state()
+        return self
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Clear the per-env state of the envs where `mask` ((n_envs,) bool) is True; None = all envs."""
+        self._require_bound("reset")
+        if mask is None:
+            m = np.ones(self.n_envs, dtype=bool)
+        else:
+            m = np.asarray(mask)
+            if m.shape != (self.n_envs,) or m.dtype != np.bool_:
+                raise ValueError(f"mask: expected a ({self.n_envs},) bool array, got shape {m.shape} "
+                                 f"dtype {m.dtype}")
+        self._reset_state(m)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """(n_envs, n_obs) observations -> (n_envs, n_motors) float64 actions in [0, 1] of peak wheel torque."""
+        self._require_bound("act")
+        obs = np.asarray(obs)
+        if obs.shape != (self.n_envs, self._n_obs):
+            raise ValueError(f"obs: expected shape ({self.n_envs}, {self._n_obs}) (n_envs, n_obs), "
+                             f"got {obs.shape}")
+        return self._act(obs)
+
+    # -- helpers
+    def _require_bound(self, what: str) -> None:
+        if self.spec is None:
+            raise RuntimeError(f"{type(self).__name__}.{what}() before bind(spec, n_envs)")
+
+    def _column(self, obs: np.ndarray, signal: str) -> np.ndarray:
+        """One named observation column as float64 (a copy)."""
+        return obs[:, self._col[signal]].astype(np.float64)
+
+    def _motor_columns(self, obs: np.ndarray, kind: str) -> np.ndarray:
+        """(N, n_motors) float64 of `motor{m}_{kind}` for m = 0..n_motors-1."""
+        return obs[:, self._motor_cols[kind]].astype(np.float64)
+
+    def _bind_motor_columns(self, spec: ControlSpec, *kinds: str) -> list[str]:
+        self._motor_cols = {k: [spec.index(f"motor{m}_{k}") for m in range(spec.n_motors)] for k in kinds}
+        return [f"motor{m}_{k}" for k in kinds for m in range(spec.n_motors)]
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.name!r}>"
+
+
+# ---------------------------------------------------------------------------------------------------------
+# strategies
+
+
+class NoRegen(_Strategy):
+    """The reference with no added regen: the OEM brakes alone (thesis 2.1: the baseline pedal feel).
+
+    Description:
+        Always requests zero regen torque from every motor. Energy recovered by any other strategy and the
+        change it makes to the pedal feel are measured against this one.
+
+    Arguments:
+        none.
+    """
+
+    name = "no-regen"
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        return np.zeros((self.n_envs, self._n_motors), dtype=np.float64)
+
+
+class ProportionalRegen(_Strategy):
+    """Thesis ch. 7: additive regen torque proportional to the OEM brake torque.
+
+    Description:
+        The total regen torque requested is k * oem_brake_torque_nm (the OEM friction torque of all four
+        corners), split equally over the motors, each share divided by that motor's peak wheel torque. The
+        thesis tested k = 0.4 (40 % added on top of the driver's braking, ch. 7 / Figure 74). The request is
+        not capped at the motor's availability (the chain saturates it), so at high speed, where field
+        weakening caps the torque at P / omega, the added deceleration per pedal travel falls (thesis 2.1).
+
+    Arguments:
+        k: regen torque per OEM brake torque (>= 0; 0.4 in the thesis).
+    """
+
+    def __init__(self, k: float = 0.4) -> None:
+        super().__init__()
+        self.k = _number("k", k, ge=0.0)
+        self.name = f"proportional-{self.k:g}"
+
+    def _signals(self, spec: ControlSpec) -> list[str]:
+        return ["oem_brake_torque_nm"]
+
+    def _init_state(self) -> None:
+        self._gain = self.k / self._n_motors / self._peak  # (n_motors,)
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        t_oem = self._column(obs, "oem_brake_torque_nm")
+        return _finish(t_oem[:, None] * self._gain)
+
+
+class CoastRegen(_Strategy):
+    """Thesis 2.4: coast regen, like a stronger engine braking when the driver is off both pedals.
+
+    Description:
+        When the throttle is below `throttle_threshold` and the brake pedal is inside its dead travel
+        (below `pedal_threshold_m`), the strategy asks for the torque that decelerates the car at
+        `decel_mps2`: mass * decel * wheel radius at the wheels, split equally over the motors. The level is a
+        per-env ramp state (0..1) moving at most 1 / `ramp_time_s` per second: it ramps in while coasting,
+        ramps out when the throttle is pressed, and holds while the driver brakes with the throttle released
+        (it is additive: the coast deceleration stays under the driver's braking). The torque is faded
+        linearly from full at `min_speed_mps` to 0 at `fade_speed_mps` (no creep-back at a stop), and each
+        motor's share is capped at its `motor{m}_regen_available_nm`.
+
+    Arguments:
+        decel_mps2: coast deceleration target (> 0; thesis 2.4: small, set by the driver's comfort).
+        ramp_time_s: time for the level to go from 0 to full or back (> 0).
+        min_speed_mps: speed below which the torque starts to fade (> fade_speed_mps).
+        fade_speed_mps: speed at and below which the torque is 0 (>= 0).
+        pedal_threshold_m: brake pedal travel below which the driver is not braking (>= 0; the OEM dead
+            travel is 10 mm).
+        throttle_threshold: throttle (0..1) below which the driver is off the throttle (> 0).
+    """
+
+    name = "coast"
+
+    def __init__(self, decel_mps2: float = 0.6, ramp_time_s: float = 0.5, min_speed_mps: float = 3.0,
+                 fade_speed_mps: float = 1.0, pedal_threshold_m: float = 0.010,
+                 throttle_threshold: float = 0.02) -> None:
+        super().__init__()
+        self.decel_mps2 = _number("decel_mps2", decel_mps2, gt=0.0)
+        self.ramp_time_s = _number("ramp_time_s", ramp_time_s, gt=0.0)
+        self.fade_speed_mps = _number("fade_speed_mps", fade_speed_mps, ge=0.0)
+        self.min_speed_mps = _number("min_speed_mps", min_speed_mps, gt=self.fade_speed_mps,
+                                     bound_name="fade_speed_mps")
+        self.pedal_threshold_m = _number("pedal_threshold_m", pedal_threshold_m, ge=0.0)
+        self.throttle_threshold = _number("throttle_threshold", throttle_threshold, gt=0.0, le=1.0)
+
+    def _signals(self, spec: ControlSpec) -> list[str]:
+        return ["vehicle_speed_mps", "throttle", "brake_pedal_travel_m",
+                *self._bind_motor_columns(spec, "regen_available_nm")]
+
+    def _init_state(self) -> None:
+        self.target_wheel_torque_nm = self.spec.vehicle_mass_kg * self.decel_mps2 * self.spec.wheel_radius_m
+        self._step = self._dt / self.ramp_time_s * _RAMP_SLACK
+        self.level = np.zeros(self.n_envs, dtype=np.float64)
+
+    def _reset_state(self, mask: np.ndarray) -> None:
+        self.level[mask] = 0.0
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        throttle = obs[:, self._col["throttle"]]
+        pedal = obs[:, self._col["brake_pedal_travel_m"]]
+        off_throttle = throttle < self.throttle_threshold
+        coasting = off_throttle & (pedal < self.pedal_threshold_m)
+        # coasting: ramp in; throttle pressed (or NaN): ramp out; braking with the throttle released: hold
+        step = np.where(coasting, self._step, np.where(off_throttle, 0.0, -self._step))
+        np.clip(self.level + step, 0.0, 1.0, out=self.level)
+        fade = _fade(self._column(obs, "vehicle_speed_mps"), self.fade_speed_mps, self.min_speed_mps)
+        share = (self.target_wheel_torque_nm / self._n_motors) * self.level * fade  # (N,) per motor
+        avail = np.maximum(self._motor_columns(obs, "regen_available_nm"), 0.0)
+        return _finish(np.minimum(share[:, None], avail) / self._peak)
+
+
+class SpeedScheduledRegen(_Strategy):
+    """Thesis 2.1: proportional regen with one gain the motors can hold at every speed (constant pedal feel).
+
+    Description:
+        A motor's regen torque at the wheels is bounded by min(peak torque, P_max / omega), omega = v / wheel
+        radius (field weakening). Proportional regen with a fixed k therefore gives less added deceleration
+        per pedal travel at high speed than at low speed. This strategy uses one constant effective gain
+            k_eff = min(k, n_motors * min_m envelope_m(design_speed_mps) / (mass * design_decel_mps2 * radius)),
+        the highest gain with which the motors can add k_eff times the OEM torque of a `design_decel_mps2`
+        stop at every speed up to `design_speed_mps`; so the deceleration per pedal travel is the same at all
+        speeds up to the design speed and OEM braking up to the design deceleration. Below `fade_high_mps` the
+        gain ramps linearly to 0 at `fade_low_mps`, so regen leaves smoothly when coming to a stop (thesis 7:
+        too much step-in torque makes a stop hard to modulate). Each motor's share is capped at its
+        `motor{m}_regen_available_nm` (thermal derating or a full battery still lower it).
+
+        The trade: at low speed the motors could deliver k (or more) times the OEM torque, and this strategy
+        gives that energy up for a pedal feel that does not change with speed. `k_eff` is available after bind.
+
+    Arguments:
+        k: the largest gain wanted (>= 0; 0.4 as in thesis ch. 7).
+        design_speed_mps: the highest speed at which the gain must still be deliverable (> 0).
+        design_decel_mps2: the OEM braking (as a deceleration) at which it must still be deliverable (> 0).
+        fade_high_mps: speed below which the gain starts fading (> fade_low_mps).
+        fade_low_mps: speed at and below which no regen is requested (>= 0).
+    """
+
+    name = "speed-scheduled"
+
+    def __init__(self, k: float = 0.4, design_speed_mps: float = 33.0, design_decel_mps2: float = 3.0,
+                 fade_high_mps: float = 4.0, fade_low_mps: float = 1.0) -> None:
+        super().__init__()
+        self.k = _number("k", k, ge=0.0)
+        self.design_speed_mps = _number("design_speed_mps", design_speed_mps, gt=0.0)
+        self.design_decel_mps2 = _number("design_decel_mps2", design_decel_mps2, gt=0.0)
+        self.fade_low_mps = _number("fade_low_mps", fade_low_mps, ge=0.0)
+        self.fade_high_mps = _number("fade_high_mps", fade_high_mps, gt=self.fade_low_mps,
+                                     bound_name="fade_low_mps")
+        self.k_eff: float | None = None
+
+    def _signals(self, spec: ControlSpec) -> list[str]:
+        return ["vehicle_speed_mps", "oem_brake_torque_nm", *self._bind_motor_columns(spec, "regen_available_nm")]
+
+    @staticmethod
+    def envelope_nm(spec: ControlSpec, speed_mps: float) -> np.ndarray:
+        """(n_motors,) each motor's regen torque bound at the wheels at `speed_mps`: min(peak, P / omega)."""
+        peak = np.asarray(spec.peak_wheel_torque_nm, dtype=np.float64)
+        power = np.asarray(spec.peak_regen_power_w, dtype=np.float64)
+        omega = abs(speed_mps) / spec.wheel_radius_m
+        if omega == 0.0:
+            return peak
+        return np.minimum(peak, power / omega)
+
+    def _init_state(self) -> None:
+        spec = self.spec
+        held = self._n_motors * float(self.envelope_nm(spec, self.design_speed_mps).min())
+        t_design = spec.vehicle_mass_kg * self.design_decel_mps2 * spec.wheel_radius_m
+        self.k_eff = min(self.k, held / t_design)
+        self._gain = self.k_eff / self._n_motors
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        t_oem = self._column(obs, "oem_brake_torque_nm")
+        fade = _fade(self._column(obs, "vehicle_speed_mps"), self.fade_low_mps, self.fade_high_mps)
+        share = self._gain * t_oem * fade  # (N,) per motor
+        avail = np.maximum(self._motor_columns(obs, "regen_available_nm"), 0.0)
+        return _finish(np.minimum(share[:, None], avail) / self._peak)
+
+
+class RandomToggle(_Strategy):
+    """A negative control: proportional regen switched on and off at random instants.
+
+    Description:
+        Thesis 2.1 asks how much additive regen can be done before the driver perceives the braking as
+        unpredictable; this strategy is deliberately unpredictable. Per env, ProportionalRegen(k) is on or
+        off; at each control period each env switches with probability 1 - exp(-dt / mean_period_s) (Poisson
+        switching, on average one switch per `mean_period_s`), drawn from a numpy Generator seeded with
+        `seed` at bind (the same seed, n_envs and observations give the same actions). Every env starts on
+        (after bind and after reset); reset does not reseed. Metrics of pedal feel must rank it below
+        ProportionalRegen with the same k.
+
+    Arguments:
+        k: regen torque per OEM brake torque while on (>= 0).
+        mean_period_s: mean time between two switches (> 0).
+        seed: seed of the switching generator (integer >= 0).
+    """
+
+    name = "random-toggle"
+
+    def __init__(self, k: float = 0.4, mean_period_s: float = 1.0, seed: int = 0) -> None:
+        super().__init__()
+        self.k = _number("k", k, ge=0.0)
+        self.mean_period_s = _number("mean_period_s", mean_period_s, gt=0.0)
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ValueError(f"seed = {seed!r}: expected an integer >= 0")
+        self.seed = int(seed)
+
+    def _signals(self, spec: ControlSpec) -> list[str]:
+        return ["oem_brake_torque_nm"]
+
+    def _init_state(self) -> None:
+        self._gain = self.k / self._n_motors / self._peak
+        self._p_switch = -math.expm1(-self._dt / self.mean_period_s)
+        self._rng = np.random.default_rng(self.seed)
+        self.on = np.ones(self.n_envs, dtype=bool)
+
+    def _reset_state(self, mask: np.ndarray) -> None:
+        self.on[mask] = True
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        self.on ^= self._rng.random(self.n_envs) < self._p_switch
+        t_oem = self._column(obs, "oem_brake_torque_nm") * self.on
+        return _finish(t_oem[:, None] * self._gain)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# wrappers
+
+
+class _Wrapper(_Strategy):
+    """A strategy scaling an inner one's action by a per-env factor in [0, 1]; bind and reset go to both."""
+
+    suffix = ""
+
+    def __init__(self, policy: Policy) -> None:
+        super().__init__()
+        self.inner = _check_inner(policy)
+        self.name = f"{policy.name}{self.suffix}"
+
+    def bind(self, spec: ControlSpec, n_envs: int) -> _Wrapper:
+        """Bind the inner policy, then this wrapper (its scale starts at 1); returns self."""
+        self.inner.bind(spec, n_envs)
+        return super().bind(spec, n_envs)
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Reset the inner policy's and this wrapper's state of the masked envs (None = all)."""
+        super().reset(mask)
+        self.inner.reset(mask)
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.name!r} around {self.inner!r}>"
+
+
+class SlipRampOut(_Wrapper):
+    """Thesis 2.2: ramp regen out when a rear wheel slips or the ABS acts; ramp it back in once clear.
+
+    Description:
+        A per-env scale factor (starting at 1) multiplies the inner policy's action. While triggered it falls
+        by 1 / `ramp_out_s` per second (0 within `ramp_out_s`); otherwise it rises by 1 / `ramp_in_s` per
+        second (back to 1 within `ramp_in_s`). Triggers (Hancock and Assadian, in thesis 2.2):
+        - a rear wheel's braking slip beyond the threshold: slip_rl or slip_rr < -slip_threshold (regen on
+          the rear axle shifts the brake bias rearwards and may lock the rear wheels first);
+        - ABS activity: oem_pressure_front_pa or oem_pressure_rear_pa falls by more than
+          `abs_pressure_drop_pa` from one control period to the next while the pedal is steady or rising
+          (brake_pedal_rate_mps >= -pedal_steady_rate_mps): a pressure release the driver did not ask for.
+          The default, 10 bar per period, is 1000 bar/s at a 10 ms period: an ABS dump valve is at least that
+          fast, while the lag of the OEM hydraulics (20 ms) after a driver's fastest release stops gives less
+          than 7 bar in 10 ms. With pressure sensors sampled at 10 ms and a faster control rate the drop of a
+          sample arrives in one period, so the threshold keeps its meaning.
+        Name: the inner policy's name + "+slip".
+
+    Arguments:
+        policy: the inner strategy (a Policy).
+        slip_threshold: rear braking slip magnitude that triggers the ramp-out (> 0 and < 1).
+        ramp_out_s: time from full to no regen (> 0).
+        ramp_in_s: time from no regen back to full once clear (> 0).
+        abs_pressure_drop_pa: OEM pressure fall within one control period taken as an ABS release (> 0).
+        pedal_steady_rate_mps: pedal release rate still counted as a steady pedal (>= 0).
+    """
+
+    suffix = "+slip"
+
+    def __init__(self, policy: Policy, slip_threshold: float = 0.08, ramp_out_s: float = 0.1,
+                 ramp_in_s: float = 1.0, abs_pressure_drop_pa: float = 1.0e6,
+                 pedal_steady_rate_mps: float = 0.01) -> None:
+        super().__init__(policy)
+        self.slip_threshold = _number("slip_threshold", slip_threshold, gt=0.0, lt=1.0)
+        self.ramp_out_s = _number("ramp_out_s", ramp_out_s, gt=0.0)
+        self.ramp_in_s = _number("ramp_in_s", ramp_in_s, gt=0.0)
+        self.abs_pressure_drop_pa = _number("abs_pressure_drop_pa", abs_pressure_drop_pa, gt=0.0)
+        self.pedal_steady_rate_mps = _number("pedal_steady_rate_mps", pedal_steady_rate_mps, ge=0.0)
+
+    def _signals(self, spec: ControlSpec) -> list[str]:
+        self._slip_cols = [spec.index("slip_rl"), spec.index("slip_rr")]
+        self._p_cols = [spec.index("oem_pressure_front_pa"), spec.index("oem_pressure_rear_pa")]
+        return ["slip_rl", "slip_rr", "oem_pressure_front_pa", "oem_pressure_rear_pa", "brake_pedal_rate_mps"]
+
+    def _init_state(self) -> None:
+        self._out = self._dt / self.ramp_out_s * _RAMP_SLACK
+        self._in = self._dt / self.ramp_in_s * _RAMP_SLACK
+        self.scale = np.ones(self.n_envs, dtype=np.float64)
+        self._p_prev = np.full((self.n_envs, 2), np.nan)  # no previous sample: no ABS detection
+        self.triggered = np.zeros(self.n_envs, dtype=bool)
+
+    def _reset_state(self, mask: np.ndarray) -> None:
+        self.scale[mask] = 1.0
+        self._p_prev[mask] = np.nan
+        self.triggered[mask] = False
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        a = self.inner.act(obs)
+        slipping = (obs[:, self._slip_cols] < -self.slip_threshold).any(axis=1)
+        p = obs[:, self._p_cols].astype(np.float64)
+        released = ((self._p_prev - p) > self.abs_pressure_drop_pa).any(axis=1)
+        steady = obs[:, self._col["brake_pedal_rate_mps"]] >= -self.pedal_steady_rate_mps
+        self._p_prev = p
+        self.triggered = slipping | (released & steady)
+        np.clip(self.scale + np.where(self.triggered, -self._out, self._in), 0.0, 1.0, out=self.scale)
+        return _finish(a * self.scale[:, None])
+
+
+class PanicRampOut(_Wrapper):
+    """Thesis 2.3: ramp regen out at a panic brake application and keep it out until the pedal is released.
+
+    Description:
+        Panic braking is recognised from the pedal rate (thesis 2.3: "the value and rate of change of brake
+        pedal displacement can be used to recognize panic braking"): brake_pedal_rate_mps above
+        `pedal_rate_threshold_mps` latches a per-env panic flag, which clears once brake_pedal_travel_m is
+        below `release_pedal_m` (with the pedal not being stamped on in that same sample). While latched a
+        per-env scale on the inner policy's action falls by 1 / `ramp_out_s` per second (0 within
+        `ramp_out_s`: a ramp, not a step, so the OEM brakes' build-up covers the lost regen); once cleared it
+        rises by 1 / `ramp_in_s` per second. Name: the inner policy's name + "+panic".
+
+    Arguments:
+        policy: the inner strategy (a Policy).
+        pedal_rate_threshold_mps: pedal apply rate recognised as panic braking (> 0); the default 0.5 m/s lies
+            above the 0.3 m/s the presets' driver applies in normal braking and below a panic stop's 1 m/s.
+        ramp_out_s: time from full to no regen (> 0).
+        release_pedal_m: pedal travel below which the driver has released the brake (>= 0).
+        ramp_in_s: time from no regen back to full after the release (> 0).
+    """
+
+    suffix = "+panic"
+
+    def __init__(self, policy: Policy, pedal_rate_threshold_mps: float = 0.5, ramp_out_s: float = 0.1,
+                 release_pedal_m: float = 0.010, ramp_in_s: float = 1.0) -> None:
+        super().__init__(policy)
+        self.pedal_rate_threshold_mps = _number("pedal_rate_threshold_mps", pedal_rate_threshold_mps, gt=0.0)
+        self.ramp_out_s = _number("ramp_out_s", ramp_out_s, gt=0.0)
+        self.release_pedal_m = _number("release_pedal_m", release_pedal_m, ge=0.0)
+        self.ramp_in_s = _number("ramp_in_s", ramp_in_s, gt=0.0)
+
+    def _signals(self, spec: ControlSpec) -> list[str]:
+        return ["brake_pedal_travel_m", "brake_pedal_rate_mps"]
+
+    def _init_state(self) -> None:
+        self._out = self._dt / self.ramp_out_s * _RAMP_SLACK
+        self._in = self._dt / self.ramp_in_s * _RAMP_SLACK
+        self.scale = np.ones(self.n_envs, dtype=np.float64)
+        self.panic = np.zeros(self.n_envs, dtype=bool)
+
+    def _reset_state(self, mask: np.ndarray) -> None:
+        self.scale[mask] = 1.0
+        self.panic[mask] = False
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        a = self.inner.act(obs)
+        stamp = obs[:, self._col["brake_pedal_rate_mps"]] > self.pedal_rate_threshold_mps
+        released = obs[:, self._col["brake_pedal_travel_m"]] < self.release_pedal_m
+        self.panic = stamp | (self.panic & ~released)
+        np.clip(self.scale + np.where(self.panic, -self._out, self._in), 0.0, 1.0, out=self.scale)
+        return _finish(a * self.scale[:, None])
+
+
+# ---------------------------------------------------------------------------------------------------------
+# registry
+
+BASELINES: dict[str, Callable[[], Policy]] = {
+    "no-regen": NoRegen,
+    "proportional-0.4": lambda: ProportionalRegen(0.4),
+    "proportional-0.2": lambda: ProportionalRegen(0.2),
+    "coast": CoastRegen,
+    "speed-scheduled": SpeedScheduledRegen,
+    "proportional-0.4+slip+panic": lambda: PanicRampOut(SlipRampOut(ProportionalRegen(0.4))),
+}
+"""The baseline strategies by name (factories: each call builds a fresh, unbound policy)."""
+
+NEGATIVE_CONTROLS: dict[str, Callable[[], Policy]] = {
+    "random-toggle": RandomToggle,
+}
+"""Strategies built to score badly (tests of the metrics); make_policy knows them, evaluations of the
+baselines leave them out."""
+
+_WRAPPERS: dict[str, Callable[[Policy], Policy]] = {"slip": SlipRampOut, "panic": PanicRampOut}
+_PROPORTIONAL = re.compile(r"proportional-(.+)")
+
+
+def _known_names() -> str:
+    return (f"{sorted(BASELINES) + sorted(NEGATIVE_CONTROLS)}, 'proportional-<k>', each optionally followed by "
+            f"{['+' + w for w in _WRAPPERS]} suffixes")
+
+
+def make_policy(name: str) -> Policy:
+    """Build a strategy from its name (unbound).
+
+    Description:
+        Knows the names of BASELINES and NEGATIVE_CONTROLS, "proportional-<k>" for any k >= 0, and the
+        wrapper suffixes "+slip" (SlipRampOut) and "+panic" (PanicRampOut), applied left to right, so
+        "proportional-0.3+slip+panic" is PanicRampOut(SlipRampOut(ProportionalRegen(0.3))). A policy's name
+        given back to make_policy builds the same strategy (with default wrapper settings).
+
+    Arguments:
+        name: the strategy's name.
+    """
+    if not isinstance(name, str):
+        raise ValueError(f"name = {name!r}: expected a strategy name, one of {_known_names()}")
+    if name in BASELINES:
+        return BASELINES[name]()
+    base, *suffixes = name.strip().split("+")
+    if base in BASELINES:
+        policy = BASELINES[base]()
+    elif base in NEGATIVE_CONTROLS:
+        policy = NEGATIVE_CONTROLS[base]()
+    elif (m := _PROPORTIONAL.fullmatch(base)) is not None:
+        try:
+            policy = ProportionalRegen(float(m.group(1)))
+        except ValueError as e:
+            raise ValueError(f"name = {name!r}: the gain of 'proportional-<k>' must be a finite number >= 0 "
+                             f"({e})") from None
+    else:
+        raise ValueError(f"name = {name!r}: unknown strategy {base!r}; known: {_known_names()}")
+    if len(set(suffixes)) != len(suffixes):
+        raise ValueError(f"name = {name!r}: a wrapper suffix is repeated; known: {_known_names()}")
+    for s in suffixes:
+        if s not in _WRAPPERS:
+            raise ValueError(f"name = {name!r}: unknown wrapper suffix {'+' + s!r}; known: {_known_names()}")
+        policy = _WRAPPERS[s](policy)
+    return policy
