@@ -11,11 +11,13 @@ install: $(STAMP)
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test,can]'
+	# torch first, pinned to the CPU build on this disk, so that stable-baselines3's torch range is already met
+	$(PY) -m pip install --quiet torch==2.13.0
+	$(PY) -m pip install --quiet -e '.[test,can,rl]'
 	touch $(STAMP)
 
 demo: install
-	$(VENV)/bin/regen simulate --preset saab-93-ehb --cycle wltc3b --out out/demo
+	$(VENV)/bin/regen demo --out out/demo
 
 lint: install
 	$(VENV)/bin/ruff check .
@@ -25,6 +27,7 @@ test: install lint
 
 bench: install
 	$(PY) benchmarks/plant_throughput.py
+	$(PY) benchmarks/env_throughput.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache

@@ -1,4 +1,4 @@
-"""The `regen` command line: simulate, validate."""
+"""The `regen` command line: simulate, validate, replay, evaluate, demo."""
 
 from __future__ import annotations
 
@@ -78,6 +78,36 @@ def _cmd_replay(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_evaluate(a: argparse.Namespace) -> int:
+    from .evaluate import json_safe_row
+
+    ev = _evaluate(a.policies.split(","), a.suite, a.car, a.control_period, progress=not (a.json or a.quiet))
+    paths = ev.write(a.out)
+    if a.json:
+        print(json.dumps([json_safe_row(r) for r in ev.summary]))
+        return 0
+    print(f"{ev.car} over suite {a.suite!r} ({len(ev.suite)} drive(s), control period {ev.control_period_s} s)")
+    print(ev.table())
+    print("\n".join(f"{k}: {v}" for k, v in paths.items()))
+    return 0
+
+
+def _evaluate(policies: list[str], suite: str, car: str, control_period: float, progress: bool):
+    from .evaluate import evaluate
+
+    return evaluate([p.strip() for p in policies if p.strip()], suite, car, control_period, progress=progress)
+
+
+def _cmd_demo(a: argparse.Namespace) -> int:
+    from .evaluate import DEMO_POLICIES
+
+    a.policies, a.suite, a.car = ",".join(DEMO_POLICIES), "wltc", "saab-93-ehb"
+    if not a.json:
+        print("regen demo: the thesis car (SAAB 9-3 with EHB-emulated regen) on the WLTC with the baseline "
+              "strategies")
+    return _cmd_evaluate(a)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="regen", description="regen-env: additive regenerative braking research")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -108,6 +138,24 @@ def build_parser() -> argparse.ArgumentParser:
                    help="which heating signal counts as auxiliary load (BMW i3 logs)")
     r.add_argument("--json", action="store_true", help="last line: one JSON object (a list for a folder)")
     r.set_defaults(func=_cmd_replay)
+    from agents.baselines import BASELINES
+
+    from .scenarios import SUITES
+
+    for name, helptext in (("evaluate", "strategies over a scenario suite: metrics table, CSV, JSON, scatter plot"),
+                           ("demo", "the thesis car on the WLTC with the baseline strategies (the README's job)")):
+        e = sub.add_parser(name, help=helptext)
+        if name == "evaluate":
+            e.add_argument("--policies", default=",".join(BASELINES),
+                           help="comma-separated strategy names: " + ", ".join(BASELINES)
+                                + ", proportional-<k>, random-toggle, each optionally with +slip and +panic")
+            e.add_argument("--suite", default="standard", choices=SUITES)
+            e.add_argument("--car", default="saab-93-ehb", help="saab-93-ehb (EHB emulation) or bev-compact")
+        e.add_argument("--control-period", type=float, default=0.02, help="strategy period (s), >= 0.001")
+        e.add_argument("--out", default=f"out/{name}")
+        e.add_argument("--json", action="store_true", help="print one JSON list of objects, one per policy")
+        e.add_argument("--quiet", action="store_true", help="no progress bar")
+        e.set_defaults(func=_cmd_evaluate if name == "evaluate" else _cmd_demo)
     return ap
 
 

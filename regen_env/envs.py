@@ -1,0 +1,271 @@
+"""Gymnasium environments: additive regenerative braking on the thesis car (EHB emulation) and on a BEV."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .core import RegenCore, car_setup
+from .reward import TERMS, RewardWeights
+from .scenarios import Drive, Randomisation, evaluation_suite, training_pool
+
+DEFAULT_MAX_EPISODE_STEPS = 1200  # 120 s at the default 0.1 s control period
+
+_DOC = """
+    ## Description
+    A driver model drives {car} through a drive drawn from a scenario pool (windows of the standard cycles on
+    random grades, panic stops, stops on wet, snow and ice, repeated stops, a long descent). The agent adds
+    regenerative braking torque on top of whatever the driver does: {regen}. The question is the thesis's:
+    how much additive regen recovers energy before the pedal feels unpredictable or the car unstable
+    (thesis ch. 2, 7).
+
+    ## Action Space
+    `Box(0, 1, (n_motors,), float32)`: the additive regen torque request per motor as a fraction of the
+    motor's peak wheel torque (`spec.peak_wheel_torque_nm`). The emulation chain saturates it to what
+    motor, inverter and battery allow now (thesis 4.5-4.8). Values outside [0, 1] are clipped; NaN, inf or a
+    wrong shape raise ValueError and leave the env untouched.
+
+    ## Observation Space
+    A bounded `Box` of named signals in SI units (`env.unwrapped.observation_names`), built by
+    regen_env.observation.ObservationBuilder, the one builder the hardware runner uses as well: speed,
+    longitudinal acceleration, brake pedal travel and rate, throttle, OEM pressures, the chain's OEM torque
+    estimate, four wheel slips, SOC, per motor winding temperature, regen torque available and given, and
+    the chain's four disc temperatures. Values are clipped into the bounds.
+
+    ## Rewards
+    Per control period: energy - pedal_feel - safety (regen_env.reward.RewardWeights): net energy into
+    the traction battery per kJ; squared deviation of the deceleration from the reference pedal map while
+    braking plus squared jerk, integrated over the period; rear braking slip beyond a threshold, integrated.
+    `info["reward_energy" | "reward_pedal_feel" | "reward_safety"]` carry the terms.
+
+    ## Starting State
+    The drive's start (its speed) on a drawn road, with payload, ambient temperature, brake temperatures
+    and SOC drawn from `randomisation` (regen_env.scenarios.Randomisation), all from the reset seed.
+
+    ## Episode End
+    Terminated when the drive's trace ends with the car at rest; truncated when it ends with the car moving
+    or after `max_episode_steps` control periods (registered: 1200).
+
+    ## Arguments
+    `gym.make("{env_id}", control_period_s=0.1, suite="train", randomisation=None, reward_weights=None,
+    render_mode=None, layout=None, seed=None)`: control period, a multiple of the 1 ms physics step; suite: a name of
+    regen_env.scenarios.evaluation_suite or a list of Drive; randomisation: Randomisation or None (default
+    ranges); reward_weights: RewardWeights or a dict of its fields; render_mode: "rgb_array" (dashboard image
+    of the last seconds) or "human"; layout: thesis 4.8 drivetrain layout of the emulated motors (fwd1, fwd2,
+    rwd1, rwd2; two motors give a two-entry action); seed: sensor-noise seed.
+
+    ## Vectorized environment
+    `gym.make_vec("{env_id}", num_envs=N, vectorization_mode="vector_entry_point")` gives the native
+    {vec_cls}: all N envs on the same batched kernels in one call, autoreset mode SAME_STEP (the final
+    observation in `info["final_obs"]`). regen_env.sb3.SB3VecEnv adapts it to stable-baselines3.
+
+    ## Version History
+    * v0: initial version.
+"""
+
+
+def _pool(suite: str | Sequence[Drive], seed: int | None) -> list[Drive]:
+    if isinstance(suite, str):
+        return training_pool(0 if seed is None else seed) if suite == "train" else evaluation_suite(suite)
+    return list(suite)
+
+
+def _weights(w: RewardWeights | dict | None) -> RewardWeights:
+    return w if isinstance(w, RewardWeights) else RewardWeights.from_mapping(w)
+
+
+class _Common:
+    """What single and vector env share: spaces, spec, rendering history."""
+
+    core: RegenCore
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+
+    def _spaces(self) -> tuple[spaces.Box, spaces.Box]:
+        c = self.core
+        act = spaces.Box(0.0, 1.0, (c.n_motors,), dtype=np.float32)
+        obs = spaces.Box(c.obs.low, c.obs.high, dtype=np.float32)
+        return act, obs
+
+    @property
+    def observation_names(self) -> tuple[str, ...]:
+        return self.core.observation_names
+
+    @property
+    def control_spec(self):
+        """agents.policy.ControlSpec of this env (what strategies may know)."""
+        return self.core.spec
+
+    @property
+    def physics_dt_s(self) -> float:
+        return self.core.physics_dt_s
+
+    @property
+    def control_period_s(self) -> float:
+        return self.core.control_period_s
+
+
+class RegenBrakingEnv(_Common, gym.Env):
+    __doc__ = "Additive regen braking on the thesis car (SAAB 9-3 with an EHB emulating the motor)." + _DOC.format(
+        car="the thesis's test car", env_id="RegenBraking-v0", vec_cls="RegenBrakingVectorEnv",
+        regen="the emulation chain turns it into EHB pressure so the calipers give the torque a motor would")
+
+    def __init__(self, car: str = "saab-93-ehb", control_period_s: float = 0.1, suite: str | Sequence[Drive] = "train",
+                 randomisation: Randomisation | None = None, reward_weights: RewardWeights | dict | None = None,
+                 render_mode: str | None = None, layout: str | None = None, seed: int | None = None) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode = {render_mode!r}: expected None or one of {self.metadata['render_modes']}")
+        self.core = RegenCore(car_setup(car, layout=layout), 1, control_period_s, _pool(suite, seed), randomisation,
+                              _weights(reward_weights), max_episode_steps=0, seed=seed)
+        self.action_space, self.observation_space = self._spaces()
+        self.render_mode = render_mode
+        self._started = False
+        from .render import History
+
+        self.history = History(self.core, seconds=20.0) if render_mode else None
+        self._viewer = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        rows = None
+        if options and "drive" in options:
+            rows = [int(options["drive"])]
+        self.core.reset_envs(None, rows=rows, rng=self.np_random)
+        self._started = True
+        if self.history is not None:
+            self.history.reset()
+            self.history.record(0)
+        return self.core.obs.out[0].copy(), {"episode_draw": dict(self.core.draws[0])}
+
+    def step(self, action):
+        if not self._started:
+            raise RuntimeError("reset() must be called before step()")
+        c = self.core
+        c.step(action)
+        if self.history is not None:
+            self.history.record(0)
+        t = c.terms[0]
+        info = {"reward_energy": float(t[0]), "reward_pedal_feel": float(t[1]), "reward_safety": float(t[2])}
+        return c.obs.out[0].copy(), float(c.reward[0]), bool(c.terminated[0]), bool(c.truncated[0]), info
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        from .render import dashboard, show
+
+        img = dashboard(self.history, 0)
+        if self.render_mode == "human":
+            self._viewer = show(img, self._viewer)
+            return None
+        return img
+
+    def close(self) -> None:
+        if self._viewer is not None:
+            from .render import close_viewer
+
+            close_viewer(self._viewer)
+            self._viewer = None
+
+
+class RegenBrakingBEVEnv(RegenBrakingEnv):
+    __doc__ = "Additive regen braking on a battery-electric compact car (BMW i3 class)." + _DOC.format(
+        car="a battery-electric compact car (bev-compact)", env_id="RegenBrakingBEV-v0",
+        vec_cls="RegenBrakingVectorEnv with car='bev-compact'", regen="its own motor gives it, on top of the "
+        "car's lift-off regen")
+
+    def __init__(self, car: str = "bev-compact", **kwargs: Any) -> None:
+        super().__init__(car=car, **kwargs)
+
+
+class RegenBrakingVectorEnv(_Common, VectorEnv):
+    """N regen-braking envs in one batched simulation (see RegenBrakingEnv), autoreset SAME_STEP.
+
+    Arguments:
+        num_envs: batch size.
+        car: "saab-93-ehb" (RegenBraking-v0) or "bev-compact" (RegenBrakingBEV-v0), or any preset.
+        max_episode_steps: truncation after this many control periods (0: only at the drive's end).
+        control_period_s, suite, randomisation, reward_weights, render_mode: as RegenBrakingEnv.
+
+    `step` returns info with the reward terms (N,) each and, where an episode ended, `final_obs` and
+    `final_info` (object arrays) with masks `_final_obs`, `_final_info`, as gymnasium's SyncVectorEnv does.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP, "render_fps": 10}
+
+    def __init__(self, num_envs: int = 1, car: str = "saab-93-ehb", control_period_s: float = 0.1,
+                 suite: str | Sequence[Drive] = "train", randomisation: Randomisation | None = None,
+                 reward_weights: RewardWeights | dict | None = None,
+                 max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS, render_mode: str | None = None,
+                 layout: str | None = None, seed: int | None = None) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode = {render_mode!r}: expected None or one of {self.metadata['render_modes']}")
+        self.core = RegenCore(car_setup(car, layout=layout), num_envs, control_period_s, _pool(suite, seed),
+                              randomisation, _weights(reward_weights), max_episode_steps=max_episode_steps, seed=seed)
+        self.num_envs = self.core.n
+        self.single_action_space, self.single_observation_space = self._spaces()
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.render_mode = render_mode
+        self._started = False
+        self._term_names = tuple(f"reward_{t}" for t in TERMS)
+        from .render import History
+
+        self.history = History(self.core, seconds=20.0) if render_mode else None
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
+        if isinstance(seed, list):
+            seed = seed[0] if seed else None
+        super().reset(seed=seed)
+        self.core.reset_envs(None, rng=self.np_random)
+        self._started = True
+        if self.history is not None:
+            self.history.reset()
+            self.history.record_all()
+        return self.core.obs.out.copy(), {}
+
+    def step(self, actions):
+        if not self._started:
+            raise RuntimeError("reset() must be called before step()")
+        c = self.core
+        c.step(actions)
+        obs = c.obs.out.copy()
+        rew = c.reward.copy()
+        term, trunc = c.terminated.copy(), c.truncated.copy()
+        info: dict[str, Any] = {k: c.terms[:, j].copy() for j, k in enumerate(self._term_names)}
+        done = term | trunc
+        if done.any():
+            ids = np.flatnonzero(done)
+            final_obs = np.empty(self.num_envs, dtype=object)
+            final_info = np.empty(self.num_envs, dtype=object)
+            for i in ids:
+                final_obs[i] = obs[i].copy()
+                final_info[i] = {k: info[k][i] for k in self._term_names}
+            info.update(final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done)
+            c.reset_envs(ids, rng=self.np_random)
+            obs[ids] = c.obs.out[ids]
+        if self.history is not None:
+            self.history.record_all()
+        return obs, rew, term, trunc, info
+
+    def render(self):
+        if self.render_mode is None:
+            return None
+        from .render import dashboard
+
+        return dashboard(self.history, 0)
+
+
+def make_vector(num_envs: int = 1, **kwargs: Any) -> RegenBrakingVectorEnv:
+    """vector_entry_point of RegenBraking-v0."""
+    return RegenBrakingVectorEnv(num_envs=num_envs, **kwargs)
+
+
+def make_vector_bev(num_envs: int = 1, car: str = "bev-compact", **kwargs: Any) -> RegenBrakingVectorEnv:
+    """vector_entry_point of RegenBrakingBEV-v0."""
+    return RegenBrakingVectorEnv(num_envs=num_envs, car=car, **kwargs)

@@ -1,0 +1,253 @@
+"""Rollouts of strategies over a scenario suite, batched, and their metrics: `regen evaluate` and `regen demo`.
+
+All policies and drives run as the envs of one RegenCore (policy p drives envs p*D .. p*D+D-1); each env's
+plant signals are logged at the control period and become one regen_env.metrics.Trace.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from agents.baselines import BASELINES, make_policy
+from agents.policy import Policy
+from vehicle.params import per_env
+from vehicle.signals import LOG_INDEX
+
+from .core import CarSetup, RegenCore, car_setup
+from .metrics import METRIC_BETTER, METRIC_UNITS, MetricSettings, Trace, episode_metrics, json_safe, suite_metrics
+from .reward import RewardWeights, reference_decel_trace
+from .scenarios import Drive, Randomisation, evaluation_suite
+
+DEMO_POLICIES = tuple(BASELINES)
+TABLE_COLUMNS = ("regen_energy_kwh", "recovered_share", "consumption_kwh_per_100km", "pedal_predictability",
+                 "pedal_map_deviation_mps2", "jerk_rms", "jerk_peak", "peak_rear_slip", "abs_interventions",
+                 "rear_share_excess")
+
+
+@dataclass
+class Evaluation:
+    """Metrics of each policy over the suite (`summary`: one dict per policy) and per drive (`per_drive`)."""
+
+    car: str
+    suite: list[str]
+    control_period_s: float
+    summary: list[dict] = field(default_factory=list)
+    per_drive: list[dict] = field(default_factory=list)
+    traces: dict[str, list[Trace]] = field(default_factory=dict)
+
+    def table(self, columns: Sequence[str] = TABLE_COLUMNS) -> str:
+        """A fixed-width text table of the summary."""
+        head = ["policy", *columns]
+        units = ["", *(METRIC_UNITS.get(c, "") for c in columns)]
+        rows = [[r["policy"], *(_fmt(r[c]) for c in columns)] for r in self.summary]
+        widths = [max(len(str(x)) for x in col) for col in zip(head, units, *rows, strict=True)]
+        line = lambda cells: "  ".join(str(c).rjust(w) if k else str(c).ljust(w)  # noqa: E731
+                                       for k, (c, w) in enumerate(zip(cells, widths, strict=True)))
+        better = ["", *("(" + ("↑" if METRIC_BETTER.get(c) == "higher" else "↓") + ")" for c in columns)]
+        return "\n".join([line(head), line(units), line(better), *(line(r) for r in rows)])
+
+    def write(self, out_dir: str | Path) -> dict[str, Path]:
+        """Write summary and per-drive CSV, JSON (strict: NaN and inf as null) and the scatter PNG."""
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        paths = {"summary_csv": out / "evaluation_summary.csv", "per_drive_csv": out / "evaluation_per_drive.csv",
+                 "json": out / "evaluation.json", "plot": out / "energy_vs_pedal_feel.png"}
+        for key, rows in (("summary_csv", self.summary), ("per_drive_csv", self.per_drive)):
+            with open(paths[key], "w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=list(rows[0]))
+                w.writeheader()
+                w.writerows(rows)
+        paths["json"].write_text(json.dumps({"car": self.car, "suite": self.suite,
+                                             "control_period_s": self.control_period_s,
+                                             "summary": [json_safe_row(r) for r in self.summary],
+                                             "per_drive": [json_safe_row(r) for r in self.per_drive]}, indent=1))
+        plot_scatter(self, paths["plot"])
+        return paths
+
+
+def _fmt(x) -> str:
+    if isinstance(x, str):
+        return x
+    if isinstance(x, float) and not math.isfinite(x):
+        return str(x)
+    return f"{x:.4g}"
+
+
+def json_safe_row(row: dict) -> dict:
+    vals = {k: v for k, v in row.items() if not isinstance(v, str)}
+    return {**{k: v for k, v in row.items() if isinstance(v, str)}, **json_safe(vals)}
+
+
+def _suite(suite: str | Sequence[Drive]) -> tuple[list[Drive], str]:
+    if isinstance(suite, str):
+        return evaluation_suite(suite), suite
+    return list(suite), "custom"
+
+
+def rollout(policies: Sequence[str | Policy], suite: str | Sequence[Drive] = "standard",
+            car: str | CarSetup = "saab-93-ehb",
+            control_period_s: float = 0.02, reward_weights: RewardWeights | None = None, seed: int = 0,
+            progress: bool = False) -> tuple[dict[str, list[Trace]], dict[str, np.ndarray]]:
+    """Run every policy on every drive (each drive once, on its first road, no randomisation).
+
+    Returns ({policy name: [Trace per drive]}, {policy name: episode return per drive}).
+    """
+    drives, _ = _suite(suite)
+    pols = [make_policy(p) if isinstance(p, str) else p for p in policies]
+    names = [p.name for p in pols]
+    if len(set(names)) != len(names):
+        raise ValueError(f"policies {names}: each policy must appear once")
+    n_d = len(drives)
+    n = n_d * len(pols)
+    setup = car if isinstance(car, CarSetup) else car_setup(car)
+    core = RegenCore(setup, n, control_period_s, pool=drives, randomisation=Randomisation.none(),
+                     reward_weights=reward_weights, max_episode_steps=0, seed=seed)
+    core.reset_envs(rows=np.tile(np.arange(n_d), len(pols)))
+    for p in pols:
+        p.bind(core.spec, n_d)
+        p.reset()
+    durations = np.array([d.scenario.duration_s for d in drives])
+    n_steps = int(math.ceil(durations.max() / core.control_period_s)) + 1
+    log = core.plant.new_log(n_steps + 1)
+    core.log_to(log, core.steps_per_action)
+    rec = _Recorder(core, n_steps)
+    end = np.full(n, -1, dtype=np.int64)
+    returns = np.zeros(n)
+    action = np.zeros((n, core.n_motors))
+    from tqdm import tqdm
+
+    bar = tqdm(total=n_steps, desc=f"evaluate {len(pols)} policies x {n_d} drives", unit="step",
+               disable=not progress, mininterval=1.0)
+    obs = core.obs.out
+    for k in range(n_steps):
+        for j, p in enumerate(pols):
+            action[j * n_d:(j + 1) * n_d] = p.act(obs[j * n_d:(j + 1) * n_d])
+        core.step(action)
+        rec.record(k)
+        running = end < 0
+        returns[running] += core.reward[running]
+        done = running & (core.terminated | core.truncated)
+        end[done] = k
+        bar.update(1)
+        if (end >= 0).all():
+            break
+    bar.close()
+    end[end < 0] = k
+    traces = {name: [rec.trace(j * n_d + d, int(end[j * n_d + d]) + 1, log) for d in range(n_d)]
+              for j, name in enumerate(names)}
+    rets = {name: returns[j * n_d:(j + 1) * n_d].copy() for j, name in enumerate(names)}
+    return traces, rets
+
+
+class _Recorder:
+    """Cumulative energies and SOC after every control period (the plant log holds the rest)."""
+
+    def __init__(self, core: RegenCore, n_steps: int) -> None:
+        self.core = core
+        self.e = np.zeros((4, core.n, n_steps + 1))  # charged, net drawn, braking energy, soc
+        self.e[3, :, 0] = self._soc()
+        car = core.setup.car
+        n = core.n
+        self.radius = core.plant.kp["radius"]
+        self.meta = [dict(front_static_load_fraction=float(per_env(car.chassis.front_static_load_fraction, n)[i]),
+                          cg_height_m=float(per_env(car.chassis.cg_height_m, n)[i]),
+                          wheelbase_m=float(per_env(car.chassis.wheelbase_m, n)[i]),
+                          gravity_mps2=float(per_env(car.chassis.gravity_mps2, n)[i])) for i in range(n)]
+        bat = core.setup.driveline.battery
+        ocv = np.asarray(bat.ocv_vs_soc_cell_v, dtype=float)
+        for m in self.meta:
+            m.update(soc_max_percent=float(np.max(per_env(bat.soc_max_percent, 1))),
+                     soc_min_percent=float(np.max(per_env(bat.soc_min_percent, 1))),
+                     battery_max_voltage_v=float(np.max(per_env(bat.cells_in_series, 1)) * ocv[:, 1].max()),
+                     battery_capacity_ah=float(np.max(per_env(bat.capacity_ah, 1))))
+
+    def _soc(self) -> np.ndarray:
+        c = self.core
+        return c.plant.battery["soc_percent"] if c.setup.is_bev else c.chain.battery_state["soc_percent"]
+
+    def record(self, k: int) -> None:
+        e = self.core.energy_j()
+        self.e[0, :, k + 1] = e["battery_charged"]
+        self.e[1, :, k + 1] = -e["battery_net_in"]
+        self.e[2, :, k + 1] = e["braking"]
+        self.e[3, :, k + 1] = self._soc()
+
+    def trace(self, i: int, n_rows: int, log: np.ndarray) -> Trace:
+        """Env i's first n_rows control periods, after a row for its start."""
+        c = self.core
+        lg = log[i, :n_rows]
+        col = lambda name: lg[:, LOG_INDEX[name]]  # noqa: E731
+        v0 = float(c.plant.pool[c.plant.sc_row[i]].initial_speed_mps)
+        first = lambda name, x0=0.0: np.concatenate([[x0], col(name)])  # noqa: E731
+        corners = ("fl", "fr", "rl", "rr")
+        force = np.zeros((n_rows + 1, 4))
+        for k, cn in enumerate(corners):
+            drive = col(f"drive_torque_{cn}_nm")
+            brake = col(f"oem_torque_{cn}_nm") + col(f"ehb_torque_{cn}_nm") + np.maximum(-drive, 0.0)
+            force[1:, k] = brake / self.radius[i, k]
+        if c.setup.is_bev:
+            regen = sum(np.maximum(-col(f"drive_torque_{cn}_nm"), 0.0) for cn in corners)
+        else:
+            regen = sum(col(f"ehb_torque_{cn}_nm") for cn in corners)
+        pedal, thr, v, grade = (first("pedal_travel_m"), first("throttle"), first("speed_mps", v0), first("grade"))
+        ref = reference_decel_trace(pedal, thr, v, grade, c.weights.reference_gain, c.plant.kp[i],
+                                    c.plant._tables[0], c.plant._tables[1])
+        arrays = dict(speed_mps=v, accel_mps2=first("accel_mps2"), pedal_travel_m=pedal, reference_decel_mps2=ref,
+                      slip_rl=first("slip_rl"), slip_rr=first("slip_rr"),
+                      brake_force_front_n=force[:, 0] + force[:, 1], brake_force_rear_n=force[:, 2] + force[:, 3],
+                      regen_wheel_torque_nm=np.concatenate([[0.0], regen]), distance_m=first("distance_m"),
+                      battery_charged_j=self.e[0, i, : n_rows + 1], battery_net_j=self.e[1, i, : n_rows + 1],
+                      braking_energy_j=self.e[2, i, : n_rows + 1], soc_percent=self.e[3, i, : n_rows + 1])
+        return Trace.from_arrays(c.control_period_s, arrays, self.meta[i])
+
+
+def evaluate(policies: Sequence[str | Policy] = DEMO_POLICIES, suite: str | Sequence[Drive] = "standard",
+             car: str | CarSetup = "saab-93-ehb", control_period_s: float = 0.02,
+             settings: MetricSettings | None = None,
+             progress: bool = False, seed: int = 0) -> Evaluation:
+    """Roll the policies out over the suite and compute their metrics (suite-pooled and per drive)."""
+    drives, _ = _suite(suite)
+    settings = settings or MetricSettings()
+    traces, returns = rollout(policies, drives, car, control_period_s, seed=seed, progress=progress)
+    ev = Evaluation(car=car if isinstance(car, str) else car.car.name, suite=[d.scenario.name for d in drives],
+                    control_period_s=control_period_s, traces=traces)
+    for name, tr in traces.items():
+        ev.summary.append({"policy": name, **suite_metrics(tr, settings),
+                           "episode_return": float(returns[name].sum())})
+        for d, t in zip(drives, tr, strict=True):
+            ev.per_drive.append({"policy": name, "drive": d.scenario.name, "road": d.roads[0],
+                                 **episode_metrics(t, settings)})
+    return ev
+
+
+def plot_scatter(ev: Evaluation, path: str | Path) -> Path:
+    """Energy against pedal feel: recovered share over predictability and over jerk RMS, one point per policy
+    (marker area grows with the peak rear slip)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5), constrained_layout=True)
+    for ax, x_key in zip(axes, ("pedal_predictability", "jerk_rms"), strict=True):
+        for k, r in enumerate(ev.summary):
+            size = 40 + 2000 * float(r["peak_rear_slip"])
+            ax.scatter(r[x_key], r["recovered_share"], s=size, color=f"C{k % 10}", alpha=0.8,
+                       label=r["policy"], edgecolor="k")
+            ax.annotate(r["policy"], (r[x_key], r["recovered_share"]), textcoords="offset points", xytext=(6, 6),
+                        fontsize=8)
+        ax.set_xlabel(f"{x_key} ({METRIC_UNITS.get(x_key, '')}, lower is better)")
+        ax.set_ylabel("braking energy recovered (%)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="best")
+    fig.suptitle(f"{ev.car}: energy against pedal feel over {len(ev.suite)} drive(s); marker size = peak rear slip")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)

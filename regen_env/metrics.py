@@ -1,0 +1,453 @@
+"""Episode metrics from signal traces: energy, pedal feel and safety of additive regen braking.
+
+The metrics read only recorded signals (a `Trace`), so they score RL episodes, scripted controllers, replayed
+logs and test-rig measurements alike. Sources: thesis 2.1 (pedal feel, step-in), 2.2 (rear slip, brake
+bias), 2.3 (friction/regen transitions), 4.10 (range, consumption), 7 (step-in torque, coming to a stop).
+
+Public API:
+
+* `Trace`: one episode of one car on a uniform time grid (validated on construction);
+* `MetricSettings`: thresholds and windows (validated on construction);
+* `suite_metrics(traces, settings)`: pools all episodes; `episode_metrics(trace, settings)` is
+  `suite_metrics([trace], settings)`;
+* `METRIC_UNITS`, `METRIC_BETTER`, `CONTEXT_METRICS` for tables and plots; `json_safe` for strict JSON.
+
+Non-finite values. `consumption_kwh_per_100km` and `step_in_gain_mps2_per_m` are nan where undefined
+(no distance; no usable brake application) and `range_km` is inf when the battery was not net discharged.
+Python's `json.dumps` writes these as the non-standard tokens NaN / Infinity (which `json.loads` reads back);
+for strict JSON (browsers, jq, pyarrow) pass the dict through `json_safe`, which maps them to None.
+Everything else is always a finite number.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from vehicle.driveline import consumption_kwh_per_100km, electric_range_m
+
+J_PER_KWH = 3.6e6
+
+# signal arrays of a Trace, in field order; all 1-D float64 of one length T >= 2
+TRACE_ARRAYS = (
+    "speed_mps", "accel_mps2", "pedal_travel_m", "reference_decel_mps2", "slip_rl", "slip_rr",
+    "brake_force_front_n", "brake_force_rear_n", "regen_wheel_torque_nm",
+    "distance_m", "battery_charged_j", "braking_energy_j", "battery_net_j", "soc_percent",
+)
+# scalar vehicle/battery data of a Trace
+TRACE_META = (
+    "front_static_load_fraction", "cg_height_m", "wheelbase_m", "gravity_mps2",
+    "soc_max_percent", "soc_min_percent", "battery_max_voltage_v", "battery_capacity_ah",
+)
+
+
+# ------------------------------------------------------------------------------------------------ trace
+@dataclass(kw_only=True, eq=False)
+class Trace:
+    """One episode of one car, sampled every `dt_s` seconds (SI units).
+
+    Arrays (1-D, one length T >= 2, finite; converted to float64):
+        speed_mps: true speed. accel_mps2: true dv/dt (braking < 0). pedal_travel_m: brake pedal travel.
+        reference_decel_mps2: deceleration (>= 0) the reference pedal map gives at this pedal, road load
+        included. slip_rl, slip_rr: rear wheel slip (omega r - v) / max(v, floor), braking < 0.
+        brake_force_front_n, brake_force_rear_n: axle braking force (>= 0), friction and regen together.
+        regen_wheel_torque_nm: regen braking torque (>= 0) at the wheels, all motors.
+        Cumulative since episode start (0 at start): distance_m, battery_charged_j (energy into the battery),
+        braking_energy_j (energy taken by all brakes and regen at the wheels), battery_net_j (net energy
+        drawn, discharge > 0); soc_percent: battery SOC in %.
+
+    Scalars: front_static_load_fraction (static front axle load / weight), cg_height_m, wheelbase_m,
+    gravity_mps2, soc_max_percent, soc_min_percent (usable SOC window), battery_max_voltage_v and
+    battery_capacity_ah (V_b,max and Q_b,max,i of thesis 4.10).
+
+    Raises ValueError naming the field, its value or shape and what was expected.
+    """
+
+    dt_s: float
+    speed_mps: np.ndarray
+    accel_mps2: np.ndarray
+    pedal_travel_m: np.ndarray
+    reference_decel_mps2: np.ndarray
+    slip_rl: np.ndarray
+    slip_rr: np.ndarray
+    brake_force_front_n: np.ndarray
+    brake_force_rear_n: np.ndarray
+    regen_wheel_torque_nm: np.ndarray
+    distance_m: np.ndarray
+    battery_charged_j: np.ndarray
+    braking_energy_j: np.ndarray
+    battery_net_j: np.ndarray
+    soc_percent: np.ndarray
+    front_static_load_fraction: float
+    cg_height_m: float
+    wheelbase_m: float
+    gravity_mps2: float = 9.81
+    soc_max_percent: float
+    soc_min_percent: float
+    battery_max_voltage_v: float
+    battery_capacity_ah: float
+
+    def __post_init__(self) -> None:
+        self.dt_s = _scalar("Trace.dt_s", self.dt_s, lo=0.0, lo_open=True, expected="a finite number > 0")
+        n = None
+        for name in TRACE_ARRAYS:
+            raw = getattr(self, name)
+            try:
+                a = np.ascontiguousarray(raw, dtype=np.float64)
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"Trace.{name}: cannot be read as a float array ({e}); expected a 1-D array") from e
+            if a.ndim != 1 or a.size < 2:
+                raise ValueError(f"Trace.{name} has shape {a.shape}, expected a 1-D array of length T >= 2")
+            if n is None:
+                n = a.size
+            elif a.size != n:
+                raise ValueError(f"Trace.{name} has length {a.size}, expected {n} (the length of speed_mps)")
+            bad = ~np.isfinite(a)
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise ValueError(f"Trace.{name} has {int(bad.sum())} non-finite value(s) (first {a[i]} at index "
+                                 f"{i}), expected finite values")
+            setattr(self, name, a)
+        self.front_static_load_fraction = _scalar("Trace.front_static_load_fraction",
+                                                  self.front_static_load_fraction, lo=0.0, hi=1.0,
+                                                  expected="a number in [0, 1]")
+        self.cg_height_m = _scalar("Trace.cg_height_m", self.cg_height_m, lo=0.0, expected="a number >= 0")
+        for name in ("wheelbase_m", "gravity_mps2", "battery_max_voltage_v", "battery_capacity_ah"):
+            setattr(self, name, _scalar(f"Trace.{name}", getattr(self, name), lo=0.0, lo_open=True,
+                                        expected="a finite number > 0"))
+        self.soc_min_percent = _scalar("Trace.soc_min_percent", self.soc_min_percent, lo=0.0, hi=100.0,
+                                       expected="a number in [0, 100]")
+        self.soc_max_percent = _scalar("Trace.soc_max_percent", self.soc_max_percent, lo=0.0, hi=100.0,
+                                       expected="a number in [0, 100]")
+        if self.soc_max_percent <= self.soc_min_percent:
+            raise ValueError(f"Trace.soc_max_percent = {self.soc_max_percent}, expected > soc_min_percent "
+                             f"= {self.soc_min_percent}")
+
+    @classmethod
+    def from_arrays(cls, dt_s: float, arrays: Mapping[str, object], meta: Mapping[str, float]) -> Trace:
+        """Build from a dict of the TRACE_ARRAYS signals and a dict of the TRACE_META scalars (gravity optional).
+
+        Unknown or missing names raise ValueError listing them.
+        """
+        unknown = sorted(set(arrays) - set(TRACE_ARRAYS)) + sorted(set(meta) - set(TRACE_META))
+        missing = sorted(set(TRACE_ARRAYS) - set(arrays)) + sorted(set(TRACE_META) - set(meta) - {"gravity_mps2"})
+        if unknown or missing:
+            raise ValueError(f"Trace.from_arrays: unknown fields {unknown}, missing fields {missing}; expected "
+                             f"arrays {list(TRACE_ARRAYS)} and meta {list(TRACE_META)}")
+        return cls(dt_s=dt_s, **arrays, **meta)
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.speed_mps.size)
+
+    @property
+    def duration_s(self) -> float:
+        return (self.n_samples - 1) * self.dt_s
+
+
+def _scalar(name: str, value, *, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+            expected: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {value!r}, expected {expected}") from None
+    if not math.isfinite(v) or (lo is not None and (v <= lo if lo_open else v < lo)) or (hi is not None and v > hi):
+        raise ValueError(f"{name} = {value!r}, expected {expected}")
+    return v
+
+
+# --------------------------------------------------------------------------------------------- settings
+@dataclass(frozen=True)
+class MetricSettings:
+    """Thresholds and windows of the metrics (SI units). Raises ValueError naming a field out of range.
+
+    Fields:
+        braking_pedal_min_m: pedal travel above which the driver brakes (thesis car: ~10 mm dead travel).
+        pedal_full_travel_m: full pedal travel (thesis car: 0.12 m); the predictability bins span
+            [braking_pedal_min_m, pedal_full_travel_m] (fixed, so policies are compared on the same bins;
+            travel beyond falls into the last bin).
+        min_speed_mps: pedal-feel samples below this speed are coming-to-stop and are left out.
+        pedal_bins: number of equal-width pedal travel bins for the predictability spread.
+        steady_pedal_rate_mps: |d pedal/dt| below this counts as steady pedal (pedal-feel samples).
+        transition_torque_rate_nm_per_s: |d regen torque/dt| above this marks a regen transition (thesis 2.3).
+        transition_window_s: samples within this time of a marked sample count as transition.
+        stop_window_s: the last seconds before the car comes to rest count as transition when regen > 0 there.
+        rest_speed_mps: the car is at rest at or below this speed.
+        slip_threshold: rear braking slip magnitude counted in time_above_slip_threshold_s.
+        abs_slip_threshold: rear braking slip magnitude counted as an ABS intervention (thesis 2.2).
+        step_in_window_s: window after a brake application over which the step-in gain is taken (thesis 7).
+        ideal_share_min_decel_mps2: brake-share samples need at least this deceleration.
+    """
+
+    braking_pedal_min_m: float = 0.012
+    pedal_full_travel_m: float = 0.12
+    min_speed_mps: float = 1.0
+    pedal_bins: int = 6
+    steady_pedal_rate_mps: float = 0.02
+    transition_torque_rate_nm_per_s: float = 300.0
+    transition_window_s: float = 0.3
+    stop_window_s: float = 1.0
+    rest_speed_mps: float = 0.05
+    slip_threshold: float = 0.10
+    abs_slip_threshold: float = 0.15
+    step_in_window_s: float = 0.5
+    ideal_share_min_decel_mps2: float = 1.0
+
+    def __post_init__(self) -> None:
+        nonneg = {"min_speed_mps", "transition_window_s", "stop_window_s", "rest_speed_mps",
+                  "ideal_share_min_decel_mps2"}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name == "pedal_bins":
+                if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
+                    raise ValueError(f"MetricSettings.pedal_bins = {v!r}, expected an integer >= 1")
+                continue
+            if f.name in nonneg:
+                _scalar(f"MetricSettings.{f.name}", v, lo=0.0, expected="a finite number >= 0")
+            else:
+                _scalar(f"MetricSettings.{f.name}", v, lo=0.0, lo_open=True, expected="a finite number > 0")
+        if self.pedal_full_travel_m <= self.braking_pedal_min_m:
+            raise ValueError(f"MetricSettings.pedal_full_travel_m = {self.pedal_full_travel_m}, expected > "
+                             f"braking_pedal_min_m = {self.braking_pedal_min_m}")
+
+
+# ------------------------------------------------------------------------------------------------- keys
+METRIC_UNITS: dict[str, str] = {
+    "regen_energy_kwh": "kWh",
+    "available_braking_energy_kwh": "kWh",
+    "recovered_share": "%",
+    "consumption_kwh_per_100km": "kWh/100 km",
+    "range_km": "km",
+    "distance_km": "km",
+    "pedal_predictability": "m/s^2",
+    "pedal_map_deviation_mps2": "m/s^2",
+    "jerk_rms": "m/s^3",
+    "jerk_peak": "m/s^3",
+    "step_in_gain_mps2_per_m": "m/s^2 per m",
+    "n_brake_applications": "-",
+    "peak_rear_slip": "-",
+    "time_above_slip_threshold_s": "s",
+    "abs_interventions": "-",
+    "rear_share_excess": "-",
+    "rear_share_excess_max": "-",
+}
+METRIC_BETTER: dict[str, str] = {
+    "regen_energy_kwh": "higher",
+    "available_braking_energy_kwh": "lower",  # context: set by the cycle and driver
+    "recovered_share": "higher",
+    "consumption_kwh_per_100km": "lower",
+    "range_km": "higher",
+    "distance_km": "higher",  # context
+    "pedal_predictability": "lower",
+    "pedal_map_deviation_mps2": "lower",
+    "jerk_rms": "lower",
+    "jerk_peak": "lower",
+    "step_in_gain_mps2_per_m": "lower",  # thesis 7: too much step-in is hard to modulate
+    "n_brake_applications": "lower",  # context
+    "peak_rear_slip": "lower",
+    "time_above_slip_threshold_s": "lower",
+    "abs_interventions": "lower",
+    "rear_share_excess": "lower",
+    "rear_share_excess_max": "lower",
+}
+# keys that describe the scenario more than the controller: tabulate them, do not rank on them
+CONTEXT_METRICS = frozenset({"available_braking_energy_kwh", "distance_km", "n_brake_applications"})
+
+
+def json_safe(metrics: Mapping[str, float]) -> dict[str, float | None]:
+    """The metrics with nan / inf replaced by None, for strict JSON writers (see the module docstring)."""
+    return {k: (float(v) if math.isfinite(v) else None) for k, v in metrics.items()}
+
+
+# ---------------------------------------------------------------------------------------------- metrics
+def episode_metrics(trace: Trace, settings: MetricSettings = MetricSettings()) -> dict[str, float]:
+    """Metrics of one episode: `suite_metrics([trace], settings)`; keys as documented there."""
+    return suite_metrics([trace], settings)
+
+
+def suite_metrics(traces: Sequence[Trace], settings: MetricSettings = MetricSettings()) -> dict[str, float]:
+    """Metrics pooled over episodes (energies and counts summed, shares sum/sum, spreads and RMS over all samples
+    of all episodes, maxima max). Keys, in METRIC_UNITS order:
+
+    Energy (thesis 4.10):
+        regen_energy_kwh: energy into the battery (battery_charged_j, end - start) [kWh].
+        available_braking_energy_kwh: energy taken by all brakes and regen at the wheels [kWh].
+        recovered_share: 100 * regen / available [%]; 0 when nothing was available.
+        consumption_kwh_per_100km: vehicle.driveline.consumption_kwh_per_100km over the total distance and the
+            summed SOC drops [kWh/100 km]; < 0 when the battery gained charge, nan for zero distance.
+        range_km: vehicle.driveline.electric_range_m likewise [km]; inf when not net discharged.
+        distance_km: total distance [km].
+    Pedal feel (thesis 2.1, 2.3, 7), over pedal-feel samples: pedal >= braking_pedal_min_m, speed >=
+    min_speed_mps and |d pedal/dt| < steady_pedal_rate_mps:
+        pedal_predictability: pooled within-bin standard deviation of deceleration (-accel) over pedal-travel
+            bins, sample-weighted: sqrt(sum_b sum_i (d_i - mean_b)^2 / N) [m/s^2]; spread across speeds and
+            events at one pedal travel; 0 without samples.
+        pedal_map_deviation_mps2: RMS of (-accel - reference_decel) [m/s^2]; 0 without samples.
+        jerk_rms, jerk_peak: RMS and max |d accel/dt| (np.gradient) over regen-transition samples [m/s^3]:
+            within transition_window_s of |d regen torque/dt| > transition_torque_rate_nm_per_s, plus the last
+            stop_window_s before the car comes to rest (speed <= rest_speed_mps) when regen > 0 in that
+            window; 0 without samples.
+        step_in_gain_mps2_per_m: median over brake applications of (decel(t_a + W) - decel(t_a)) /
+            pedal(t_a + W), W = step_in_window_s [m/s^2 per m]; an application is the pedal rising through
+            braking_pedal_min_m; those whose window runs past the trace end or which release the pedal below
+            braking_pedal_min_m within it are skipped; nan when none is left.
+        n_brake_applications: number of applications (all, skipped ones included).
+    Safety (thesis 2.2), rear braking slip s = max(-slip_rl, -slip_rr, 0):
+        peak_rear_slip: max s.
+        time_above_slip_threshold_s: time with s > slip_threshold [s].
+        abs_interventions: number of runs of s > abs_slip_threshold (rising edges; a run at the start counts).
+        rear_share_excess: mean of rear / (front + rear) brake force minus the ideal rear share
+            clip((1 - front_static_load_fraction) - cg_height_m / wheelbase_m * decel / g, 0, 1), over samples
+            with decel >= ideal_share_min_decel_mps2 and some brake force; > 0 is rear over-braked; 0 if none.
+        rear_share_excess_max: max of that excess over the same samples; 0 if none.
+    """
+    traces = list(traces)
+    if not traces:
+        raise ValueError("traces: empty sequence, expected at least one Trace")
+    for i, t in enumerate(traces):
+        if not isinstance(t, Trace):
+            raise ValueError(f"traces[{i}] is a {type(t).__name__}, expected a Trace")
+    if not isinstance(settings, MetricSettings):
+        raise ValueError(f"settings is a {type(settings).__name__}, expected MetricSettings")
+    parts = [_episode_parts(t, settings) for t in traces]
+
+    def cat(key: str) -> np.ndarray:
+        return np.concatenate([p[key] for p in parts])
+
+    def total(key: str) -> float:
+        return float(sum(p[key] for p in parts))
+
+    out: dict[str, float] = {}
+    # energy
+    regen_j, avail_j, dist_m = total("regen_j"), total("avail_j"), total("dist_m")
+    out["regen_energy_kwh"] = regen_j / J_PER_KWH
+    out["available_braking_energy_kwh"] = avail_j / J_PER_KWH
+    out["recovered_share"] = 100.0 * regen_j / avail_j if avail_j > 0.0 else 0.0
+    # SOC drops in the first trace's battery units (capacity-weighted; exact sum when all batteries agree)
+    t0 = traces[0]
+    vq0 = t0.battery_max_voltage_v * t0.battery_capacity_ah
+    window0 = t0.soc_max_percent - t0.soc_min_percent
+    drop_energy = sum(p["soc_drop"] * (t.battery_max_voltage_v * t.battery_capacity_ah / vq0)
+                      for p, t in zip(parts, traces, strict=True))
+    drop_window = sum(p["soc_drop"] * (window0 / (t.soc_max_percent - t.soc_min_percent))
+                      for p, t in zip(parts, traces, strict=True))
+    out["consumption_kwh_per_100km"] = float(consumption_kwh_per_100km(
+        dist_m, drop_energy, 0.0, t0.battery_max_voltage_v, t0.battery_capacity_ah))
+    out["range_km"] = float(electric_range_m(dist_m, drop_window, 0.0, t0.soc_max_percent, t0.soc_min_percent)) / 1e3
+    out["distance_km"] = dist_m / 1e3
+    # pedal feel
+    decel, pedal_bin, dev = cat("feel_decel"), cat("feel_bin"), cat("feel_dev")
+    out["pedal_predictability"] = _pooled_within_std(decel, pedal_bin, settings.pedal_bins)
+    out["pedal_map_deviation_mps2"] = _rms(dev)
+    jerk = cat("jerk")
+    out["jerk_rms"] = _rms(jerk)
+    out["jerk_peak"] = float(np.max(np.abs(jerk))) if jerk.size else 0.0
+    gains = cat("step_in_gains")
+    out["step_in_gain_mps2_per_m"] = float(np.median(gains)) if gains.size else math.nan
+    out["n_brake_applications"] = total("n_apps")
+    # safety
+    out["peak_rear_slip"] = max(p["peak_slip"] for p in parts)
+    out["time_above_slip_threshold_s"] = total("time_above_s")
+    out["abs_interventions"] = total("abs_runs")
+    excess = cat("share_excess")
+    out["rear_share_excess"] = float(np.mean(excess)) if excess.size else 0.0
+    out["rear_share_excess_max"] = float(np.max(excess)) if excess.size else 0.0
+    return {k: float(out[k]) for k in METRIC_UNITS}
+
+
+# -------------------------------------------------------------------------------------------- internals
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if x.size else 0.0
+
+
+def _pooled_within_std(x: np.ndarray, bins: np.ndarray, n_bins: int) -> float:
+    """sqrt(sum over bins of sum (x - bin mean)^2 / N); 0 for no samples."""
+    if x.size == 0:
+        return 0.0
+    count = np.bincount(bins, minlength=n_bins)
+    mean = np.bincount(bins, weights=x, minlength=n_bins) / np.maximum(count, 1)
+    return float(np.sqrt(np.mean(np.square(x - mean[bins]))))
+
+
+def _dilate(mask: np.ndarray, half_width: int) -> np.ndarray:
+    """True where some mask sample lies within half_width samples (vectorised via a running count)."""
+    if half_width <= 0 or not mask.any():
+        return mask.copy()
+    n = mask.size
+    cs = np.concatenate(([0], np.cumsum(mask, dtype=np.int64)))
+    i = np.arange(n)
+    return (cs[np.minimum(i + half_width + 1, n)] - cs[np.maximum(i - half_width, 0)]) > 0
+
+
+def _samples(window_s: float, dt_s: float) -> int:
+    return int(math.floor(window_s / dt_s + 1e-9))
+
+
+def _episode_parts(t: Trace, s: MetricSettings) -> dict:
+    """Per-episode sums, maxima and the per-sample extracts that suite_metrics pools."""
+    dt, n = t.dt_s, t.n_samples
+    decel = -t.accel_mps2
+    pedal = t.pedal_travel_m
+    parts: dict = {
+        "regen_j": t.battery_charged_j[-1] - t.battery_charged_j[0],
+        "avail_j": t.braking_energy_j[-1] - t.braking_energy_j[0],
+        "dist_m": t.distance_m[-1] - t.distance_m[0],
+        "soc_drop": t.soc_percent[0] - t.soc_percent[-1],
+    }
+
+    # pedal-feel samples (thesis 2.1, 7)
+    feel = ((pedal >= s.braking_pedal_min_m) & (t.speed_mps >= s.min_speed_mps)
+            & (np.abs(np.gradient(pedal, dt)) < s.steady_pedal_rate_mps))
+    width = (s.pedal_full_travel_m - s.braking_pedal_min_m) / s.pedal_bins
+    parts["feel_decel"] = decel[feel]
+    parts["feel_bin"] = np.clip(((pedal[feel] - s.braking_pedal_min_m) / width).astype(np.int64), 0,
+                                s.pedal_bins - 1)
+    parts["feel_dev"] = decel[feel] - t.reference_decel_mps2[feel]
+
+    # regen transitions (thesis 2.3): fast regen torque changes, dilated, plus regen-assisted stops
+    regen = t.regen_wheel_torque_nm
+    trans = _dilate(np.abs(np.gradient(regen, dt)) > s.transition_torque_rate_nm_per_s,
+                    _samples(s.transition_window_s, dt))
+    moving = t.speed_mps > s.rest_speed_mps
+    stops = np.flatnonzero(moving[:-1] & ~moving[1:]) + 1  # first sample at rest
+    if stops.size:
+        start = np.maximum(stops - _samples(s.stop_window_s, dt), 0)
+        cs_regen = np.concatenate(([0], np.cumsum(regen > 0.0, dtype=np.int64)))
+        assisted = cs_regen[stops + 1] > cs_regen[start]  # regen > 0 somewhere in the window
+        start, stops = start[assisted], stops[assisted]
+        marks = np.zeros(n + 1, dtype=np.int64)
+        np.add.at(marks, start, 1)
+        np.add.at(marks, stops + 1, -1)
+        trans |= np.cumsum(marks[:-1]) > 0
+    parts["jerk"] = np.gradient(t.accel_mps2, dt)[trans]
+
+    # step-in gain (thesis 7): pedal rising through braking_pedal_min_m
+    braking = pedal >= s.braking_pedal_min_m
+    apps = np.flatnonzero(~braking[:-1] & braking[1:]) + 1
+    parts["n_apps"] = float(apps.size)
+    w = max(_samples(s.step_in_window_s, dt), 1)
+    apps = apps[apps + w < n]
+    if apps.size:
+        cs_released = np.concatenate(([0], np.cumsum(~braking, dtype=np.int64)))
+        apps = apps[cs_released[apps + w + 1] == cs_released[apps]]  # pedal stays down through the window
+    parts["step_in_gains"] = (decel[apps + w] - decel[apps]) / pedal[apps + w]
+
+    # rear slip (thesis 2.2)
+    slip = np.maximum(np.maximum(-t.slip_rl, -t.slip_rr), 0.0)
+    parts["peak_slip"] = float(np.max(slip))
+    parts["time_above_s"] = float(np.count_nonzero(slip > s.slip_threshold)) * dt
+    above = slip > s.abs_slip_threshold
+    parts["abs_runs"] = float(np.count_nonzero(above[1:] & ~above[:-1]) + int(above[0]))
+
+    # brake share against the ideal (load transfer) distribution (thesis 2.2)
+    force = t.brake_force_front_n + t.brake_force_rear_n
+    share_ok = (decel >= s.ideal_share_min_decel_mps2) & (force > 0.0)
+    d = decel[share_ok]
+    ideal = np.clip((1.0 - t.front_static_load_fraction) - t.cg_height_m / t.wheelbase_m * d / t.gravity_mps2,
+                    0.0, 1.0)
+    parts["share_excess"] = t.brake_force_rear_n[share_ok] / force[share_ok] - ideal
+    return parts

@@ -1,0 +1,122 @@
+"""Metrics over rollouts rank known strategies right; `regen evaluate` and `regen demo` deliver their outputs."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from agents.baselines import ProportionalRegen, SlipRampOut
+from regen_env.core import car_setup
+from regen_env.evaluate import evaluate, rollout
+from regen_env.metrics import suite_metrics
+from regen_env.scenarios import Drive
+from vehicle import cycles
+from vehicle import kernels as K
+from vehicle.chain import ChainParams
+
+POLICIES = ("no-regen", "proportional-0.4", "proportional-0.2", "speed-scheduled", "random-toggle")
+
+
+@pytest.fixture(scope="module")
+def ranked():
+    drives = [Drive(cycles.synthetic_cycle(seed=5, duration_s=240.0)),
+              Drive(cycles.stop(v0_mps=25.0, decel_mps2=3.0, dt_s=0.1))]
+    traces, returns = rollout(POLICIES, drives, control_period_s=0.02)
+    return {k: suite_metrics(v) for k, v in traces.items()}, traces, returns
+
+
+def test_no_regen_recovers_nothing(ranked):
+    m = ranked[0]["no-regen"]
+    assert m["regen_energy_kwh"] == 0.0 and m["recovered_share"] == 0.0
+    assert m["available_braking_energy_kwh"] > 0.1  # there was braking to recover from
+
+
+def test_more_additive_regen_recovers_more(ranked):
+    m = ranked[0]
+    assert m["proportional-0.4"]["regen_energy_kwh"] > 1.3 * m["proportional-0.2"]["regen_energy_kwh"] > 0
+    assert m["proportional-0.4"]["recovered_share"] > m["proportional-0.2"]["recovered_share"] > 5.0
+    # the emulated battery ends fuller, so the drive's consumption falls
+    assert m["proportional-0.4"]["consumption_kwh_per_100km"] < m["no-regen"]["consumption_kwh_per_100km"]
+
+
+def test_random_switching_feels_worse_than_the_speed_scheduled_strategy(ranked):
+    m = ranked[0]
+    rnd, sched = m["random-toggle"], m["speed-scheduled"]
+    assert rnd["pedal_predictability"] > 1.2 * sched["pedal_predictability"]
+    assert rnd["jerk_rms"] > 2.0 * sched["jerk_rms"]
+    assert rnd["jerk_peak"] > sched["jerk_peak"]
+
+
+def test_trace_energy_matches_the_chain_bookkeeping(ranked):
+    traces = ranked[1]["proportional-0.4"]
+    t = traces[1]  # the stop: battery charged only by braking
+    assert t.battery_charged_j[-1] > 1e4
+    assert t.braking_energy_j[-1] >= t.battery_charged_j[-1]  # recover at most what the brakes took
+    # kinetic energy of the stop bounds what the brakes took (start at 25 m/s, end at rest)
+    assert t.braking_energy_j[-1] < 0.5 * 2200.0 * 25.0**2
+
+
+def test_slip_wrapper_lowers_peak_rear_slip_on_ice():
+    """Rear-axle regen (layout rwd1) on ice locks the rear wheels; ramping it out on slip keeps them turning."""
+    setup = car_setup("saab-93-ehb", chain=ChainParams(layout="rwd1"))
+    drive = [Drive(cycles.constant_pedal_stop(v0_mps=12.0, pedal_travel_m=0.013, dt_s=0.01, min_decel_mps2=0.2),
+                   ("ice",))]
+    pols = [ProportionalRegen(0.0), ProportionalRegen(1.0), SlipRampOut(ProportionalRegen(1.0))]
+    traces, _ = rollout(pols, drive, car=setup, control_period_s=0.01)
+    base, plain, wrapped = (suite_metrics(traces[p.name]) for p in pols)
+    assert base["peak_rear_slip"] < 0.05  # the OEM brakes alone do not lock the rear on this stop
+    assert plain["peak_rear_slip"] > 0.95  # the added rear regen does
+    assert wrapped["peak_rear_slip"] < plain["peak_rear_slip"] - 0.05
+    assert wrapped["time_above_slip_threshold_s"] < 0.8 * plain["time_above_slip_threshold_s"]
+    assert wrapped["regen_energy_kwh"] > plain["regen_energy_kwh"]  # a turning wheel regenerates, a locked one not
+
+
+def test_evaluate_pools_drives_and_writes_its_outputs(tmp_path):
+    ev = evaluate(["no-regen", "proportional-0.4"], "low-mu", control_period_s=0.05)
+    assert [r["policy"] for r in ev.summary] == ["no-regen", "proportional-0.4"]
+    assert len(ev.per_drive) == 2 * len(ev.suite) == 8
+    # pooled energy is the sum over drives
+    per = [r["regen_energy_kwh"] for r in ev.per_drive if r["policy"] == "proportional-0.4"]
+    assert ev.summary[1]["regen_energy_kwh"] == pytest.approx(sum(per), rel=1e-9)
+    paths = ev.write(tmp_path)
+    data = json.loads(paths["json"].read_text())
+    assert data["summary"][1]["policy"] == "proportional-0.4"
+    assert paths["plot"].stat().st_size > 10_000
+    assert paths["summary_csv"].read_text().startswith("policy,")
+    assert "proportional-0.4" in ev.table()
+
+
+def test_regen_evaluate_json_prints_one_object_per_policy(tmp_path, capsys):
+    from regen_env.cli import main
+
+    rc = main(["evaluate", "--suite", "low-mu", "--policies", "no-regen,proportional-0.4", "--control-period",
+               "0.05", "--json", "--out", str(tmp_path)])
+    assert rc == 0
+    rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert [r["policy"] for r in rows] == ["no-regen", "proportional-0.4"]
+    for key in ("regen_energy_kwh", "recovered_share", "consumption_kwh_per_100km", "pedal_predictability",
+                "jerk_rms", "peak_rear_slip"):
+        assert all(key in r for r in rows)
+        assert all(r[key] is None or math.isfinite(r[key]) for r in rows)
+    assert rows[1]["regen_energy_kwh"] > rows[0]["regen_energy_kwh"] == 0.0
+    assert (tmp_path / "energy_vs_pedal_feel.png").exists()
+
+
+def test_regen_evaluate_refuses_unknown_policies(capsys):
+    from regen_env.cli import main
+
+    assert main(["evaluate", "--policies", "no-such-thing", "--suite", "low-mu", "--json"]) == 2
+    assert "no-such-thing" in capsys.readouterr().err
+
+
+def test_bev_rollout_regen_goes_through_its_motor():
+    drive = [Drive(cycles.stop(v0_mps=25.0, decel_mps2=4.0, dt_s=0.1))]  # hard enough for the friction brakes
+    traces, _ = rollout(["no-regen", "proportional-0.4"], drive, car="bev-compact", control_period_s=0.05)
+    base, more = (suite_metrics(traces[k]) for k in ("no-regen", "proportional-0.4"))
+    assert base["regen_energy_kwh"] > 0  # the BEV's own lift-off and pedal regen
+    assert more["regen_energy_kwh"] > 1.1 * base["regen_energy_kwh"]
+    assert np.all(np.asarray(traces["proportional-0.4"][0].brake_force_rear_n) >= 0)
+    assert K.E_WHEEL_REGEN > 0

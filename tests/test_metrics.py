@@ -1,0 +1,357 @@
+"""Episode metrics (regen_env.metrics) on synthetic analytic traces: energy, pedal feel, transitions, slip,
+brake share, economy, suite pooling and validation."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from regen_env.metrics import (
+    CONTEXT_METRICS,
+    METRIC_BETTER,
+    METRIC_UNITS,
+    TRACE_ARRAYS,
+    MetricSettings,
+    Trace,
+    episode_metrics,
+    json_safe,
+    suite_metrics,
+)
+from vehicle.driveline import consumption_kwh_per_100km, electric_range_m
+
+DT = 0.01
+MASS = 1500.0
+META = dict(front_static_load_fraction=0.6, cg_height_m=0.55, wheelbase_m=2.7, gravity_mps2=9.81,
+            soc_max_percent=90.0, soc_min_percent=10.0, battery_max_voltage_v=400.0, battery_capacity_ah=10.0)
+
+
+def make(n: int, dt: float = DT, meta: dict | None = None, **arrays) -> Trace:
+    """A trace of n samples: a car cruising at 15 m/s, no pedal, no slip, SOC 80 %, overridden by arrays."""
+    base = {k: np.zeros(n) for k in TRACE_ARRAYS}
+    base["speed_mps"] = np.full(n, 15.0)
+    base["soc_percent"] = np.full(n, 80.0)
+    base.update({k: np.asarray(v, dtype=float) * np.ones(n) for k, v in arrays.items()})
+    return Trace.from_arrays(dt, base, {**META, **(meta or {})})
+
+
+def stop_trace(v0=20.0, a=4.0, pedal=0.05, regen_fraction=0.4, efficiency=0.8, rest_s=1.0, dt=DT) -> Trace:
+    """Constant-deceleration stop at constant pedal; regen takes regen_fraction of the braking force and charges
+    the battery with the given efficiency; the cumulative energies are the analytic ones."""
+    t_stop = v0 / a
+    t = np.arange(round((t_stop + rest_s) / dt)) * dt
+    v = np.maximum(v0 - a * t, 0.0)
+    moving = v > 0.0
+    e_brake = 0.5 * MASS * (v0**2 - v**2)
+    return make(t.size, dt, speed_mps=v, accel_mps2=np.where(moving, -a, 0.0), pedal_travel_m=pedal,
+                reference_decel_mps2=a, brake_force_front_n=np.where(moving, 0.6 * MASS * a, 0.0),
+                brake_force_rear_n=np.where(moving, 0.4 * MASS * a, 0.0),
+                regen_wheel_torque_nm=np.where(moving, regen_fraction * MASS * a * 0.3, 0.0),
+                distance_m=(v0**2 - v**2) / (2 * a), braking_energy_j=e_brake,
+                battery_charged_j=regen_fraction * efficiency * e_brake)
+
+
+# ------------------------------------------------------------------------------------------ energy, feel
+def test_constant_decel_stop_is_predictable_with_analytic_energy_share():
+    tr = stop_trace(v0=20.0, a=4.0, regen_fraction=0.4, efficiency=0.8)
+    m = episode_metrics(tr)
+    assert m["pedal_predictability"] == 0.0
+    assert m["pedal_map_deviation_mps2"] == 0.0
+    assert m["available_braking_energy_kwh"] == pytest.approx(0.5 * MASS * 20.0**2 / 3.6e6, rel=1e-12)
+    assert m["regen_energy_kwh"] == pytest.approx(0.32 * 0.5 * MASS * 20.0**2 / 3.6e6, rel=1e-12)
+    assert m["recovered_share"] == pytest.approx(32.0, rel=1e-12)
+    assert m["distance_km"] == pytest.approx(20.0**2 / 8.0 / 1e3, rel=1e-12)
+    assert m["n_brake_applications"] == 0.0  # the pedal was already down at the start
+
+
+def test_two_events_same_pedal_spread_is_analytic_std():
+    n = 1000
+    pedal, decel, speed = np.zeros(n), np.zeros(n), np.full(n, 20.0)
+    pedal[100:400], decel[100:400], speed[100:400] = 0.04, 2.0, 25.0  # same pedal, different speed and decel
+    pedal[600:700], decel[600:700], speed[600:700] = 0.04, 5.0, 8.0
+    m = episode_metrics(make(n, pedal_travel_m=pedal, accel_mps2=-decel, speed_mps=speed))
+    # the first and last sample of each event see the pedal step (|rate| = 2 m/s): 298 and 98 steady samples
+    n1, n2 = 298, 98
+    assert m["pedal_predictability"] == pytest.approx(3.0 * math.sqrt(n1 * n2) / (n1 + n2), rel=1e-12)
+    assert m["n_brake_applications"] == 2.0
+
+
+def test_spread_pools_events_across_episodes():
+    a = make(500, pedal_travel_m=0.04, accel_mps2=-2.0)
+    b = make(300, pedal_travel_m=0.04, accel_mps2=-5.0)
+    assert episode_metrics(a)["pedal_predictability"] == 0.0
+    assert episode_metrics(b)["pedal_predictability"] == 0.0
+    assert suite_metrics([a, b])["pedal_predictability"] == pytest.approx(3.0 * math.sqrt(500 * 300) / 800)
+
+
+def test_spread_ignores_different_bins_slow_and_unsteady_samples():
+    n = 600
+    pedal = np.concatenate([np.full(200, 0.03), np.full(200, 0.10), np.full(200, 0.03)])
+    decel = np.concatenate([np.full(200, 2.0), np.full(200, 7.0), np.full(200, 2.0)])
+    speed = np.full(n, 20.0)
+    speed[500:] = 0.5  # coming to a stop: left out, whatever its deceleration
+    decel[500:] = 9.0
+    m = episode_metrics(make(n, pedal_travel_m=pedal, accel_mps2=-decel, speed_mps=speed))
+    assert m["pedal_predictability"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_pedal_map_deviation_is_rms_not_mean():
+    n = 400
+    ref = 3.0 - 0.3 + 0.4 * (-1.0) ** np.arange(n)  # deviation 0.3 -+ 0.4: mean 0.3, RMS 0.5
+    m = episode_metrics(make(n, pedal_travel_m=0.05, accel_mps2=-3.0, reference_decel_mps2=ref))
+    assert m["pedal_map_deviation_mps2"] == pytest.approx(0.5, rel=1e-12)
+
+
+# ------------------------------------------------------------------------------------------ transitions
+def test_linear_regen_ramp_gives_known_jerk():
+    rate, jerk = 500.0, 2.0  # N m/s (above the 300 threshold), m/s^3
+    ramp = np.clip(np.arange(400) - 100, 0, 100) * DT  # 0 -> 1 s between samples 100 and 200
+    m = episode_metrics(make(400, regen_wheel_torque_nm=rate * ramp, accel_mps2=-jerk * ramp, speed_mps=25.0))
+    # flagged: samples 101..199 (the knots see half the rate); +-30 samples of window -> 71..229 = 159 samples
+    # jerk there: 2.0 on 101..199, 1.0 at the knots 100 and 200, 0 elsewhere
+    assert m["jerk_peak"] == pytest.approx(jerk, rel=1e-9)
+    assert m["jerk_rms"] == pytest.approx(jerk * math.sqrt((99 + 2 * 0.25) / 159), rel=1e-9)
+
+
+def test_slow_regen_change_is_no_transition():
+    ramp = np.arange(400) * DT
+    m = episode_metrics(make(400, regen_wheel_torque_nm=100.0 * ramp, accel_mps2=-2.0 * ramp, speed_mps=25.0))
+    assert m["jerk_rms"] == 0.0 and m["jerk_peak"] == 0.0
+
+
+def test_sinusoidal_accel_jerk_rms():
+    dt, amp, omega = 0.001, 1.5, 2 * math.pi * 2.0
+    t = np.arange(5000) * dt  # 10 periods
+    tr = make(t.size, dt, accel_mps2=amp * np.sin(omega * t), regen_wheel_torque_nm=200.0 + 150.0 * np.sin(omega * t),
+              speed_mps=20.0)
+    m = episode_metrics(tr)
+    assert m["jerk_rms"] == pytest.approx(amp * omega / math.sqrt(2), rel=0.02)
+    assert m["jerk_peak"] == pytest.approx(amp * omega, rel=0.02)
+
+
+def test_stop_window_counts_only_with_regen():
+    kw = dict(v0=20.0, a=4.0, regen_fraction=0.0)
+    no_regen = stop_trace(**kw)
+    assert episode_metrics(no_regen)["jerk_peak"] == 0.0
+    base = {k: getattr(no_regen, k) for k in TRACE_ARRAYS}
+    regen = make(no_regen.n_samples, **{**base, "regen_wheel_torque_nm": 100.0})  # steady regen: no rate flags
+    m = episode_metrics(regen)
+    # at rest (<= 0.05 m/s) from sample 499 (0.04 m/s); accel steps -4 -> 0 there: jerk 4 / (2 dt) at 499
+    assert m["jerk_peak"] == pytest.approx(4.0 / (2 * DT), rel=1e-9)
+    assert m["jerk_rms"] == pytest.approx(4.0 / (2 * DT) / math.sqrt(101), rel=1e-9)  # window: samples 399..499
+
+
+# ------------------------------------------------------------------------------------------ step-in
+def step_in_trace(apps: list[tuple[int, int, float, float]], n: int = 1500) -> Trace:
+    """Pedal steps (start, length, travel) with the deceleration ramping 0 -> decel over 0.2 s."""
+    pedal, decel = np.zeros(n), np.zeros(n)
+    for start, length, travel, d in apps:
+        pedal[start:start + length] = travel
+        j = np.arange(length)
+        decel[start:start + length] = d * np.minimum(j / 20.0, 1.0)
+    return make(n, pedal_travel_m=pedal, accel_mps2=-decel, speed_mps=20.0)
+
+
+def test_step_in_gain_is_median_over_applications():
+    tr = step_in_trace([(100, 200, 0.04, 2.0),     # 2 / 0.04 = 50
+                        (400, 200, 0.05, 4.0),     # 80
+                        (700, 200, 0.08, 2.4),     # 30
+                        (1000, 10, 0.03, 1.0),     # a tap: released within the 0.5 s window, skipped
+                        (1480, 20, 0.05, 1.0)])    # window runs past the end, skipped
+    m = episode_metrics(tr)
+    assert m["n_brake_applications"] == 5.0
+    assert m["step_in_gain_mps2_per_m"] == pytest.approx(50.0, rel=1e-12)
+
+
+def test_step_in_gain_nan_without_application():
+    m = episode_metrics(make(200))
+    assert math.isnan(m["step_in_gain_mps2_per_m"]) and m["n_brake_applications"] == 0.0
+
+
+# ------------------------------------------------------------------------------------------ safety
+def test_slip_excursions_count_and_time():
+    n = 1000
+    rl, rr = np.zeros(n), np.zeros(n)
+    rl[100:130] = -0.2    # one ABS excursion, with the other wheel overlapping it:
+    rr[110:140] = -0.16   # together samples 100..139 above 0.15
+    rr[300:320] = -0.3    # second ABS excursion, the peak
+    rl[500:510] = -0.12   # above slip_threshold only
+    rr[600:650] = 0.5     # drive slip: not braking slip
+    rl[700:705] = -0.05   # below both thresholds
+    m = episode_metrics(make(n, slip_rl=rl, slip_rr=rr))
+    assert m["abs_interventions"] == 2.0
+    assert m["peak_rear_slip"] == pytest.approx(0.3)
+    assert m["time_above_slip_threshold_s"] == pytest.approx((40 + 20 + 10) * DT, rel=1e-12)
+
+
+def test_slip_run_at_start_counts():
+    rl = np.zeros(100)
+    rl[:5] = -0.2
+    assert episode_metrics(make(100, slip_rl=rl))["abs_interventions"] == 1.0
+
+
+def rear_share_trace(rear_share) -> Trace:
+    n = 300
+    decel, force = np.full(n, 5.0), np.full(n, MASS * 5.0)
+    decel[:100] = 0.5      # below ideal_share_min_decel_mps2: left out
+    force[100:150] = 0.0   # no brake force: left out
+    rear = np.asarray(rear_share) * force
+    rear[:100] = force[:100]  # all-rear at low decel: would show if counted
+    return make(n, accel_mps2=-decel, brake_force_front_n=force - rear, brake_force_rear_n=rear)
+
+
+def test_rear_share_ideal_gives_zero_excess_and_all_rear_positive():
+    ideal = 0.4 - 0.55 / 2.7 * 5.0 / 9.81
+    m = episode_metrics(rear_share_trace(ideal))
+    assert m["rear_share_excess"] == pytest.approx(0.0, abs=1e-12)
+    assert m["rear_share_excess_max"] == pytest.approx(0.0, abs=1e-12)
+    m = episode_metrics(rear_share_trace(1.0))
+    assert m["rear_share_excess"] == pytest.approx(1.0 - ideal, rel=1e-12) and 1.0 - ideal > 0.5
+    assert m["rear_share_excess_max"] == pytest.approx(1.0 - ideal, rel=1e-12)
+    m = episode_metrics(rear_share_trace(0.0))  # all-front: under-braked rear, negative
+    assert m["rear_share_excess"] == pytest.approx(-ideal, rel=1e-12)
+
+
+def test_ideal_rear_share_clips_at_zero():
+    # at 2 g the load transfer takes all load off the rear (ideal share 0): all-front braking is ideal
+    m = episode_metrics(make(100, accel_mps2=-2 * 9.81, brake_force_front_n=1e4, brake_force_rear_n=0.0))
+    assert m["rear_share_excess"] == 0.0 and m["rear_share_excess_max"] == 0.0
+
+
+# ------------------------------------------------------------------------------------------ energy edge cases
+def test_no_regen_and_nothing_available():
+    tr = stop_trace(regen_fraction=0.0)
+    m = episode_metrics(tr)
+    assert m["regen_energy_kwh"] == 0.0 and m["recovered_share"] == 0.0
+    assert m["available_braking_energy_kwh"] == pytest.approx(0.5 * MASS * 20.0**2 / 3.6e6)
+    m = episode_metrics(make(100))
+    assert m["available_braking_energy_kwh"] == 0.0 and m["recovered_share"] == 0.0
+
+
+def test_economy_matches_driveline_formulas():
+    n = 500
+    d, soc = np.linspace(0.0, 5000.0, n), np.linspace(80.0, 77.5, n)
+    m = episode_metrics(make(n, distance_m=d, soc_percent=soc))
+    assert m["consumption_kwh_per_100km"] == pytest.approx(
+        float(consumption_kwh_per_100km(5000.0, 80.0, 77.5, 400.0, 10.0)), rel=1e-12)
+    assert m["consumption_kwh_per_100km"] == pytest.approx(2.5 * 400.0 * 10.0 / 5000.0, rel=1e-12)  # 20
+    assert m["range_km"] == pytest.approx(float(electric_range_m(5000.0, 80.0, 77.5, 90.0, 10.0)) / 1e3, rel=1e-12)
+    assert m["range_km"] == pytest.approx(5.0 / 2.5 * 80.0, rel=1e-12)  # 160 km
+
+
+def test_economy_edge_cases_and_json():
+    m = episode_metrics(make(100, soc_percent=np.linspace(80.0, 81.0, 100), distance_m=np.linspace(0, 100, 100)))
+    assert m["range_km"] == math.inf and m["consumption_kwh_per_100km"] < 0.0
+    m = episode_metrics(make(100))  # at rest, no distance
+    assert math.isnan(m["consumption_kwh_per_100km"])
+    safe = json_safe(m)
+    assert safe["range_km"] is None and safe["consumption_kwh_per_100km"] is None
+    json.dumps(safe, allow_nan=False)
+    undefined = {"consumption_kwh_per_100km", "range_km", "step_in_gain_mps2_per_m"}
+    assert all(math.isfinite(v) for k, v in m.items() if k not in undefined)
+
+
+# ------------------------------------------------------------------------------------------ pooling
+def test_suite_pools_energies_counts_and_economy():
+    a = stop_trace(v0=20.0, regen_fraction=0.4)
+    b = stop_trace(v0=12.0, a=3.0, regen_fraction=0.2, efficiency=0.9)
+    n = 400
+    c = make(n, distance_m=np.linspace(0, 3000.0, n), soc_percent=np.linspace(70.0, 69.0, n),
+             slip_rl=np.where(np.arange(n) % 100 < 10, -0.2, 0.0))
+    ma, mb, mc = (episode_metrics(x) for x in (a, b, c))
+    ms = suite_metrics([a, b, c])
+    for k in ("regen_energy_kwh", "available_braking_energy_kwh", "distance_km", "time_above_slip_threshold_s",
+              "abs_interventions", "n_brake_applications"):
+        assert ms[k] == pytest.approx(ma[k] + mb[k] + mc[k], rel=1e-12), k
+    assert ms["abs_interventions"] == 4.0
+    assert ms["recovered_share"] == pytest.approx(100 * (ma["regen_energy_kwh"] + mb["regen_energy_kwh"])
+                                                  / (ma["available_braking_energy_kwh"]
+                                                     + mb["available_braking_energy_kwh"]), rel=1e-12)
+    assert ms["peak_rear_slip"] == max(ma["peak_rear_slip"], mb["peak_rear_slip"], mc["peak_rear_slip"])
+    d_total = 1e3 * ms["distance_km"]
+    assert ms["consumption_kwh_per_100km"] == pytest.approx(
+        float(consumption_kwh_per_100km(d_total, 1.0, 0.0, 400.0, 10.0)), rel=1e-12)
+    assert ms["range_km"] == pytest.approx(float(electric_range_m(d_total, 1.0, 0.0, 90.0, 10.0)) / 1e3, rel=1e-12)
+
+
+def test_episode_equals_suite_of_one():
+    tr = step_in_trace([(100, 300, 0.04, 2.0), (700, 300, 0.06, 3.0)])
+    base = {k: getattr(tr, k) for k in TRACE_ARRAYS}
+    rl = np.where((np.arange(1500) > 800) & (np.arange(1500) < 830), -0.2, 0.0)
+    rich = make(1500, **{**base, "slip_rl": rl, "regen_wheel_torque_nm": 50.0 * base["pedal_travel_m"] * 1e2,
+                         "brake_force_rear_n": 800.0 * base["pedal_travel_m"] * 1e2,
+                         "brake_force_front_n": 1200.0 * base["pedal_travel_m"] * 1e2,
+                         "reference_decel_mps2": 40.0 * base["pedal_travel_m"]})
+    for tr in (rich, stop_trace(), make(50)):
+        e, s = episode_metrics(tr), suite_metrics([tr])
+        assert e.keys() == s.keys() == METRIC_UNITS.keys()
+        for k in e:
+            assert e[k] == s[k] or (math.isnan(e[k]) and math.isnan(s[k])), k
+
+
+def test_metric_tables_cover_every_key():
+    keys = set(episode_metrics(stop_trace()))
+    assert keys == set(METRIC_UNITS) == set(METRIC_BETTER) and CONTEXT_METRICS <= keys
+    assert set(METRIC_BETTER.values()) == {"higher", "lower"}
+
+
+def test_long_episode_runs_vectorised():
+    n = 180_000
+    t = np.arange(n) * DT
+    tr = make(n, accel_mps2=np.sin(t), pedal_travel_m=0.03 + 0.03 * np.sin(0.1 * t), speed_mps=10 + 5 * np.sin(t),
+              regen_wheel_torque_nm=300 + 300 * np.sin(3 * t), slip_rl=-0.2 * np.sin(0.5 * t) ** 8,
+              brake_force_rear_n=1e3, brake_force_front_n=2e3)
+    m = episode_metrics(tr)
+    assert m["n_brake_applications"] > 10 and m["abs_interventions"] > 10
+    assert all(math.isfinite(v) for k, v in m.items() if k not in {"consumption_kwh_per_100km", "range_km"})
+
+
+# ------------------------------------------------------------------------------------------ validation
+@pytest.mark.parametrize(("field", "value", "fragment"), [
+    ("accel_mps2", np.r_[np.zeros(5), np.nan, np.zeros(4)], "non-finite"),
+    ("soc_percent", np.r_[np.zeros(9), np.inf], "non-finite"),
+    ("slip_rl", np.zeros(9), "length 9, expected 10"),
+    ("pedal_travel_m", np.zeros((10, 2)), "shape (10, 2)"),
+])
+def test_invalid_arrays_name_the_field(field, value, fragment):
+    arrays = {k: np.zeros(10) for k in TRACE_ARRAYS}
+    arrays[field] = value
+    with pytest.raises(ValueError, match=field) as e:
+        Trace.from_arrays(DT, arrays, META)
+    assert fragment in str(e.value)
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.01, math.nan])
+def test_invalid_dt_names_the_field(dt):
+    with pytest.raises(ValueError, match="dt_s"):
+        make(10, dt=dt)
+
+
+def test_invalid_length_meta_and_names():
+    with pytest.raises(ValueError, match="speed_mps.*length T >= 2"):
+        make(1)
+    with pytest.raises(ValueError, match="soc_max_percent"):
+        make(10, meta={"soc_max_percent": 5.0})
+    with pytest.raises(ValueError, match="front_static_load_fraction"):
+        make(10, meta={"front_static_load_fraction": 1.5})
+    arrays = {k: np.zeros(10) for k in TRACE_ARRAYS if k != "slip_rr"}
+    with pytest.raises(ValueError, match="slip_rr"):
+        Trace.from_arrays(DT, {**arrays, "bogus": np.zeros(10)}, META)
+    with pytest.raises(ValueError, match="traces"):
+        suite_metrics([])
+
+
+@pytest.mark.parametrize(("field", "value"), [("pedal_bins", 0), ("pedal_bins", 2.5), ("slip_threshold", -0.1),
+                                               ("transition_window_s", math.nan),
+                                               ("pedal_full_travel_m", 0.01)])
+def test_invalid_settings_name_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        MetricSettings(**{field: value})
+
+
+def test_settings_change_the_metrics():
+    tr = stop_trace()
+    loose = episode_metrics(tr, MetricSettings(min_speed_mps=0.0, steady_pedal_rate_mps=10.0))
+    assert loose["pedal_predictability"] > 0.0  # the sample at rest (decel 0) joins the constant-decel ones
