@@ -19,7 +19,7 @@ from vehicle import kernels as K
 from vehicle.chain import ChainParams, EmulationChain
 from vehicle.driveline import DrivelineParams, load_driveline_preset
 from vehicle.params import PlantParams, load_preset, per_env
-from vehicle.plant import PARALLEL_MIN_ENVS, Plant
+from vehicle.plant import PARALLEL_MIN_ENV_STEPS, Plant
 
 from .observation import ObservationBuilder, build_observation, observe_env
 from .reward import TERMS, RewardWeights, reward_env
@@ -84,7 +84,7 @@ def _post_env(i, obs_args, rew_args, state, sc_row, sc_len, sc_dt, ep_steps, max
     truncated[i] = (over and not terminated[i]) or (max_steps > 0 and ep_steps[i] >= max_steps)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)  # no reference counting (see vehicle.kernels.advance_range)
 def _post_range(lo, hi, obs_args, rew_args, state, sc_row, sc_len, sc_dt, ep_steps, max_steps, terminated,
                 truncated):
     for i in range(lo, hi):
@@ -120,24 +120,10 @@ def _apply_action(action, peak, regen):
 
 
 @nb.njit(cache=True)
-def control_step_serial(action, peak, regen, pa, obs_args, rew_args, ep_steps, max_steps, terminated, truncated):
-    """One control period of every env on one thread: `action` (N, n_motors) -> regen requests, plant and
-    chain, then observation and reward. Returns 1 without touching any state when the action holds NaN or inf."""
-    if not _apply_action(action, peak, regen):
-        return 1
-    (state, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle, sc_ehb, sc_dt, sc_len, sc_mode,
-     sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride, log_count, net, tables, ev, chn, c_net) = pa
-    n = state.shape[0]
-    K.advance_range(0, n, state, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle, sc_ehb,
-                    sc_dt, sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride, log_count,
-                    net, tables, ev, chn, c_net)
-    _post_range(0, n, obs_args, rew_args, state, sc_row, sc_len, sc_dt, ep_steps, max_steps, terminated, truncated)
-    return 0
-
-
-@nb.njit(cache=True)
 def control_step_parallel(action, peak, regen, pa, obs_args, rew_args, ep_steps, max_steps, terminated, truncated):
-    """control_step_serial with the envs spread over the numba threads (large batches)."""
+    """One control period of every env, envs spread over the numba threads (large batches): `action`
+    (N, n_motors) -> regen requests, plant and chain, then observation and reward. Returns 1 without touching
+    any state when the action holds NaN or inf, else 0."""
     if not _apply_action(action, peak, regen):
         return 1
     (state, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle, sc_ehb, sc_dt, sc_len, sc_mode,
@@ -149,14 +135,30 @@ def control_step_parallel(action, peak, regen, pa, obs_args, rew_args, ep_steps,
     return 0
 
 
-@nb.njit(cache=True)
-def control_loop(action, peak, regen, pa, obs_args, rew_args, ep_steps, max_steps, terminated, truncated):
-    """A compiled generator of control_step_serial: each next() runs one control period on the action the host
-    holds in place in `action`. Its arguments are unboxed once, at creation: a plain call types and unboxes
-    about a hundred arrays every time, several microseconds that would dominate a single env's step."""
+@nb.njit(cache=True, _nrt=False)
+def control_loop(action, peak, regen, pa, obs_args, rew_args, ep_steps, max_steps, terminated, truncated, work,
+                 stuck):
+    """A compiled generator for small batches on one thread: each next() runs one control period on the
+    action the host holds in place in `action` and yields its status (as control_step_parallel returns it).
+    Its arguments are unboxed once, at creation: a plain call types and unboxes about a hundred arrays every
+    time, microseconds that would dominate a single env's step. Compiled without reference counting (see
+    vehicle.kernels.advance_range): the host keeps every argument alive and `work` (kernels.WORK_SHAPE),
+    `stuck` (4,) bool are its scratch space."""
     while True:
-        yield control_step_serial(action, peak, regen, pa, obs_args, rew_args, ep_steps, max_steps, terminated,
-                                  truncated)
+        if not _apply_action(action, peak, regen):
+            yield 1
+            continue
+        (state, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle, sc_ehb, sc_dt, sc_len,
+         sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride, log_count, net, tables, ev, chn,
+         c_net) = pa
+        # the plant's own compiled range function (inlining its body here would compile it once more per car)
+        K.advance_range(np.int64(0), state.shape[0], state, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade,
+                        sc_pedal, sc_throttle, sc_ehb, sc_dt, sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf,
+                        meas, log, log_stride, log_count, net, tables, ev, chn, c_net, work, stuck)
+        for i in range(state.shape[0]):
+            _post_env(i, obs_args, rew_args, state, sc_row, sc_len, sc_dt, ep_steps, max_steps, terminated,
+                      truncated)
+        yield 0
 
 
 class RegenCore:
@@ -245,10 +247,13 @@ class RegenCore:
                p._tables[1], self._prev_e, self._prev_a, self.terms, self.reward)
         args = (self.action, self.peak_wheel_torque_nm, self.regen_wheel_nm, pa, self.obs.args(p.meas), rew,
                 self.ep_steps, self.max_episode_steps, self.terminated, self.truncated)
-        if self.n >= PARALLEL_MIN_ENVS:  # one typed call per step is cheap next to N envs' physics
+        # threads pay off once a call holds enough physics (N envs x steps); one typed call is then cheap
+        if self.n > 1 and self.n * self.steps_per_action >= PARALLEL_MIN_ENV_STEPS:
             self._next = functools.partial(control_step_parallel, *args)
         else:
+            args += (np.zeros(K.WORK_SHAPE), np.zeros(4, dtype=np.bool_))
             self._next = control_loop(*args).__next__
+        self._loop_args = args  # the compiled loop holds these without references of its own
 
     def log_to(self, log: np.ndarray | None, log_stride: int = 0) -> None:
         """Log plant signals into `log` (Plant.new_log) every log_stride physics steps from now (None: stop)."""

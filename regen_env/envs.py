@@ -149,9 +149,9 @@ class RegenBrakingEnv(_Common, gym.Env):
         c.step(action)
         if self.history is not None:
             self.history.record(0)
-        t = c.terms[0]
-        info = {"reward_energy": float(t[0]), "reward_pedal_feel": float(t[1]), "reward_safety": float(t[2])}
-        return c.obs.out[0].copy(), float(c.reward[0]), bool(c.terminated[0]), bool(c.truncated[0]), info
+        e, f, s = c.terms[0].tolist()
+        info = {"reward_energy": e, "reward_pedal_feel": f, "reward_safety": s}
+        return c.obs.out[0].copy(), c.reward.item(), c.terminated.item(), c.truncated.item(), info
 
     def render(self):
         if self.render_mode is None:

@@ -64,10 +64,11 @@ def chain_step_measured(cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_t
     """Advance every env's chain n_steps periods on the plant's measured-signal array (MEASURED_SIGNALS order)."""
     omega = np.empty(4)
     p_oem = np.empty(2)
+    scratch = np.empty(K.WORK_SHAPE)
     for i in range(cs.shape[0]):
         for _ in range(n_steps):
             K.chain_on_measured(i, cs[i], ckp[i], mp[i], ms, ml, me, bp[i], bs[i], soc_t, ocv_t, net, mu_t, mu_v,
-                                meas, omega, p_oem, regen_req, dt)
+                                meas, omega, p_oem, regen_req, dt, scratch)
         for c in range(4):
             p_out[i, c] = cs[i].p_req[c]
 

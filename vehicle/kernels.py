@@ -93,6 +93,8 @@ M_TWIND = MEASURED_INDEX["motor_winding_temperature_c"]
  E_BATT_CHARGED, E_WHEEL_REGEN) = range(20)
 N_ENERGY = 20
 PROP_ENGINE, PROP_MOTOR = 0, 1
+# scratch rows of the step body: 11 corner vectors, chain wheel speeds and OEM pressures, 3 thermal rows
+WORK_SHAPE = (16, max(4, N_NODES, MAX_PATCHES))
 RAD_PER_RPM = 2.0 * math.pi / 60.0
 
 
@@ -264,15 +266,16 @@ def sample(arr, i, t, dt, n):
 
 # ---------------------------------------------------------------------------------------------- thermal
 @nb.njit(cache=True)
-def thermal_update(st, kp, i, net_i, period, v_air):
-    """Advance the four corners' networks by one thermal period with the heat accumulated since the last."""
+def thermal_update(st, kp, i, net_i, period, v_air, scratch):
+    """Advance the four corners' networks by one thermal period with the heat accumulated since the last.
+    scratch: (>= 3, >= max(N_NODES, MAX_PATCHES)) work space from the caller (no allocation here)."""
     (n_disc, material, mass, conv_a, conv_x, conv_y, n_edges, edge_nodes, edge_g, n_patches, patch_source,
      patch_node, patch_sector, patch_w, g_disc, pad_geom, pad_kmat, ehb_off, mat_t, mat_c, mat_h, kmat_t,
      kmat_k, substeps) = net_i
     amb = kp.ambient
-    flow = np.zeros(N_NODES)
-    w_eff = np.zeros(MAX_PATCHES)
-    q_eff = np.zeros(MAX_PATCHES)
+    flow = scratch[0, :N_NODES]
+    w_eff = scratch[1, :MAX_PATCHES]
+    q_eff = scratch[2, :MAX_PATCHES]
     dts = period / substeps
     for c in range(4):
         ttot = 0.0
@@ -459,7 +462,7 @@ CHAIN_STATE_DTYPE = np.dtype([
 
 @nb.njit(cache=True, inline="always")
 def _chain_env(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_t, mu_v, speed, omega, p_oem,
-               t_engine, w_engine, regen_req, dt):
+               t_engine, w_engine, regen_req, dt, scratch):
     nm = ckp.n_motors
     # Fig 25: OEM brake torque from the OEM pressures with the chain's friction estimate (Eq 3.1)
     for c in range(4):
@@ -540,35 +543,38 @@ def _chain_env(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_t, mu_v
             cs.tacc[c, k] += dt / N_SECTORS
     cs.count += 1
     if cs.count % ckp.thermal_every == 0:
-        thermal_update(cs, ckp, i, net, ckp.thermal_every * dt, speed)
+        thermal_update(cs, ckp, i, net, ckp.thermal_every * dt, speed, scratch)
         update_friction(cs, ckp, i, net, mu_t, mu_v)
 
 
 
 @nb.njit(cache=True, inline="always")
 def chain_on_measured(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_t, mu_v, meas, omega, p_oem,
-                      regen_req, dt):
+                      regen_req, dt, scratch):
     """One chain period of env i on its row of the measured-signal array (MEASURED_SIGNALS order)."""
     for c in range(4):
         omega[c] = meas[i, M_OMEGA + c]
     p_oem[0] = meas[i, M_POEM]
     p_oem[1] = meas[i, M_POEM + 1]
     _chain_env(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_t, mu_v, meas[i, M_SPEED], omega, p_oem,
-               meas[i, M_TE], meas[i, M_WE], regen_req, dt)
+               meas[i, M_TE], meas[i, M_WE], regen_req, dt, scratch)
 
 
 # ---------------------------------------------------------------------------------------------- main loop
 @nb.njit(cache=True, inline="always")
 def _advance_env(i, st, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle, sc_ehb, sc_dt,
                  sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride, log_count,
-                 net_i, tables, ev, chn, c_net):
+                 net_i, tables, ev, chn, c_net, work, stuck):
+    """Advance env i by n_steps physics steps. work (WORK_SHAPE) and stuck (4,) bool: scratch space from the
+    caller (allocating it here, once per env and call, cost more than a physics step at one step per call)."""
     (pedal_x, pedal_y, mu_t, mu_v, torque_rpm, torque_nm) = tables
     # the emulation chain, when a host runs one (zero-length arrays otherwise): every c_steps physics steps it
     # reads this env's sensors and its requests drive the EHB (or, on a battery-electric car, the motor)
     (c_st, c_kp, c_mp, c_ms, c_ml, c_me, c_bp, c_bs, c_soc, c_ocv, c_mut, c_muv, c_regen, c_dt, c_steps) = chn
     has_chain = c_st.shape[0] > 0
-    c_omega = np.zeros(4)
-    c_poem = np.zeros(2)
+    c_omega = work[11, :4]
+    c_poem = work[12, :2]
+    tscratch = work[13:16]
     # battery-electric drive: per-env driveline records (vehicle.driveline dtypes) and inputs
     (mot_p, bat_p, mot_th, bat_s, mot_lim, mot_el, soc_t, ocv_t, regen_req, sc_aux) = ev
     mp = mot_p[i]
@@ -595,18 +601,16 @@ def _advance_env(i, st, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_ped
     m = kp.mass
     g = kp.g
     n_log = log.shape[1]
-    scratch = np.zeros((11, 4))  # one allocation per call: hosts call this every chain period
-    fz, cap, td, F, kk, aa, R, tb, dw, sgn, trr = (scratch[0], scratch[1], scratch[2], scratch[3], scratch[4],
-                                                  scratch[5], scratch[6], scratch[7], scratch[8], scratch[9],
-                                                  scratch[10])
-    stuck = np.zeros(4, dtype=np.bool_)
+    fz, cap, td, F, kk, aa, R, tb, dw, sgn, trr = (work[0, :4], work[1, :4], work[2, :4], work[3, :4], work[4, :4],
+                                                  work[5, :4], work[6, :4], work[7, :4], work[8, :4], work[9, :4],
+                                                  work[10, :4])
     for _ in range(n_steps):
         t = st.t
         stp = st.step
         if has_chain and stp % c_steps == 0:
             cs = c_st[i]
             chain_on_measured(i, cs, c_kp[i], c_mp[i], c_ms, c_ml, c_me, c_bp[i], c_bs[i], c_soc, c_ocv, c_net,
-                              c_mut, c_muv, meas, c_omega, c_poem, c_regen, c_dt)
+                              c_mut, c_muv, meas, c_omega, c_poem, c_regen, c_dt, tscratch)
             if kp.prop_kind == PROP_MOTOR:  # a battery-electric car: the regen request goes to its motor
                 t_regen = 0.0
                 for mo in range(c_kp[i].n_motors):
@@ -933,7 +937,7 @@ def _advance_env(i, st, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_ped
         st.step = stp + 1
         # ---- slow parts: brake thermal networks and pad friction
         if st.step % kp.thermal_steps == 0:
-            thermal_update(st, kp, i, net_i, kp.thermal_steps * dt, st.v)
+            thermal_update(st, kp, i, net_i, kp.thermal_steps * dt, st.v, tscratch)
             update_friction(st, kp, i, net_i, mu_t, mu_v)
             if is_motor:  # winding heat of the RMS current over the period (thesis 4.6.2)
                 period = kp.thermal_steps * dt
@@ -1054,15 +1058,18 @@ def mean_disc_temperature(st, c, net_i, i):
     return num / den
 
 
-@nb.njit(cache=True)
+# Compiled without numba's reference counting (_nrt=False): with it, every one of the ~100 arrays the step body
+# unpacks is incref'd and decref'd (atomics) per env and call, which took half the time of a step. Such
+# functions must not allocate; callers pass scratch space (work, stuck) and keep the arrays alive.
+@nb.njit(cache=True, _nrt=False)
 def advance_range(lo, hi, state, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle, sc_ehb,
                   sc_dt, sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride, log_count,
-                  net, tables, ev, chn, c_net):
+                  net, tables, ev, chn, c_net, work, stuck):
     """Advance envs lo..hi-1 by n_steps physics steps (the per-env body inlined: one call for the range)."""
     for i in range(lo, hi):
         _advance_env(i, state[i], kp[i], n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle,
                      sc_ehb, sc_dt, sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride,
-                     log_count, net, tables, ev, chn, c_net)
+                     log_count, net, tables, ev, chn, c_net, work, stuck)
 
 
 @nb.njit(cache=True, parallel=True)
@@ -1072,20 +1079,23 @@ def advance(state, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, s
     """Advance every env by n_steps physics steps, ranges of envs spread over the numba threads."""
     n = state.shape[0]
     n_ranges = min(n, 64)  # a constant: nb.get_num_threads() here would make the function uncacheable
+    work = np.zeros((n_ranges, WORK_SHAPE[0], WORK_SHAPE[1]))
+    stuck = np.zeros((n_ranges, 4), dtype=np.bool_)
     for r in nb.prange(n_ranges):
         advance_range(r * n // n_ranges, (r + 1) * n // n_ranges, state, kp, n_steps, ext_req, sc_row, sc_speed,
                       sc_grade, sc_pedal, sc_throttle, sc_ehb, sc_dt, sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf,
-                      sens_buf, meas, log, log_stride, log_count, net, tables, ev, chn, c_net)
+                      sens_buf, meas, log, log_stride, log_count, net, tables, ev, chn, c_net, work[r], stuck[r])
 
 
 @nb.njit(cache=True)
 def advance_serial(state, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle, sc_ehb, sc_dt,
                    sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride, log_count, net,
                    tables, ev, chn, c_net):
-    """The same on one thread: small batches do not wait on a thread pool."""
-    advance_range(0, state.shape[0], state, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle,
-                  sc_ehb, sc_dt, sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride,
-                  log_count, net, tables, ev, chn, c_net)
+    """The same on one thread: small batches do not wait on a thread pool. (lo is typed int64 as in advance: a
+    literal 0 would compile the whole step body a second time.)"""
+    advance_range(np.int64(0), state.shape[0], state, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal,
+                  sc_throttle, sc_ehb, sc_dt, sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log,
+                  log_stride, log_count, net, tables, ev, chn, c_net, np.zeros(WORK_SHAPE), np.zeros(4, dtype=np.bool_))
 
 
 @nb.njit(cache=True)

@@ -15,7 +15,7 @@ from .scenario import Scenario
 from .signals import LOG_NAMES, MEASURED_NAMES
 from .thermal import build_network
 
-PARALLEL_MIN_ENVS = 64  # below this many envs one thread is faster than waiting on the thread pool
+PARALLEL_MIN_ENV_STEPS = 64  # below this much work per call (envs x steps) one thread beats waking the pool
 # parameters an env may change per episode (Plant.reset_envs overrides) -> their kernel record field
 RANDOMISABLE = {"chassis.mass_kg": "mass", "sim.ambient_temperature_c": "ambient"}
 
@@ -434,7 +434,7 @@ class Plant:
         self._kernel(int(n_steps))(*self.kernel_args(int(n_steps), log, log_stride, chain))
 
     def _kernel(self, n_steps: int):
-        return K.advance if self.n >= PARALLEL_MIN_ENVS else K.advance_serial
+        return K.advance if self.n > 1 and self.n * n_steps >= PARALLEL_MIN_ENV_STEPS else K.advance_serial
 
     def kernel_args(self, n_steps: int, log: np.ndarray | None = None, log_stride: int = 0,
                     chain: tuple | None = None) -> tuple:
