@@ -241,8 +241,8 @@ def plot_scatter(ev: Evaluation, path: str | Path) -> Path:
             size = 40 + 2000 * float(r["peak_rear_slip"])
             ax.scatter(r[x_key], r["recovered_share"], s=size, color=f"C{k % 10}", alpha=0.8,
                        label=r["policy"], edgecolor="k")
-            ax.annotate(r["policy"], (r[x_key], r["recovered_share"]), textcoords="offset points", xytext=(6, 6),
-                        fontsize=8)
+            ax.annotate(r["policy"], (r[x_key], r["recovered_share"]), textcoords="offset points",
+                        xytext=(6, 6 - 12 * (k % 2)), fontsize=8)  # alternate sides: close points stay legible
         ax.set_xlabel(f"{x_key} ({METRIC_UNITS.get(x_key, '')}, lower is better)")
         ax.set_ylabel("braking energy recovered (%)")
         ax.grid(alpha=0.3)

@@ -276,3 +276,20 @@ def test_ppo_trains_through_the_sb3_adapter():
                                                                              strict=True))
     action, _ = model.predict(venv.reset(), deterministic=True)
     assert action.shape == (4, 1)
+
+
+def test_human_render_mode_shows_the_dashboard_in_a_window(recwarn):
+    import matplotlib
+
+    matplotlib.use("Agg")  # no display on CI: the window machinery runs on the non-interactive canvas
+    env = gym.make("RegenBraking-v0", render_mode="human", control_period_s=0.1)
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(np.array([0.3], np.float32))
+    assert env.render() is None
+    viewer = env.unwrapped._viewer
+    assert viewer is not None and viewer[1].get_array().shape[2] == 3
+    env.render()
+    assert env.unwrapped._viewer is viewer  # the same window is reused
+    env.close()
+    assert env.unwrapped._viewer is None
