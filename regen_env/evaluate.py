@@ -156,10 +156,9 @@ class _Recorder:
         car = core.setup.car
         n = core.n
         self.radius = core.plant.kp["radius"]
-        self.meta = [dict(front_static_load_fraction=float(per_env(car.chassis.front_static_load_fraction, n)[i]),
-                          cg_height_m=float(per_env(car.chassis.cg_height_m, n)[i]),
-                          wheelbase_m=float(per_env(car.chassis.wheelbase_m, n)[i]),
-                          gravity_mps2=float(per_env(car.chassis.gravity_mps2, n)[i])) for i in range(n)]
+        chassis = {k: per_env(getattr(car.chassis, k), n) for k in ("front_static_load_fraction", "cg_height_m",
+                                                                      "wheelbase_m", "gravity_mps2")}
+        self.meta = [{k: float(v[i]) for k, v in chassis.items()} for i in range(n)]
         bat = core.setup.driveline.battery
         ocv = np.asarray(bat.ocv_vs_soc_cell_v, dtype=float)
         for m in self.meta:
