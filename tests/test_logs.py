@@ -212,13 +212,7 @@ def test_bad_files_refused(tmp_path):
     with pytest.raises(ValueError, match=r"row 20 \(line 21\), column 'Velocity \[km/h\]': '12,5km/h' is not a "
                                          "number"):
         read_bmw_i3(_write(tmp_path, bad, "text.csv"))
-    # empty cell
-    bad = list(lines)
-    f = bad[30].split(";")
-    f[7] = ""
-    bad[30] = ";".join(f)
-    with pytest.raises(ValueError, match=r"row 30 \(line 31\), column 'Battery Voltage \[V\]': '' is empty"):
-        read_bmw_i3(_write(tmp_path, bad, "empty_cell.csv"))
+    # (an empty cell is filled, not refused: tests/test_logs_messy.py)
     # time reversal: rows 40 and 41 swapped
     rev = list(lines)
     rev[40], rev[41] = rev[41], rev[40]

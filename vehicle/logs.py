@@ -46,6 +46,7 @@ import csv
 import math
 import os
 import re
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -385,10 +386,16 @@ def _norm(text: str) -> str:
 
 
 def _unit_of(header: str) -> str:
-    m = re.search(r"\[([^\]\)]*)[\]\)]", header)
-    if not m:
-        return ""
-    u = _norm(m.group(1)).replace(" ", "")
+    # tolerant of malformed brackets: "[km/h", "[km/h)", "[[km/h]]", "km/h]"
+    m = re.search(r"[\[\(]+([^\[\]\(\)]*)[\]\)]*", header)
+    if m:
+        content = m.group(1)
+    else:
+        m = re.search(r"\s([^\s\[\]\(\)]+)[\]\)]+\s*$", header)
+        if not m:
+            return ""
+        content = m.group(1)
+    u = _norm(content).replace(" ", "")
     # a UTF-8 degree sign read as latin-1 ("Â°"), the ordinal "º", "deg" and "degc" all mean "°"
     u = u.replace("â°", "°").replace("º", "°").replace("degc", "°c").replace("deg", "°")
     return u
@@ -528,6 +535,87 @@ def _check_time(p: Path, t: np.ndarray, lines: Sequence[int], t_name: str) -> np
     return keep
 
 
+class LogReadWarning(UserWarning):
+    """A log was read with repairs (ignored columns, filled cells, gaps); one warning per file."""
+
+
+GAP_FACTOR = 10.0  # a time step this many times the median step is reported as a gap
+
+
+def _unit_malformed(header: str) -> bool:
+    h = header.strip()
+    opens, closes = h.count("[") + h.count("("), h.count("]") + h.count(")")
+    return opens != closes or opens > 1 or bool(re.search(r"\[[^\]]*\)|\([^\)]*\]", h))
+
+
+def _to_float(cell: str, decimal_comma: bool) -> float | None:
+    """A cell's number, NaN for an empty cell, None for text that is not a number."""
+    s = cell.strip()
+    if not s:
+        return math.nan
+    try:
+        return float(s.replace(",", ".") if decimal_comma else s)
+    except ValueError:
+        return None
+
+
+def _parse_block_lenient(p: Path, header: list[str], rows: list[tuple[int, list[str]]], cols: list[int],
+                         known: list[bool], decimal_comma: bool, notes: list[str]) -> tuple[np.ndarray, list[bool]]:
+    """(R, len(cols)) values with NaN for empty cells, and which columns to keep. An unknown column with text
+    in it is dropped (noted); text or a literal non-finite number in a known column raises ValueError naming
+    the file, row, line and column."""
+    try:
+        return _parse_block(p, header, rows, cols, decimal_comma), [True] * len(cols)
+    except ValueError:
+        pass
+    width = len(header)
+    n_named = max(cols) + 1
+    for r, (line, cells) in enumerate(rows, start=1):
+        if len(cells) < n_named:
+            miss = next(i for i in cols if i >= len(cells))
+            raise ValueError(f"{p}: row {r} (line {line}): has {len(cells)} fields, expected {width}; column "
+                             f"{header[miss].strip()!r} (field {miss + 1}) is missing (truncated row?)")
+        if len(cells) > width and any(c.strip() for c in cells[width:]):
+            raise ValueError(f"{p}: row {r} (line {line}): has {len(cells)} fields, the header has {width}")
+    out = np.full((len(rows), len(cols)), np.nan)
+    keep = [True] * len(cols)
+    for j, (i, kn) in enumerate(zip(cols, known, strict=True)):
+        for r, (line, cells) in enumerate(rows):
+            v = _to_float(cells[i], decimal_comma)
+            if v is None or (cells[i].strip() and not math.isfinite(v)):
+                if not kn:
+                    notes.append(f"column {header[i].strip()!r} is not numeric (row {r + 1}: {cells[i]!r}): ignored")
+                    keep[j] = False
+                    break
+                what = "is not a number" if v is None else "is not a finite number"
+                raise ValueError(f"{p}: row {r + 1} (line {line}), column {header[i].strip()!r}: {cells[i]!r} {what}")
+            out[r, j] = v
+    return out, keep
+
+
+def _fill_gaps(arr: np.ndarray, names: list[str], j_t: int, notes: list[str]) -> None:
+    """Fill empty cells in place by linear interpolation over time (edges: nearest value); note what was filled
+    and any gap in time."""
+    t = arr[:, j_t]
+    for j, n in enumerate(names):
+        bad = ~np.isfinite(arr[:, j])
+        if j == j_t or not bad.any():
+            continue
+        if bad.all():
+            arr[:, j] = 0.0
+            notes.append(f"signal {n!r} is empty in every row: set to 0")
+            continue
+        arr[bad, j] = np.interp(t[bad], t[~bad], arr[~bad, j])
+        notes.append(f"{int(bad.sum())} empty cell(s) of {n!r} filled by interpolation")
+    dt = np.diff(t)
+    if dt.size > 2:
+        med = float(np.median(dt))
+        gaps = np.flatnonzero(dt > GAP_FACTOR * med)
+        if gaps.size:
+            notes.append(f"{gaps.size} gap(s) in time (longest {float(dt[gaps].max()):.3g} s after t = "
+                         f"{float(t[gaps[np.argmax(dt[gaps])]]):.6g} s), bridged by interpolation")
+
+
 # --------------------------------------------------------------------------------------------- BMW i3
 
 
@@ -544,9 +632,12 @@ def read_bmw_i3(path: str | os.PathLike) -> MeasuredLog:
     """
     p = Path(path)
     header, rows = _read_text_rows(p, "latin-1", ";")
+    notes: list[str] = []  # what was ignored or filled: one warning per file
+    header_notes: list[str] = []  # how headers were read (the i3 data set itself has "max. SoC [%)")
     cols: list[int] = []
     names: list[str] = []
     scales: list[float] = []
+    known: list[bool] = []
     source_cols: dict[str, str] = {}
     for i, h in enumerate(header):
         if not h.strip():
@@ -557,11 +648,15 @@ def read_bmw_i3(path: str | os.PathLike) -> MeasuredLog:
             raise ValueError(f"{p}: column {i + 1}: {e}") from None
         name, scale = m if m is not None else (_slug(h), 1.0)
         if name in source_cols:
-            raise ValueError(f"{p}: columns {source_cols[name]!r} and {h.strip()!r} both map to signal {name!r}")
+            notes.append(f"column {i + 1} {h.strip()!r} repeats signal {name!r} of column {source_cols[name]!r}: ignored")
+            continue
+        if m is not None and _unit_malformed(h):
+            header_notes.append(f"column {h.strip()!r}: malformed unit brackets, read as [{_unit_of(h) or 'default'}]")
         source_cols[name] = h.strip()
         cols.append(i)
         names.append(name)
         scales.append(scale)
+        known.append(m is not None)
     missing = [n for n in _BMW_REQUIRED if n not in source_cols]
     if missing:
         raise ValueError(f"{p}: no column for {missing} (time 'Time [s]', speed 'Velocity [km/h]'); found "
@@ -570,13 +665,23 @@ def read_bmw_i3(path: str | os.PathLike) -> MeasuredLog:
         raise ValueError(f"{p}: {len(rows)} data row(s), expected at least 2")
     decimal_comma = not any("." in c for _, cells in rows[:50] for c in cells) and any(
         "," in c for _, cells in rows[:50] for c in cells)
-    arr = _parse_block(p, header, rows, cols, decimal_comma) * np.asarray(scales)
+    arr, keep_cols = _parse_block_lenient(p, header, rows, cols, known, decimal_comma, notes)
+    cols = [c for c, k in zip(cols, keep_cols, strict=True) if k]
+    names = [n for n, k in zip(names, keep_cols, strict=True) if k]
+    arr = arr[:, keep_cols] * np.asarray([s_ for s_, k in zip(scales, keep_cols, strict=True) if k])
     j_t = names.index("time_s")
-    keep = _check_time(p, arr[:, j_t], [ln for ln, _ in rows], header[cols[j_t]].strip())
+    lines_all = [ln for ln, _ in rows]
+    has_t = np.isfinite(arr[:, j_t])
+    if not np.all(has_t):
+        notes.append(f"{int((~has_t).sum())} row(s) without a time: dropped")
+        arr = arr[has_t]
+        lines_all = [ln for ln, k in zip(lines_all, has_t, strict=True) if k]
+    keep = _check_time(p, arr[:, j_t], lines_all, header[cols[j_t]].strip())
     dropped = [r + 1 for r in np.flatnonzero(~keep)]
     arr = arr[keep]
     if arr.shape[0] < 2:
         raise ValueError(f"{p}: fewer than 2 rows with distinct times")
+    _fill_gaps(arr, names, j_t, notes)
     signals = {n: arr[:, j].copy() for j, n in enumerate(names) if n != "time_s"}
     if "battery_current_a" in signals:
         signals["battery_current_a"] = -signals["battery_current_a"]  # the log has negative = discharge
@@ -584,7 +689,10 @@ def read_bmw_i3(path: str | os.PathLike) -> MeasuredLog:
             "doi": "10.21227/6jr9-5235", "vehicle": "BMW i3 (60 Ah)",
             "nominal_capacity_ah": BMW_I3_NOMINAL_CAPACITY_AH, "columns": source_cols,
             "battery_current_sign": "positive = discharge (negated from the log)",
-            "dropped_duplicate_rows": len(dropped), "dropped_rows": dropped[:100]}
+            "dropped_duplicate_rows": len(dropped), "dropped_rows": dropped[:100], "reader_notes": notes,
+            "header_notes": header_notes}
+    if notes:
+        warnings.warn(f"{p}: " + "; ".join(notes), LogReadWarning, stacklevel=2)
     return MeasuredLog(name=p.stem, time_s=arr[:, j_t].copy(), signals=signals, meta=meta)
 
 
@@ -741,3 +849,31 @@ def read_logs(path_or_folder: str | os.PathLike, format: str = "auto") -> list[M
         got = read_log(f, format)
         out.extend(got if isinstance(got, list) else [got])
     return out
+
+
+def read_logs_report(path_or_folder: str | os.PathLike, format: str = "auto",
+                     strict: bool = False) -> tuple[list[MeasuredLog], list[tuple[str, str]]]:
+    """Like read_logs, but a folder's unreadable file is skipped, not fatal: returns (logs, [(file, reason)]).
+
+    strict=True raises on the first unreadable file instead. A single file that cannot be read raises.
+    Each file warns at most once (LogReadWarning) about what its reader ignored or filled.
+    """
+    p = Path(path_or_folder)
+    if not p.is_dir():
+        return read_logs(p, format), []
+    files = sorted((f for f in p.iterdir() if f.is_file() and f.suffix.lower() in (".csv", ".parquet")),
+                   key=lambda f: f.name)
+    if not files:
+        raise ValueError(f"{p}: no *.csv or *.parquet files in this folder")
+    out: list[MeasuredLog] = []
+    skipped: list[tuple[str, str]] = []
+    for f in files:
+        try:
+            got = read_log(f, format)
+        except ValueError as e:
+            if strict:
+                raise
+            skipped.append((str(f), str(e)))
+            continue
+        out.extend(got if isinstance(got, list) else [got])
+    return out, skipped

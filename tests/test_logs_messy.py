@@ -1,0 +1,115 @@
+"""Measured data read as it comes: crafted messy BMW i3 files (extra columns, duplicated names, malformed unit
+brackets, empty cells, gaps) read with one warning per file, and a folder with a bad file skipped with its reason."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vehicle.logs import LogReadWarning, read_bmw_i3, read_logs_report
+
+EXCERPT = Path(__file__).resolve().parent / "data" / "bmw_i3_excerpt.csv"
+
+
+def _lines() -> list[str]:
+    return EXCERPT.read_bytes().decode("latin-1").splitlines(keepends=True)
+
+
+def _write(tmp_path: Path, lines: list[str], name: str) -> Path:
+    p = tmp_path / name
+    p.write_bytes("".join(lines).encode("latin-1"))
+    return p
+
+
+def _read_warned(p: Path):
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        lg = read_bmw_i3(p)
+    ours = [x for x in w if issubclass(x.category, LogReadWarning)]
+    return lg, ours
+
+
+@pytest.fixture(scope="module")
+def clean():
+    lg, w = _read_warned(EXCERPT)
+    assert w == []  # the clean excerpt reads without a warning
+    return lg
+
+
+def test_extra_text_column_is_ignored_with_one_warning(tmp_path, clean):
+    lines = _lines()
+    extra = [lines[0].rstrip("\r\n") + ";Driver Comment\r\n"] + [ln.rstrip("\r\n") + ";ok\r\n" for ln in lines[1:]]
+    lg, w = _read_warned(_write(tmp_path, extra, "extra.csv"))
+    assert len(w) == 1 and "'Driver Comment' is not numeric" in str(w[0].message)
+    assert lg.names == clean.names
+    np.testing.assert_array_equal(lg["battery_current_a"], clean["battery_current_a"])
+
+
+def test_duplicated_column_name_keeps_the_first(tmp_path, clean):
+    lines = _lines()
+    dup = [lines[0].rstrip("\r\n") + ";Velocity [km/h]\r\n"] + [ln.rstrip("\r\n") + ";999\r\n" for ln in lines[1:]]
+    lg, w = _read_warned(_write(tmp_path, dup, "dup.csv"))
+    assert len(w) == 1 and "repeats signal 'speed_mps'" in str(w[0].message)
+    np.testing.assert_array_equal(lg["speed_mps"], clean["speed_mps"])
+
+
+@pytest.mark.parametrize("header", ["Velocity [km/h", "Velocity [km/h)", "Velocity [[km/h]]", "Velocity km/h]"])
+def test_malformed_unit_brackets(tmp_path, clean, header):
+    lines = _lines()
+    h = lines[0].split(";")
+    assert h[1] == "Velocity [km/h]"
+    h[1] = header
+    lg, w = _read_warned(_write(tmp_path, [";".join(h)] + lines[1:], "unit.csv"))
+    np.testing.assert_allclose(lg["speed_mps"], clean["speed_mps"])  # still km/h -> m/s
+    assert w == []  # nothing ignored or filled: noted in the meta, not warned
+    assert any(header in n and "malformed unit brackets" in n for n in lg.meta["header_notes"])
+
+
+def test_empty_cells_filled_by_interpolation(tmp_path, clean):
+    lines = _lines()
+    bad = list(lines)
+    for r in (30, 31):
+        f = bad[r].split(";")
+        f[7] = ""  # Battery Voltage [V]
+        bad[r] = ";".join(f)
+    f = bad[50].split(";")
+    f[0] = ""  # no time: the row is dropped
+    bad[50] = ";".join(f)
+    lg, w = _read_warned(_write(tmp_path, bad, "empty.csv"))
+    assert len(w) == 1
+    msg = str(w[0].message)
+    assert "2 empty cell(s) of 'battery_voltage_v' filled" in msg and "1 row(s) without a time: dropped" in msg
+    assert lg.n_samples == clean.n_samples - 1
+    v = lg["battery_voltage_v"]
+    t = lg.time_s
+    ref = clean["battery_voltage_v"]
+    i29 = int(np.flatnonzero(clean.time_s == t[28])[0])
+    # rows 30, 31 (index 29, 30) lie on the line between their neighbours
+    expect = np.interp(t[29:31], [t[28], t[31]], [ref[i29], ref[i29 + 3]])
+    np.testing.assert_allclose(v[29:31], expect)
+    assert np.all(np.isfinite(v))
+
+
+def test_gap_in_time_is_reported(tmp_path, clean):
+    lines = _lines()
+    gap = lines[:100] + lines[400:]  # 30 s of rows missing
+    lg, w = _read_warned(_write(tmp_path, gap, "gap.csv"))
+    assert len(w) == 1 and "1 gap(s) in time (longest 30" in str(w[0].message)
+    assert lg.n_samples == clean.n_samples - 300
+
+
+def test_folder_skips_a_bad_file_with_its_reason(tmp_path):
+    lines = _lines()
+    _write(tmp_path, lines, "TripA.csv")
+    _write(tmp_path, [ln.replace("Velocity", "Wind") for ln in lines], "TripB.csv")
+    _write(tmp_path, lines[:1], "TripC.csv")
+    logs, skipped = read_logs_report(tmp_path, "bmw-i3")
+    assert [lg.name for lg in logs] == ["TripA"]
+    reasons = dict(skipped)
+    assert "no column for ['speed_mps']" in reasons[str(tmp_path / "TripB.csv")]
+    assert "0 data row(s)" in reasons[str(tmp_path / "TripC.csv")]
+    with pytest.raises(ValueError, match="TripB.csv: no column for"):
+        read_logs_report(tmp_path, "bmw-i3", strict=True)

@@ -1,0 +1,110 @@
+"""`regen calibrate` and the shared preset options (--preset NAME|PATH.toml, repeatable --set KEY=VALUE)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+
+def add_preset_args(p: argparse.ArgumentParser, default: str) -> None:
+    """--preset (a shipped preset's name or a TOML file) and repeatable --set section.field=value."""
+    p.add_argument("--preset", default=default, help="shipped preset name or a preset TOML file (path/to/file.toml)")
+    p.add_argument("--set", dest="set_values", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one dotted preset parameter, e.g. --set chassis.mass_kg=1450 (repeatable)")
+
+
+def parse_sets(items: list[str]) -> dict:
+    """["chassis.mass_kg=1450", ...] -> {"chassis.mass_kg": 1450.0}; values are JSON (numbers, lists, strings)
+    or a bare string. ValueError naming the item on a malformed one."""
+    out = {}
+    for item in items:
+        key, eq, raw = item.partition("=")
+        key = key.strip()
+        if not eq or not key or "." not in key:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE with a dotted key, e.g. chassis.mass_kg=1450")
+        try:
+            val = json.loads(raw)
+        except json.JSONDecodeError:
+            val = raw.strip()
+        out[key] = val
+    return out
+
+
+def preset_from_args(a: argparse.Namespace):
+    """The preset named by a.preset with a.set_values applied (vehicle.params validates every value)."""
+    from vehicle.params import apply_overrides, load_preset
+
+    p = load_preset(a.preset)
+    sets = parse_sets(getattr(a, "set_values", []) or [])
+    return apply_overrides(p, sets) if sets else p
+
+
+def add_calibrate_parser(sub) -> None:
+    """Register `regen calibrate` on the command line's subparsers."""
+    c = sub.add_parser("calibrate", help="find what the simulation gets wrong against measured logs, name the "
+                                         "cause, extend the model and measure the held-out gain")
+    add_preset_args(c, "bev-compact")
+    c.add_argument("--log", required=True, help="a log file or a folder of logs")
+    c.add_argument("--format", default="auto", choices=("auto", "bmw-i3", "signals", "table"),
+                   help="log format: bmw-i3, signals (the project's own signal tables; 'table' is the same)")
+    c.add_argument("--target", default=None, choices=("battery_energy", "torque_wheel"),
+                   help="signal to score (default: battery_energy for a BEV, torque_wheel for the thesis car)")
+    c.add_argument("--candidates", default="all", help="'all' or comma-separated library effect names")
+    c.add_argument("--folds", type=int, default=None, help="k folds by drive (default: leave-one-drive-out up to "
+                                                           "12 drives, else 8)")
+    c.add_argument("--train", default=None, help="comma-separated training drive names, or 'odd'/'even' (trip "
+                                                 "order); the rest is held out")
+    c.add_argument("--heating", default="can", choices=("can", "lin", "auto", "none"))
+    c.add_argument("--strict", action="store_true", help="fail on any unreadable log instead of skipping it")
+    c.add_argument("--out", default="out/calibrate")
+    c.add_argument("--json", action="store_true", help="print one JSON object")
+    c.set_defaults(func=cmd_calibrate)
+
+
+def _train_names(spec: str | None, names: list[str]) -> list[str] | None:
+    if spec is None:
+        return None
+    if spec in ("odd", "even"):
+        return [n for i, n in enumerate(sorted(names)) if (i % 2 == 0) == (spec == "odd")]
+    return [s.strip() for s in spec.split(",") if s.strip()]
+
+
+def _json_safe(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+def cmd_calibrate(a: argparse.Namespace) -> int:
+    from vehicle.logs import read_logs_report
+
+    from .pipeline import calibrate
+    from .report import write_outputs
+
+    params = preset_from_args(a)
+    fmt = "table" if a.format == "signals" else a.format
+    logs, skipped = read_logs_report(a.log, fmt, strict=a.strict)
+    for f, why in skipped:
+        print(f"regen calibrate: skipped {f}: {why}", file=sys.stderr)
+    if not logs:
+        raise ValueError(f"{a.log}: no usable log ({len(skipped)} skipped)")
+    cands = "all" if a.candidates == "all" else [s.strip() for s in a.candidates.split(",") if s.strip()]
+    res = calibrate(params, logs, target=a.target, candidates=cands, folds=a.folds,
+                    train=_train_names(a.train, [lg.name for lg in logs]), heating=a.heating, progress=not a.json)
+    write_outputs(res, params, a.preset, Path(a.out))
+    out = res.as_json()
+    out["skipped"] = [{"file": f, "reason": why} for f, why in skipped]
+    if a.json:
+        print(json.dumps(_json_safe(out)))
+        return 0
+    from .report import text_summary
+
+    print(text_summary(res))
+    return 0

@@ -1,0 +1,277 @@
+"""Fit and select: bounded least squares, cross-validation by drive, the one-standard-error rule, paired
+bootstrap over drives, forward selection, not-separable flags and confidence intervals.
+
+The plant is the expensive part, so a model's predictions are linearised around a reference parameter
+vector: one batched plant run holds, for every drive, the reference env and one env per perturbed plant or
+input parameter of every candidate (finite differences; sensor transforms are differentiated on the
+prediction, no run). `scipy.optimize.least_squares` (bounded, trust-region reflective) then fits each
+candidate and fold on that model at no plant cost; a second run re-linearises the promising candidates at
+their fitted values (one Gauss-Newton step), and the selected model's held-out errors are finally checked
+by a plain (not linearised) plant run of every held-out drive at its fold's parameters.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from vehicle.params import PlantParams
+
+from .library import Effect, apply_sensors, env_values
+from .replay import Drive, EnvSpec, run_envs
+
+FD_FRACTION = 0.05  # finite-difference step: this share of a parameter's bound range
+BOOTSTRAP_SAMPLES = 4000
+ALPHA = 0.05
+MIN_RELATIVE_GAIN = 0.10  # a finding must cut the mean held-out error by at least this share
+
+
+@dataclass
+class Model:
+    """Effects with their parameter vectors (one array per effect)."""
+
+    effects: list[Effect]
+    thetas: list[np.ndarray]
+
+    @property
+    def names(self) -> list[str]:
+        return [e.name for e in self.effects]
+
+    def flat(self) -> np.ndarray:
+        return np.concatenate(self.thetas) if self.thetas else np.zeros(0)
+
+    def with_flat(self, x: np.ndarray) -> Model:
+        out, i = [], 0
+        for e in self.effects:
+            out.append(np.asarray(x[i:i + len(e.params)], dtype=float))
+            i += len(e.params)
+        return Model(list(self.effects), out)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        if not self.effects:
+            return np.zeros(0), np.zeros(0)
+        lo = np.concatenate([e.bounds[0] for e in self.effects])
+        hi = np.concatenate([e.bounds[1] for e in self.effects])
+        return lo, hi
+
+    def extend(self, e: Effect) -> Model:
+        return Model(self.effects + [e], self.thetas + [e.theta0])
+
+
+@dataclass
+class Linear:
+    """A model linearised over all drives: y_d(x) ~ y0_d + J_d (x - x0)."""
+
+    model: Model
+    x0: np.ndarray
+    y0: list[np.ndarray]
+    jac: list[np.ndarray]
+
+
+def _spec(model: Model, d: Drive, di: int, params: PlantParams) -> EnvSpec:
+    return EnvSpec.of(di, env_values(model.effects, model.thetas, d, params))
+
+
+def _fd_steps(model: Model) -> np.ndarray:
+    lo, hi = model.bounds()
+    return FD_FRACTION * (hi - lo)
+
+
+def linearise(params: PlantParams, drives: Sequence[Drive], models: Sequence[Model], progress: bool = False,
+              physics_dt_s: float | None = None) -> list[Linear]:
+    """Linearise every model over every drive with one batched plant run (identical envs run once)."""
+    specs: dict[EnvSpec, int] = {}
+    plan = []  # per model, per drive: (ref spec, [(param index, spec or None, step)])
+    for m in models:
+        x0 = m.flat()
+        h = _fd_steps(m)
+        lo, hi = m.bounds()
+        kinds = [e.kind for e in m.effects for _ in e.params]
+        per_drive = []
+        for di, d in enumerate(drives):
+            ref = _spec(m, d, di, params)
+            specs.setdefault(ref, len(specs))
+            cols = []
+            for j in range(len(x0)):
+                step = h[j] if x0[j] + h[j] <= hi[j] else -h[j]
+                if kinds[j] == "sensor":
+                    cols.append((j, None, step))
+                    continue
+                x = x0.copy()
+                x[j] += step
+                s = _spec(m.with_flat(x), d, di, params)
+                specs.setdefault(s, len(specs))
+                cols.append((j, s, step))
+            per_drive.append((ref, cols))
+        plan.append(per_drive)
+    order = sorted(specs, key=specs.get)
+    preds = run_envs(params, drives, order, progress=progress, physics_dt_s=physics_dt_s)
+    by_spec = dict(zip(order, preds, strict=True))
+    out = []
+    for m, per_drive in zip(models, plan, strict=True):
+        x0 = m.flat()
+        y0s, jacs = [], []
+        for di, (ref, cols) in enumerate(per_drive):
+            d = drives[di]
+            pr = by_spec[ref]
+            y0 = apply_sensors(m.effects, m.thetas, d, pr, pr.target)
+            jac = np.zeros((y0.shape[0], len(x0)))
+            for j, s, step in cols:
+                x = x0.copy()
+                x[j] += step
+                mx = m.with_flat(x)
+                pj = pr if s is None else by_spec[s]
+                jac[:, j] = (apply_sensors(mx.effects, mx.thetas, d, pj, pj.target) - y0) / step
+            y0s.append(y0)
+            jacs.append(jac)
+        out.append(Linear(m, x0, y0s, jacs))
+    return out
+
+
+def _scale(d: Drive) -> float:
+    m = d.braking
+    if d.target == "battery_energy":
+        return max(float(np.mean(np.abs(d.measured))), 1.0)
+    return max(float(np.sqrt(np.mean(d.measured[m] ** 2))), 1e-6)
+
+
+def residuals(lin: Linear, x: np.ndarray, drives: Sequence[Drive], idx: Sequence[int]) -> np.ndarray:
+    """Stacked fit residuals of drives idx: window errors / (scale sqrt(W)), and for battery_energy the
+    relative energy error of the drive (each drive weighs about equally)."""
+    parts = []
+    for i in idx:
+        d = drives[i]
+        y = lin.y0[i] + lin.jac[i] @ (x - lin.x0)
+        m = d.braking
+        parts.append((y[m] - d.measured[m]) / (_scale(d) * math.sqrt(max(int(m.sum()), 1))))
+        if d.target == "battery_energy":
+            dt = np.diff(d.t_s)
+            parts.append(np.array([(float(np.sum(y * dt)) - d.measured_energy_j) / abs(d.measured_energy_j)]))
+    return np.concatenate(parts)
+
+
+def predicted(lin: Linear, x: np.ndarray, i: int) -> np.ndarray:
+    return lin.y0[i] + lin.jac[i] @ (x - lin.x0)
+
+
+def fit_linear(lin: Linear, drives: Sequence[Drive], idx: Sequence[int], x_start: np.ndarray | None = None) -> np.ndarray:
+    """Bounded least squares (scipy, trust-region reflective) of the linearised model on drives idx."""
+    lo, hi = lin.model.bounds()
+    if lo.size == 0:
+        return np.zeros(0)
+    x0 = np.clip(lin.x0 if x_start is None else x_start, lo, hi)
+    jac_rows = []
+    for i in idx:
+        d = drives[i]
+        m = d.braking
+        jac_rows.append(lin.jac[i][m] / (_scale(d) * math.sqrt(max(int(m.sum()), 1))))
+        if d.target == "battery_energy":
+            dt = np.diff(d.t_s)
+            jac_rows.append((dt @ lin.jac[i])[None, :] / abs(d.measured_energy_j))
+    jmat = np.vstack(jac_rows)
+    res = least_squares(lambda x: residuals(lin, x, drives, idx), x0, jac=lambda x: jmat, bounds=(lo, hi),
+                        method="trf", x_scale=np.maximum(hi - lo, 1e-12))
+    return res.x
+
+
+def folds_of(n: int, k: int | None) -> list[np.ndarray]:
+    """Held-out drive indices per fold: leave-one-drive-out (k None or >= n) or k folds, drive i in fold i % k."""
+    if k is None or k >= n:
+        return [np.array([i]) for i in range(n)]
+    if k < 2:
+        raise ValueError(f"folds = {k}: expected at least 2")
+    return [np.arange(n)[np.arange(n) % k == f] for f in range(k)]
+
+
+def drive_errors(drives: Sequence[Drive], ys: Sequence[np.ndarray]) -> np.ndarray:
+    """Per-drive error in percent from the predicted target per window (see replay.drive_error_percent)."""
+    from .replay import drive_error_percent
+
+    return np.array([drive_error_percent(d, y) for d, y in zip(drives, ys, strict=True)])
+
+
+@dataclass
+class CVResult:
+    """Cross-validated result of one model: per-drive held-out errors (percent) and per-fold parameters."""
+
+    model: Model
+    errors: np.ndarray
+    fold_x: list[np.ndarray]
+    x_all: np.ndarray
+
+    @property
+    def score(self) -> float:
+        return float(np.mean(np.abs(self.errors)))
+
+    @property
+    def se(self) -> float:
+        e = np.abs(self.errors)
+        return float(np.std(e, ddof=1) / math.sqrt(len(e))) if len(e) > 1 else math.inf
+
+    def ci(self, n_drives: int) -> list[tuple[float, float]]:
+        """95 % intervals: jackknife over the folds around the all-drive estimate, clipped to the bounds."""
+        xs = np.array(self.fold_x)
+        k = xs.shape[0]
+        se = np.sqrt((k - 1) / k * np.sum((xs - xs.mean(axis=0)) ** 2, axis=0)) if k > 1 else np.full(xs.shape[1], np.inf)
+        lo, hi = self.model.bounds()
+        return [(float(max(a - 1.96 * s, lo_)), float(min(a + 1.96 * s, hi_)))
+                for a, s, lo_, hi_ in zip(self.x_all, se, lo, hi, strict=True)]
+
+
+def cross_validate(lin: Linear, drives: Sequence[Drive], folds: list[np.ndarray]) -> CVResult:
+    """Fit on the other folds, predict each held-out fold (linearised); also the fit on all drives."""
+    n = len(drives)
+    errs = np.zeros(n)
+    fold_x = []
+    for held in folds:
+        train = np.setdiff1d(np.arange(n), held)
+        x = fit_linear(lin, drives, train)
+        fold_x.append(x)
+        for i in held:
+            errs[i] = drive_errors([drives[i]], [predicted(lin, x, i)])[0]
+    x_all = fit_linear(lin, drives, np.arange(n))
+    return CVResult(lin.model.with_flat(x_all), errs, fold_x, x_all)
+
+
+def paired_bootstrap_p(before: np.ndarray, after: np.ndarray, seed: int = 0, n: int = BOOTSTRAP_SAMPLES) -> float:
+    """One-sided p-value that the mean |error| does not fall, by a paired bootstrap over drives."""
+    gain = np.abs(before) - np.abs(after)
+    if np.allclose(gain, 0.0):
+        return 1.0
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(gain), size=(n, len(gain)))
+    means = gain[idx].mean(axis=1)
+    return float((1 + np.sum(means <= 0.0)) / (n + 1))
+
+
+def collinearity(a: Linear, b: Linear, drives: Sequence[Drive]) -> float:
+    """|correlation| of the prediction changes of two one-parameter-block candidates over all drives (the
+    first parameter of each), 1 when the data cannot tell them apart."""
+    ja = np.concatenate([a.jac[i][:, 0] / _scale(d) for i, d in enumerate(drives)])
+    jb = np.concatenate([b.jac[i][:, 0] / _scale(d) for i, d in enumerate(drives)])
+    na, nb = np.linalg.norm(ja), np.linalg.norm(jb)
+    if na == 0 or nb == 0:
+        return 0.0
+    return float(abs(ja @ jb) / (na * nb))
+
+
+def verify(params: PlantParams, drives: Sequence[Drive], cv: CVResult, folds: list[np.ndarray],
+           progress: bool = False) -> np.ndarray:
+    """Held-out errors of a model from a plain plant run: each drive at the parameters fitted without it."""
+    model = cv.model
+    specs, where = [], []
+    for f, held in enumerate(folds):
+        mf = model.with_flat(cv.fold_x[f])
+        for i in held:
+            specs.append(_spec(mf, drives[i], int(i), params))
+            where.append((int(i), mf))
+    preds = run_envs(params, drives, specs, progress=progress)
+    errs = np.zeros(len(drives))
+    for (i, mf), pr in zip(where, preds, strict=True):
+        y = apply_sensors(mf.effects, mf.thetas, drives[i], pr, pr.target)
+        errs[i] = drive_errors([drives[i]], [y])[0]
+    return errs

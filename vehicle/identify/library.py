@@ -1,0 +1,276 @@
+"""Explain stage: the library of named candidate extensions.
+
+Each `Effect` is a small physical change with a meaning, a parameter vector with bounds, and a one-line
+source. It is never a second copy of the physics: a "plant" effect sets parameters of the one plant model
+(dotted preset keys, per env), an "input" effect transforms a measured input the replay feeds the plant
+(grade, logged heating power), and a "sensor" effect transforms the predicted measured signal (gain, offset,
+delay of a channel). Effects compose: each returns parameter changes relative to the preset (deltas), and
+the changes of several effects on one key add up.
+
+`effects_for(params, target)` lists the effects that apply to a car and target; `by_name` finds one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vehicle.params import PlantParams
+
+from .replay import Drive, Prediction
+
+REFERENCE_TEMPERATURE_C = 20.0
+
+
+@dataclass(frozen=True)
+class Param:
+    """One fitted parameter: name with its unit, the no-effect value and bounds."""
+
+    name: str
+    nominal: float
+    lo: float
+    hi: float
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class Effect:
+    """A named candidate extension.
+
+    Arguments:
+        name: library name (what findings report).
+        kind: "plant", "input" or "sensor".
+        target: the target it applies to (vehicle.identify.replay.TARGETS).
+        meaning: one line on what it models.
+        source: one line on where the form comes from.
+        params: the parameter vector (Param per entry).
+        deltas: (theta, drive, preset) -> {dotted key: change against the preset} (plant and input effects).
+        transform: (theta, drive, prediction, predicted target) -> transformed predicted target (sensor effects).
+        preset_keys: (theta, preset) -> {dotted key: value} to write into an extended preset (plant effects
+            that are plain preset parameters); None when the effect is not a preset parameter.
+        signals: the measured signals it explains.
+    """
+
+    name: str
+    kind: str
+    target: str
+    meaning: str
+    source: str
+    params: tuple[Param, ...]
+    deltas: Callable | None = None
+    transform: Callable | None = None
+    preset_keys: Callable | None = None
+    signals: tuple[str, ...] = ()
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def theta0(self) -> np.ndarray:
+        return np.array([p.nominal for p in self.params])
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([p.lo for p in self.params]), np.array([p.hi for p in self.params])
+
+
+def _scalar(params: PlantParams, key: str) -> float:
+    sec, name = key.split(".", 1)
+    return float(np.mean(getattr(getattr(params, sec), name)))
+
+
+def _absolute(name: str, key: str, lo: float, hi: float, target: str, meaning: str, source: str,
+              params: PlantParams, signals: tuple[str, ...]) -> Effect:
+    """An effect that is one preset parameter, fitted as its absolute value (nominal: the preset's)."""
+    nom = _scalar(params, key)
+    lo, hi = min(lo, nom), max(hi, nom)
+    return Effect(name=name, kind="plant", target=target, meaning=meaning, source=source,
+                  params=(Param(key, nom, lo, hi, "preset parameter"),),
+                  deltas=lambda th, d, p, k=key, n=nom: {k: float(th[0]) - n},
+                  preset_keys=lambda th, p, k=key: {k: float(th[0])}, signals=signals)
+
+
+BEV_SIGNALS = ("battery_current_a", "battery_energy")
+BRAKE_SIGNALS = ("torque_wheel", "ehb_pressure", "disc_temperature")
+
+
+def _bev_effects(params: PlantParams) -> list[Effect]:
+    t = "battery_energy"
+    aux_key = "propulsion.auxiliary_power_w"
+    r_key = "battery.internal_resistance_ohm"
+    out = [
+        Effect("auxiliary_base_load", "plant", t,
+               "low-voltage and thermal-management load beyond the logged heating and air-con (DC/DC, pumps, fans)",
+               "Steinstraeter et al. 2020 (i3 data set): battery power at rest exceeds logged heating + A/C",
+               (Param("auxiliary_power_change_w", 0.0, -_scalar(params, aux_key), 3000.0,
+                      "added to propulsion.auxiliary_power_w"),),
+               deltas=lambda th, d, p: {aux_key: float(th[0])},
+               preset_keys=lambda th, p: {aux_key: _scalar(p, aux_key) + float(th[0])}, signals=BEV_SIGNALS),
+        Effect("auxiliary_load_vs_ambient", "plant", t,
+               "auxiliary load that grows as the ambient temperature leaves 20 degC (cabin and battery conditioning)",
+               "Liu et al. 2018 (Applied Energy 227, 'EV energy vs ambient temperature'): HVAC/auxiliary power rises "
+               "away from ~20 degC",
+               (Param("auxiliary_power_per_k_w", 0.0, -150.0, 150.0,
+                      "W per K of (drive mean ambient - 20 degC)"),),
+               deltas=lambda th, d, p: {aux_key: float(th[0]) * (d.conditions["ambient_temperature_c"]
+                                                                 - REFERENCE_TEMPERATURE_C)},
+               signals=BEV_SIGNALS),
+        Effect("heating_signal_gain", "input", t,
+               "the logged heater power overstates (or understates) what the heater drew: drawn = gain * logged",
+               "vehicle/logs.py notes: the i3 summer logs' CAN heating power often exceeds the battery power at rest",
+               (Param("heating_gain", 1.0, 0.0, 1.5, "drawn heating power / logged"),),
+               deltas=lambda th, d, p: {"input.heating_gain": float(th[0]) - 1.0}, signals=BEV_SIGNALS),
+        _absolute("mass", "chassis.mass_kg", 0.8 * _scalar(params, "chassis.mass_kg"),
+                  1.3 * _scalar(params, "chassis.mass_kg"), t, "vehicle mass with occupants and load",
+                  "Newton: inertial and climbing force m (dv/dt + g sin theta)", params, BEV_SIGNALS),
+        _absolute("aero_drag", "chassis.drag_area_m2", 0.5 * _scalar(params, "chassis.drag_area_m2"),
+                  1.6 * _scalar(params, "chassis.drag_area_m2"), t, "aerodynamic drag area Cd*A",
+                  "road load 0.5 rho CdA v^2 (Gillespie, Fundamentals of Vehicle Dynamics, ch. 4)", params,
+                  BEV_SIGNALS),
+        _absolute("rolling_resistance", "chassis.rolling_resistance_coefficient", 0.004, 0.02, t,
+                  "tyre rolling resistance coefficient", "road load c_rr m g (Gillespie ch. 4)", params, BEV_SIGNALS),
+        Effect("grade_offset", "input", t, "a constant bias of the grade derived from GPS elevation",
+               "GPS altitude bias over distance (elevation-derived grade, vehicle/logs.py grade())",
+               (Param("grade_offset", 0.0, -0.01, 0.01, "added to the grade, rise over run"),),
+               deltas=lambda th, d, p: {"input.grade_offset": float(th[0])}, signals=BEV_SIGNALS),
+        _absolute("inverter_efficiency", "power_electronics.efficiency", 0.80, 0.99, t,
+                  "power electronics efficiency (constant-efficiency inverter)", "thesis 3.4 / 4.6.3", params,
+                  BEV_SIGNALS),
+        _absolute("drivetrain_efficiency", "propulsion.motor_drivetrain_efficiency", 0.85, 1.0, t,
+                  "reduction gear and differential efficiency", "single-speed EV gearbox losses (Gillespie ch. 2)",
+                  params, BEV_SIGNALS),
+        _absolute("battery_resistance", r_key, 0.03, 0.30, t, "battery internal resistance (I^2 R loss)",
+                  "Rint battery model (Plett, Battery Management Systems vol. 1, ch. 2)", params, BEV_SIGNALS),
+        Effect("battery_resistance_vs_temperature", "plant", t,
+               "battery resistance rising as the cell temperature falls: R = R0 exp(k (25 degC - T_battery))",
+               "Arrhenius-type resistance of Li-ion cells (Plett vol. 1, ch. 2; Waag et al. 2013, J. Power Sources 242)",
+               (Param("resistance_temperature_coefficient_per_k", 0.0, 0.0, 0.08, "k of exp(k (25 - T))"),),
+               deltas=lambda th, d, p: {r_key: _scalar(p, r_key) * (
+                   np.exp(float(th[0]) * (25.0 - d.conditions["battery_temperature_c"])) - 1.0)},
+               signals=BEV_SIGNALS),
+        _absolute("regen_lift_off", "propulsion.regen_lift_off_decel_mps2", 0.3, 3.0, t,
+                  "strength of the one-pedal lift-off regeneration", "BMW i3 one-pedal regen (bev-compact sources)",
+                  params, BEV_SIGNALS),
+        _absolute("regen_charge_power_limit", "battery.max_charge_c_rate_per_h", 0.5, 5.0, t,
+                  "regen power limit through the battery charge current limit", "BMS charge current limit",
+                  params, BEV_SIGNALS),
+        Effect("battery_current_sensor", "sensor", t,
+               "battery current sensor gain and offset: measured I = gain * I + offset",
+               "current sensor calibration (BMS shunt / Hall sensor gain and offset error)",
+               (Param("current_gain", 1.0, 0.9, 1.1, "measured / true current"),
+                Param("current_offset_a", 0.0, -10.0, 10.0, "A")),
+               transform=lambda th, d, pr, y: th[0] * y + th[1] * _window_voltage(pr), signals=("battery_current_a",)),
+    ]
+    return out
+
+
+def _window_voltage(pr: Prediction) -> np.ndarray:
+    v = pr.signals["meas_battery_voltage_v"]
+    return 0.5 * (v[1:] + v[:-1])
+
+
+def _delay(d: Drive, y: np.ndarray, delay_s: float) -> np.ndarray:
+    t = d.t_s[1:]
+    return np.interp(t - delay_s, t, y)
+
+
+def _brake_effects(params: PlantParams) -> list[Effect]:
+    t = "torque_wheel"
+    out = []
+    if params.has_ehb:
+        out += [
+            _absolute("ehb_dead_time", "ehb.dead_time_s", 0.0, 0.2, t, "EHB actuator dead time",
+                      "thesis 6.4.1 (0.05 s reaction)", params, BRAKE_SIGNALS),
+            _absolute("ehb_apply_lag", "ehb.apply_time_constant_s", 0.005, 0.2, t,
+                      "EHB pressure build-up time constant (asymmetric lag, apply side)", "thesis 6.4.2", params,
+                      BRAKE_SIGNALS),
+            _absolute("ehb_release_lag", "ehb.release_time_constant_s", 0.005, 0.2, t,
+                      "EHB pressure release time constant (asymmetric lag, release side)", "thesis 6.4.2", params,
+                      BRAKE_SIGNALS),
+            _absolute("ehb_pad_friction_level", "ehb.pad_mu_peak", 0.2, 0.6, t, "EHB pad friction coefficient level",
+                      "thesis 6.3.1 parabolic mu(T)", params, BRAKE_SIGNALS),
+            _absolute("ehb_pad_friction_vs_temperature", "ehb.pad_mu_curvature_per_k2", 0.0, 1e-5, t,
+                      "how fast the EHB pad friction falls away from its peak temperature",
+                      "thesis 6.3.1: mu = peak - curvature (T - T_peak)^2 (Fig 45)", params, BRAKE_SIGNALS),
+        ]
+    conv_keys = [f"{ax}_disc.{f}" for ax in ("front", "rear")
+                 for f in ("face_convection_x_w_per_m2_k", "face_convection_y_w_s05_per_m25_k")]
+    out += [
+        Effect("convection_scale", "plant", t, "disc convective cooling scaled by a factor (all faces)",
+               "thesis Eq 3.7 h = X + Y sqrt(v) - v; the constants from Limpert are estimates",
+               (Param("convection_scale", 1.0, 0.3, 3.0, "factor on X and Y"),),
+               deltas=lambda th, d, p: {k: (float(th[0]) - 1.0) * _scalar(p, k) for k in conv_keys},
+               preset_keys=lambda th, p: {k: float(th[0]) * _scalar(p, k) for k in conv_keys},
+               signals=BRAKE_SIGNALS),
+        Effect("torque_wheel_sensor", "sensor", t, "torque-wheel gain and offset: measured = gain * torque + offset",
+               "torque wheel calibration (Kistler RoadDyn data sheet: gain and zero errors)",
+               (Param("torque_gain", 1.0, 0.8, 1.2, "measured / true"), Param("torque_offset_nm", 0.0, -200.0, 200.0, "Nm")),
+               transform=lambda th, d, pr, y: th[0] * y + th[1], signals=("torque_wheel",)),
+        Effect("torque_wheel_delay", "sensor", t, "extra transmission delay of the torque-wheel signal",
+               "thesis 6.2.2: wireless torque-wheel delay", (Param("torque_delay_s", 0.0, 0.0, 0.5, "s"),),
+               transform=lambda th, d, pr, y: _delay(d, y, float(th[0])), signals=("torque_wheel",)),
+    ]
+    return out
+
+
+def effects_for(params: PlantParams, target: str) -> list[Effect]:
+    """The library's effects that apply to this car and target."""
+    return _bev_effects(params) if target == "battery_energy" else _brake_effects(params)
+
+
+def library_names(params: PlantParams, target: str) -> list[str]:
+    return [e.name for e in effects_for(params, target)]
+
+
+def by_name(params: PlantParams, target: str, names: list[str] | str) -> list[Effect]:
+    """Effects by name ("all" or a list); ValueError naming an unknown one and the known names."""
+    lib = effects_for(params, target)
+    if names == "all":
+        return lib
+    known = {e.name: e for e in lib}
+    out = []
+    for n in names:
+        if n not in known:
+            raise ValueError(f"candidate {n!r} is not in the library for target {target!r}; known: {sorted(known)}")
+        out.append(known[n])
+    return out
+
+
+def env_values(effects: list[Effect], thetas: list[np.ndarray], drive: Drive, params: PlantParams) -> dict[str, float]:
+    """Absolute values of every key the (plant and input) effects touch, for one drive."""
+    delta: dict[str, float] = {}
+    for e, th in zip(effects, thetas, strict=True):
+        if e.deltas is None:
+            continue
+        for k, v in e.deltas(th, drive, params).items():
+            delta[k] = delta.get(k, 0.0) + float(v)
+    out = {}
+    for k, v in delta.items():
+        if k == "input.heating_gain":
+            out[k] = 1.0 + v
+        elif k.startswith("input."):
+            out[k] = v
+        else:
+            out[k] = _scalar(params, k) + v
+    return _clip_to_ranges(out, params)
+
+
+def _clip_to_ranges(values: dict[str, float], params: PlantParams) -> dict[str, float]:
+    """Keep composed values inside the preset fields' validated ranges (sums of deltas may leave them)."""
+    out = {}
+    for k, v in values.items():
+        if not k.startswith("input."):
+            sec, name = k.split(".", 1)
+            meta = type(getattr(params, sec)).__dataclass_fields__[name].metadata
+            lo, hi = meta["range"]
+            v = min(max(v, lo), hi)
+        out[k] = v
+    return out
+
+
+def apply_sensors(effects: list[Effect], thetas: list[np.ndarray], drive: Drive, pred: Prediction,
+                  y: np.ndarray) -> np.ndarray:
+    for e, th in zip(effects, thetas, strict=True):
+        if e.transform is not None:
+            y = e.transform(th, drive, pred, y)
+    return y

@@ -1,0 +1,341 @@
+"""Replay stage: measured logs -> drives, and one batched plant run for many (drive, model variant) envs.
+
+A `Drive` is one measured log made ready for the plant: its follow-mode scenario (measured speed, grade
+from elevation, measured auxiliary load), its start state (first SOC, ambient temperature), its record
+grid and, on that grid, the measured target and every other measured signal (for the diagnosis).
+
+An `EnvSpec` is one env of a batched run: a drive plus a model variant, given as dotted preset parameters
+("chassis.mass_kg": 1400.0; per-env parameter values, vehicle.params) and input transforms
+("input.heating_gain", "input.grade_offset"). `run_envs` puts every spec into a batched Plant (drives of
+similar length share one Plant, so no env runs far past its drive's end) and returns the predicted signals
+on each drive's grid. Measured-signal (sensor) transforms need no plant run; `vehicle.identify.library`
+applies them to these predictions.
+
+Targets (what the calibration scores):
+
+- "battery_energy" (battery-electric cars): per record window the mean battery terminal power (W), from the
+  plant's exact battery energy account and the measured integral of V * I; the per-drive error is the
+  battery energy error in percent of the measured energy.
+- "torque_wheel" (the thesis car's brake rig): the torque-wheel torque (sum of the corners the log has) at
+  each record instant; the per-drive error is the RMS torque error in percent of the RMS measured torque
+  over the samples where the car brakes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vehicle import kernels as K
+from vehicle.logs import MeasuredLog
+from vehicle.params import PlantParams
+from vehicle.plant import Plant
+from vehicle.scenario import Scenario
+from vehicle.signals import LOG_INDEX
+
+TARGETS = ("battery_energy", "torque_wheel")
+INPUT_KEYS = ("input.heating_gain", "input.grade_offset")
+TORQUE_WHEEL = tuple(f"torque_wheel_{c}_nm" for c in ("fl", "fr", "rl", "rr"))
+BRAKING_FRACTION = 0.05  # torque_wheel error counts samples whose |measured torque| exceeds this share of the peak
+# plant signals recorded per target (log columns; "meas_*" are the sensor outputs)
+_RECORD = {
+    "battery_energy": ("speed_mps", "meas_battery_voltage_v", "meas_battery_current_a", "soc_percent",
+                       "motor_torque_nm"),
+    "torque_wheel": ("speed_mps", "meas_ehb_pressure_fl_pa", "meas_ehb_pressure_rl_pa", "oem_pressure_front_pa",
+                     "disc_temperature_fl_c", "disc_temperature_rl_c") + tuple(f"meas_{n}" for n in TORQUE_WHEEL),
+}
+# measured signal -> predicted signal (for the diagnosis of every signal both sides have)
+PREDICTED_AS = {"speed_mps": "speed_mps", "battery_voltage_v": "meas_battery_voltage_v",
+                "battery_current_a": "meas_battery_current_a", "soc_percent": "soc_percent",
+                "ehb_pressure_fl_pa": "meas_ehb_pressure_fl_pa", "ehb_pressure_rl_pa": "meas_ehb_pressure_rl_pa",
+                "oem_pressure_front_pa": "oem_pressure_front_pa", "disc_temperature_fl_c": "disc_temperature_fl_c",
+                "disc_temperature_rl_c": "disc_temperature_rl_c"}
+
+
+def default_target(params: PlantParams) -> str:
+    """battery_energy for a battery-electric car, torque_wheel for the thesis car."""
+    return "battery_energy" if params.propulsion_kind == "motor" else "torque_wheel"
+
+
+def _cumulative(t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    out = np.zeros_like(y)
+    out[1:] = np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))
+    return out
+
+
+@dataclass
+class Drive:
+    """One measured drive prepared for replay.
+
+    Arguments:
+        name: the log's name.
+        log: the measured log.
+        scenario: follow-mode scenario (measured speed, grade, measured auxiliary load).
+        t_s: (W + 1,) record instants from the drive's start; window w is (t_s[w], t_s[w + 1]].
+        target: target name (TARGETS).
+        measured: (W,) the measured target per window (W for battery_energy, Nm for torque_wheel).
+        measured_energy_j: measured battery energy over the drive (battery_energy) or None.
+        signals: measured signal name -> (W,) value per window (window mean for battery_energy, the
+            value at the window's end for torque_wheel), plus "elapsed_time_s".
+        conditions: drive-level conditions (ambient_temperature_c, battery_temperature_c) for library
+            effects that depend on them.
+        start: keyword arguments of Plant.reset for this drive (initial SOC, initial temperature).
+        heating_w, other_aux_w: the scenario-grid parts of the measured auxiliary load (heating, the rest).
+    """
+
+    name: str
+    log: MeasuredLog
+    scenario: Scenario
+    t_s: np.ndarray
+    target: str
+    measured: np.ndarray
+    measured_energy_j: float | None
+    signals: dict[str, np.ndarray]
+    conditions: dict[str, float]
+    start: dict[str, float] = field(default_factory=dict)
+    heating_w: np.ndarray | None = None
+    other_aux_w: np.ndarray | None = None
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1])
+
+    @property
+    def braking(self) -> np.ndarray:
+        """(W,) mask of the windows that count for the torque_wheel error (all windows for battery_energy)."""
+        if self.target != "torque_wheel":
+            return np.ones(self.measured.shape, dtype=bool)
+        m = np.abs(self.measured)
+        return m > BRAKING_FRACTION * max(float(np.max(m)), 1e-9)
+
+
+def _window_values(log: MeasuredLog, t_rec: np.ndarray, mean: bool) -> dict[str, np.ndarray]:
+    t = log.time_s - log.time_s[0]
+    out = {}
+    for k, v in log.signals.items():
+        if mean:
+            c = np.interp(t_rec, t, _cumulative(t, v))
+            out[k] = np.diff(c) / np.diff(t_rec)
+        else:
+            out[k] = np.interp(t_rec[1:], t, v)
+    out["elapsed_time_s"] = 0.5 * (t_rec[1:] + t_rec[:-1]) if mean else t_rec[1:].copy()
+    return out
+
+
+def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str | None = None,
+                   record_period_s: float | None = None, heating: str = "can", dt_s: float = 0.1) -> list[Drive]:
+    """Drives of the logs for `target` (default: default_target(params)); record_period_s defaults to 2 s
+    (battery_energy) or 0.05 s (torque_wheel). A log without the target's signals raises ValueError."""
+    target = target or default_target(params)
+    if target not in TARGETS:
+        raise ValueError(f"target = {target!r}: expected one of {list(TARGETS)}")
+    if target == "battery_energy" and params.propulsion_kind != "motor":
+        raise ValueError(f"target 'battery_energy' needs a battery-electric preset; {params.name!r} has "
+                         f"propulsion.kind {params.propulsion_kind!r}")
+    period = record_period_s or (2.0 if target == "battery_energy" else 0.05)
+    drives = []
+    for lg in logs:
+        need = ("battery_voltage_v", "battery_current_a") if target == "battery_energy" else ()
+        miss = [n for n in need if n not in lg.names]
+        if target == "torque_wheel" and not any(n in lg.names for n in TORQUE_WHEEL):
+            miss = [f"one of {list(TORQUE_WHEEL)}"]
+        if miss:
+            raise ValueError(f"log {lg.name!r}: target {target!r} needs signal(s) {miss}; it has {sorted(lg.names)}")
+        sc = lg.to_scenario(dt_s, heating=heating)
+        if target == "torque_wheel" and any(f"ehb_request_{c}_pa" in lg.names for c in ("fl", "fr", "rl", "rr")):
+            t = lg.time_s - lg.time_s[0]
+            req = np.stack([np.interp(sc.time_s, t, lg.signals.get(f"ehb_request_{c}_pa", np.zeros_like(t)))
+                            for c in ("fl", "fr", "rl", "rr")], axis=1)
+            sc = dataclasses.replace(sc, ehb_pressure_pa=np.maximum(req, 0.0))
+        n_w = int(math.floor(sc.duration_s / period + 1e-9))
+        if n_w < 2:
+            raise ValueError(f"log {lg.name!r}: {sc.duration_s:.1f} s is shorter than two record periods ({period} s)")
+        t_rec = np.arange(n_w + 1) * period
+        t_log = lg.time_s - lg.time_s[0]
+        signals = _window_values(lg, t_rec, mean=target == "battery_energy")
+        e_meas = None
+        if target == "battery_energy":
+            e_cum = np.interp(t_rec, t_log, _cumulative(t_log, lg.battery_power_w()))
+            measured = np.diff(e_cum) / period
+            e_meas = float(e_cum[-1])
+        else:
+            measured = sum(signals[n] for n in TORQUE_WHEEL if n in signals)
+        start: dict[str, float] = {}
+        if params.propulsion_kind == "motor" and "soc_percent" in lg.names:
+            start["initial_soc_percent"] = float(lg.signal("soc_percent")[0])
+        amb = float(np.mean(lg.signal("ambient_temperature_c"))) if "ambient_temperature_c" in lg.names else \
+            float(np.mean(params.sim.ambient_temperature_c))
+        if "ambient_temperature_c" in lg.names:
+            start["initial_temperature_c"] = amb
+        cond = {"ambient_temperature_c": amb,
+                "battery_temperature_c": float(np.mean(lg.signal("battery_temperature_c")))
+                if "battery_temperature_c" in lg.names else amb}
+        heat = other = None
+        if sc.meta.get("aux_power_w") is not None:
+            h_name = {"can": "heating_power_w", "lin": "heating_power_lin_w"}.get(heating)
+            if h_name and h_name in lg.names:
+                heat = np.interp(sc.time_s, t_log, lg.signal(h_name))
+                other = np.maximum(sc.meta["aux_power_w"] - heat, 0.0)
+        drives.append(Drive(name=lg.name, log=lg, scenario=sc, t_s=t_rec, target=target, measured=measured,
+                            measured_energy_j=e_meas, signals=signals, conditions=cond, start=start,
+                            heating_w=heat, other_aux_w=other))
+    return drives
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """One env of a batched run: drive index and model variant (dotted preset keys and input.* keys)."""
+
+    drive: int
+    values: tuple[tuple[str, float], ...] = ()
+
+    @staticmethod
+    def of(drive: int, values: dict[str, float] | None = None) -> EnvSpec:
+        return EnvSpec(drive, tuple(sorted((values or {}).items())))
+
+
+def _scenario_for(d: Drive, inputs: dict[str, float]) -> Scenario:
+    g = inputs.get("input.grade_offset", 0.0)
+    h = inputs.get("input.heating_gain", 1.0)
+    sc = d.scenario
+    if g == 0.0 and h == 1.0:
+        return sc
+    meta = dict(sc.meta)
+    if h != 1.0 and d.heating_w is not None:
+        meta["aux_power_w"] = np.maximum(d.other_aux_w + h * d.heating_w, 0.0)
+    return dataclasses.replace(sc, grade=np.clip(sc.grade + g, -0.5, 0.5), meta=meta)
+
+
+def _buckets(durations: np.ndarray, waste: float = 0.15) -> list[np.ndarray]:
+    """Env indices grouped so that no env in a group is shorter than (1 - waste) of the group's longest."""
+    order = np.argsort(-durations, kind="stable")
+    groups, cur, top = [], [], None
+    for i in order:
+        if top is None or durations[i] >= (1.0 - waste) * top:
+            cur.append(i)
+            top = durations[i] if top is None else top
+        else:
+            groups.append(np.array(cur))
+            cur, top = [i], durations[i]
+    if cur:
+        groups.append(np.array(cur))
+    return groups
+
+
+@dataclass
+class Prediction:
+    """Predicted signals of one env on its drive's record grid.
+
+    target: (W,) the predicted target per window; signals: recorded plant signals (W + 1,) at t_s;
+    energy_j: battery energy over the drive (battery_energy) or None.
+    """
+
+    target: np.ndarray
+    signals: dict[str, np.ndarray]
+    energy_j: float | None
+
+
+def run_envs(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSpec], physics_dt_s: float | None = None,
+             progress: bool = False, max_envs: int = 4096) -> list[Prediction]:
+    """Run every spec as an env of batched plant runs (drives of similar length share a Plant) and return the
+    predictions in spec order. physics_dt_s overrides sim.physics_dt_s (default: 5 ms for battery_energy,
+    converged for the energy within 0.01 % of 1 ms, and the preset's step for torque_wheel)."""
+    from tqdm import tqdm
+
+    if not specs:
+        return []
+    target = drives[specs[0].drive].target
+    dt = physics_dt_s or (0.005 if target == "battery_energy" else float(np.max(params.sim.physics_dt_s)))
+    base = params.replace(**{"sim.physics_dt_s": dt}) if dt != params.sim.physics_dt_s else params
+    dur = np.array([drives[s.drive].duration_s for s in specs])
+    out: list[Prediction | None] = [None] * len(specs)
+    groups = [g[i:i + max_envs] for g in _buckets(dur) for i in range(0, len(g), max_envs)]
+    total = int(sum(dur[g].max() / dt * len(g) for g in groups))
+    with tqdm(total=total, unit="env-step", unit_scale=True, disable=not progress, desc="replay") as bar:
+        for g in groups:
+            for j, pred in zip(g, _run_group(base, drives, [specs[j] for j in g], dt, bar), strict=True):
+                out[j] = pred
+    return out  # type: ignore[return-value]
+
+
+def _run_group(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSpec], dt: float, bar) -> list[Prediction]:
+    n = len(specs)
+    keys = sorted({k for s in specs for k, _ in s.values if not k.startswith("input.")})
+    over = {}
+    for k in keys:
+        sec, name = k.split(".", 1)
+        nominal = float(np.mean(getattr(getattr(params, sec), name)))
+        over[k] = tuple(dict(s.values).get(k, nominal) for s in specs)
+    p = params.replace(**over) if over else params
+    cache: dict = {}
+    scen = []
+    for s in specs:
+        inputs = {k: v for k, v in s.values if k.startswith("input.")}
+        key = (s.drive, tuple(sorted(inputs.items())))
+        if key not in cache:
+            cache[key] = _scenario_for(drives[s.drive], inputs)
+        scen.append(cache[key])
+    plant = Plant(p, n_envs=n)
+    starts = [drives[s.drive].start for s in specs]
+    kw = {}
+    for name in ("initial_soc_percent", "initial_temperature_c"):
+        if any(name in st for st in starts):
+            default = float(np.mean(p.battery.initial_soc_percent)) if name == "initial_soc_percent" else \
+                float(np.mean(p.sim.ambient_temperature_c))
+            kw[name] = [st.get(name, default) for st in starts]
+    plant.reset(scen, **kw)
+    period = float(drives[specs[0].drive].t_s[1] - drives[specs[0].drive].t_s[0])
+    stride = int(round(period / dt))
+    if abs(stride * dt - period) > 1e-9 * period:
+        raise ValueError(f"record period {period} s is not a multiple of the physics step {dt} s")
+    target = drives[specs[0].drive].target
+    cols = [LOG_INDEX[c] for c in _RECORD[target]]
+    n_rec = np.array([len(drives[s.drive].t_s) for s in specs])
+    rows = int(n_rec.max())
+    rec = np.zeros((n, rows, len(cols)))
+    energy = np.zeros((n, rows))
+    rec[:, 0] = _initial(plant, cols)
+    for r in range(1, rows):
+        lg = plant.new_log(1)
+        plant.advance(stride, log=lg, log_stride=stride)
+        rec[:, r] = lg[:, 0, cols]
+        energy[:, r] = plant.state["energy_j"][:, K.E_BATT_TERMINAL]
+        bar.update(stride * n)
+    out = []
+    names = _RECORD[target]
+    for j, s in enumerate(specs):
+        d = drives[s.drive]
+        m = n_rec[j]
+        sig = {nm: rec[j, :m, c].copy() for c, nm in enumerate(names)}
+        if target == "battery_energy":
+            e = energy[j, :m]
+            out.append(Prediction(target=np.diff(e) / np.diff(d.t_s), signals=sig, energy_j=float(e[-1])))
+        else:
+            tw = sum(sig[f"meas_{nm}"] for nm in TORQUE_WHEEL if nm in d.log.names)
+            out.append(Prediction(target=np.asarray(tw)[1:], signals=sig, energy_j=None))
+    return out
+
+
+def _initial(plant: Plant, cols: list[int]) -> np.ndarray:
+    """Record row 0: the initial state (speed, sensors at their reset values, temperatures); NaN-free."""
+    row = np.zeros((plant.n, len(cols)))
+    for j, c in enumerate(cols):
+        if c == LOG_INDEX["speed_mps"]:
+            row[:, j] = plant.state["v"]
+        elif c == LOG_INDEX.get("soc_percent"):
+            row[:, j] = plant.battery["soc_percent"] if plant.is_bev else 0.0
+    return row
+
+
+def drive_error_percent(d: Drive, pred_target: np.ndarray, pred_energy_j: float | None = None) -> float:
+    """Per-drive error in percent: battery energy error (signed) or RMS torque error over braking windows."""
+    if d.target == "battery_energy":
+        e_pred = pred_energy_j if pred_energy_j is not None else float(np.sum(pred_target * np.diff(d.t_s)))
+        return 100.0 * (e_pred - d.measured_energy_j) / max(abs(d.measured_energy_j), 1e-9)
+    m = d.braking
+    return 100.0 * float(np.sqrt(np.mean((pred_target[m] - d.measured[m]) ** 2))
+                         / max(np.sqrt(np.mean(d.measured[m] ** 2)), 1e-9))
