@@ -1,4 +1,4 @@
-"""The `regen` command line: simulate, validate, replay, evaluate, demo."""
+"""The `regen` command line: simulate, validate, replay, evaluate, demo, calibrate."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ from pathlib import Path
 
 def _cmd_simulate(a: argparse.Namespace) -> int:
     from vehicle.cycles import scenario_by_name
-    from vehicle.params import load_preset
+    from vehicle.identify.cli import preset_from_args
     from vehicle.plotting import plot_run
     from vehicle.sim import simulate
 
-    params = load_preset(a.preset)
+    params = preset_from_args(a)
     scenario = scenario_by_name(a.cycle)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -54,11 +54,11 @@ def _cmd_validate(a: argparse.Namespace) -> int:
 
 
 def _cmd_replay(a: argparse.Namespace) -> int:
+    from vehicle.identify.cli import preset_from_args
     from vehicle.logs import read_logs
-    from vehicle.params import load_preset
     from vehicle.replay import median_abs_error_percent, replay
 
-    params = load_preset(a.preset)
+    params = preset_from_args(a)
     logs = read_logs(a.log, a.format)
     results = replay(params, logs, progress=not a.json, heating=a.heating)
     rows = [r.as_dict() for r in results]
@@ -81,7 +81,15 @@ def _cmd_replay(a: argparse.Namespace) -> int:
 def _cmd_evaluate(a: argparse.Namespace) -> int:
     from .evaluate import json_safe_row
 
-    ev = _evaluate(a.policies.split(","), a.suite, a.car, a.control_period, progress=not (a.json or a.quiet))
+    car = a.car
+    if getattr(a, "preset", None) or getattr(a, "set_values", None):
+        from vehicle.identify.cli import preset_from_args
+
+        from .core import car_setup
+
+        a.preset = a.preset or a.car
+        car = car_setup(preset_from_args(a))
+    ev = _evaluate(a.policies.split(","), a.suite, car, a.control_period, progress=not (a.json or a.quiet))
     paths = ev.write(a.out)
     if a.json:
         print(json.dumps([json_safe_row(r) for r in ev.summary]))
@@ -92,7 +100,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     return 0
 
 
-def _evaluate(policies: list[str], suite: str, car: str, control_period: float, progress: bool):
+def _evaluate(policies: list[str], suite: str, car, control_period: float, progress: bool):
     from .evaluate import evaluate
 
     return evaluate([p.strip() for p in policies if p.strip()], suite, car, control_period, progress=progress)
@@ -111,8 +119,10 @@ def _cmd_demo(a: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="regen", description="regen-env: additive regenerative braking research")
     sub = ap.add_subparsers(dest="command", required=True)
+    from vehicle.identify.cli import add_calibrate_parser, add_preset_args
+
     s = sub.add_parser("simulate", help="run a preset over a cycle or manoeuvre; write signals and a plot")
-    s.add_argument("--preset", default="saab-93-ehb")
+    add_preset_args(s, "saab-93-ehb")
     s.add_argument("--cycle", default="wltc3b",
                    help="shipped cycle (udds, hwfet, us06, wltc3a, wltc3b, nedc, ftp75, tsdc), a CSV path, "
                         "or a manoeuvre such as 'stop:v0_mps=27.8,decel_mps2=4', 'panic_stop:v0_mps=30', "
@@ -131,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--json", action="store_true", help="print a JSON list of checks")
     v.set_defaults(func=_cmd_validate)
     r = sub.add_parser("replay", help="drive the plant with measured logs and compare predicted with measured")
-    r.add_argument("--preset", default="bev-compact")
+    add_preset_args(r, "bev-compact")
     r.add_argument("--log", required=True, help="a log file or a folder of logs")
     r.add_argument("--format", default="auto", choices=("auto", "bmw-i3", "table"))
     r.add_argument("--heating", default="can", choices=("can", "lin", "auto", "none"),
@@ -151,11 +161,13 @@ def build_parser() -> argparse.ArgumentParser:
                                 + ", proportional-<k>, random-toggle, each optionally with +slip and +panic")
             e.add_argument("--suite", default="standard", choices=SUITES)
             e.add_argument("--car", default="saab-93-ehb", help="saab-93-ehb (EHB emulation) or bev-compact")
+            add_preset_args(e, None)
         e.add_argument("--control-period", type=float, default=0.02, help="strategy period (s), >= 0.001")
         e.add_argument("--out", default=f"out/{name}")
         e.add_argument("--json", action="store_true", help="print one JSON list of objects, one per policy")
         e.add_argument("--quiet", action="store_true", help="no progress bar")
         e.set_defaults(func=_cmd_evaluate if name == "evaluate" else _cmd_demo)
+    add_calibrate_parser(sub)
     return ap
 
 

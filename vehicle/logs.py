@@ -648,7 +648,8 @@ def read_bmw_i3(path: str | os.PathLike) -> MeasuredLog:
             raise ValueError(f"{p}: column {i + 1}: {e}") from None
         name, scale = m if m is not None else (_slug(h), 1.0)
         if name in source_cols:
-            notes.append(f"column {i + 1} {h.strip()!r} repeats signal {name!r} of column {source_cols[name]!r}: ignored")
+            notes.append(f"column {i + 1} {h.strip()!r} repeats signal {name!r} of column "
+                         f"{source_cols[name]!r}: ignored")
             continue
         if m is not None and _unit_malformed(h):
             header_notes.append(f"column {h.strip()!r}: malformed unit brackets, read as [{_unit_of(h) or 'default'}]")

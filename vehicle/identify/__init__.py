@@ -14,6 +14,13 @@ Stages, one module each (DESIGN.md roadmap step 6):
 - `pipeline.calibrate`: the stages in order; `cli` adds `regen calibrate`.
 """
 
-from .pipeline import CalibrationResult, calibrate
-
 __all__ = ["CalibrationResult", "calibrate"]
+
+
+def __getattr__(name: str):
+    # lazy: the command line imports vehicle.identify.cli for its options without scipy and statsmodels
+    if name in __all__:
+        from . import pipeline
+
+        return getattr(pipeline, name)
+    raise AttributeError(name)

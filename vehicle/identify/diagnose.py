@@ -27,7 +27,7 @@ from statsmodels.stats.diagnostic import acorr_ljungbox
 from .replay import Drive
 
 MAX_LAG = 5
-SURROGATES = 199
+SURROGATES = 99
 SPEED_BANDS_KMH = (0.0, 1.0, 30.0, 60.0, 90.0, 250.0)
 
 
@@ -62,7 +62,8 @@ class SignalCorrelation:
 
 
 def cross_correlations(res: Sequence[np.ndarray], drives: Sequence[Drive], max_lag: int = MAX_LAG,
-                       surrogates: int = SURROGATES, seed: int = 0, exclude: Sequence[str] = ()) -> list[SignalCorrelation]:
+                       surrogates: int = SURROGATES, seed: int = 0,
+                       exclude: Sequence[str] = ()) -> list[SignalCorrelation]:
     """Residual cross-correlation with every measured signal present in all drives, with surrogate p-values."""
     names = sorted(set.intersection(*(set(d.signals) for d in drives)) - set(exclude))
     rng = np.random.default_rng(seed)
@@ -125,7 +126,8 @@ def where(res: Sequence[np.ndarray], drives: Sequence[Drive]) -> dict:
         m = (v >= lo) & (v < hi)
         if m.any():
             out["speed_kmh"].append({"band": f"{lo:g}-{hi:g}", "share_of_time": float(m.mean()),
-                                     "mean_residual": float(e[m].mean()), "share_of_squared_error": float(np.sum(e[m] ** 2) / tot)})
+                                     "mean_residual": float(e[m].mean()),
+                                     "share_of_squared_error": float(np.sum(e[m] ** 2) / tot)})
     meas = np.concatenate([d.measured for d in drives])
     labels = ("driving", "regenerating") if drives[0].target == "battery_energy" else ("braking", "released")
     masks = (meas > 0, meas <= 0) if drives[0].target == "battery_energy" else (

@@ -158,7 +158,8 @@ def predicted(lin: Linear, x: np.ndarray, i: int) -> np.ndarray:
     return lin.y0[i] + lin.jac[i] @ (x - lin.x0)
 
 
-def fit_linear(lin: Linear, drives: Sequence[Drive], idx: Sequence[int], x_start: np.ndarray | None = None) -> np.ndarray:
+def fit_linear(lin: Linear, drives: Sequence[Drive], idx: Sequence[int],
+               x_start: np.ndarray | None = None) -> np.ndarray:
     """Bounded least squares (scipy, trust-region reflective) of the linearised model on drives idx."""
     lo, hi = lin.model.bounds()
     if lo.size == 0:
@@ -216,7 +217,8 @@ class CVResult:
         """95 % intervals: jackknife over the folds around the all-drive estimate, clipped to the bounds."""
         xs = np.array(self.fold_x)
         k = xs.shape[0]
-        se = np.sqrt((k - 1) / k * np.sum((xs - xs.mean(axis=0)) ** 2, axis=0)) if k > 1 else np.full(xs.shape[1], np.inf)
+        se = (np.sqrt((k - 1) / k * np.sum((xs - xs.mean(axis=0)) ** 2, axis=0)) if k > 1
+              else np.full(xs.shape[1], np.inf))
         lo, hi = self.model.bounds()
         return [(float(max(a - 1.96 * s, lo_)), float(min(a + 1.96 * s, hi_)))
                 for a, s, lo_, hi_ in zip(self.x_all, se, lo, hi, strict=True)]

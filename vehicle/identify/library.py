@@ -94,10 +94,14 @@ BEV_SIGNALS = ("battery_current_a", "battery_energy")
 BRAKE_SIGNALS = ("torque_wheel", "ehb_pressure", "disc_temperature")
 
 
+# Battery resistance (constant or vs temperature) is not in the battery_energy library: the battery's terminal
+# energy V * I is what the motor, inverter and auxiliaries draw, whatever the internal resistance (it changes
+# the terminal voltage and current, not their product), so per-drive energy cannot see it.
+
+
 def _bev_effects(params: PlantParams) -> list[Effect]:
     t = "battery_energy"
     aux_key = "propulsion.auxiliary_power_w"
-    r_key = "battery.internal_resistance_ohm"
     out = [
         Effect("auxiliary_base_load", "plant", t,
                "low-voltage and thermal-management load beyond the logged heating and air-con (DC/DC, pumps, fans)",
@@ -139,15 +143,6 @@ def _bev_effects(params: PlantParams) -> list[Effect]:
         _absolute("drivetrain_efficiency", "propulsion.motor_drivetrain_efficiency", 0.85, 1.0, t,
                   "reduction gear and differential efficiency", "single-speed EV gearbox losses (Gillespie ch. 2)",
                   params, BEV_SIGNALS),
-        _absolute("battery_resistance", r_key, 0.03, 0.30, t, "battery internal resistance (I^2 R loss)",
-                  "Rint battery model (Plett, Battery Management Systems vol. 1, ch. 2)", params, BEV_SIGNALS),
-        Effect("battery_resistance_vs_temperature", "plant", t,
-               "battery resistance rising as the cell temperature falls: R = R0 exp(k (25 degC - T_battery))",
-               "Arrhenius-type resistance of Li-ion cells (Plett vol. 1, ch. 2; Waag et al. 2013, J. Power Sources 242)",
-               (Param("resistance_temperature_coefficient_per_k", 0.0, 0.0, 0.08, "k of exp(k (25 - T))"),),
-               deltas=lambda th, d, p: {r_key: _scalar(p, r_key) * (
-                   np.exp(float(th[0]) * (25.0 - d.conditions["battery_temperature_c"])) - 1.0)},
-               signals=BEV_SIGNALS),
         _absolute("regen_lift_off", "propulsion.regen_lift_off_decel_mps2", 0.3, 3.0, t,
                   "strength of the one-pedal lift-off regeneration", "BMW i3 one-pedal regen (bev-compact sources)",
                   params, BEV_SIGNALS),
@@ -204,7 +199,8 @@ def _brake_effects(params: PlantParams) -> list[Effect]:
                signals=BRAKE_SIGNALS),
         Effect("torque_wheel_sensor", "sensor", t, "torque-wheel gain and offset: measured = gain * torque + offset",
                "torque wheel calibration (Kistler RoadDyn data sheet: gain and zero errors)",
-               (Param("torque_gain", 1.0, 0.8, 1.2, "measured / true"), Param("torque_offset_nm", 0.0, -200.0, 200.0, "Nm")),
+               (Param("torque_gain", 1.0, 0.8, 1.2, "measured / true"),
+                Param("torque_offset_nm", 0.0, -200.0, 200.0, "Nm")),
                transform=lambda th, d, pr, y: th[0] * y + th[1], signals=("torque_wheel",)),
         Effect("torque_wheel_delay", "sensor", t, "extra transmission delay of the torque-wheel signal",
                "thesis 6.2.2: wireless torque-wheel delay", (Param("torque_delay_s", 0.0, 0.0, 0.5, "s"),),

@@ -217,7 +217,8 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
         sel_err = F.verify(params, sel, current_cv, fl, progress=progress)
         for f in findings[-1:]:
             f.held_out_error_after = _median_abs(sel_err)
-            f.gain_percent = 100.0 * (f.held_out_error_before - f.held_out_error_after) / max(f.held_out_error_before, 1e-12)
+            f.gain_percent = (100.0 * (f.held_out_error_before - f.held_out_error_after)
+                              / max(f.held_out_error_before, 1e-12))
     else:
         sel_err = base_err
     res_after, y_after = _residuals(params, sel, final_model, current_cv, fl, progress)
@@ -229,7 +230,8 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
                    and abs(c["peak_correlation"]) > 0.1]
     baseline = dict(zip([d.name for d in sel], base_err.tolist(), strict=True))
     final = dict(zip([d.name for d in sel], sel_err.tolist(), strict=True))
-    split = f"cross-validated by drive over {len(sel)} drives ({'leave-one-drive-out' if k is None or k >= len(sel) else f'{k}-fold'})"
+    how = "leave-one-drive-out" if k is None or k >= len(sel) else f"{k}-fold"
+    split = f"cross-validated by drive over {len(sel)} drives ({how})"
     if test:
         tb = F.run_envs(params, test, [F.EnvSpec.of(i) for i in range(len(test))], progress=progress)
         baseline = {d.name: F.drive_errors([d], [p.target])[0] for d, p in zip(test, tb, strict=True)}

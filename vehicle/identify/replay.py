@@ -262,7 +262,8 @@ def run_envs(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSp
     return out  # type: ignore[return-value]
 
 
-def _run_group(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSpec], dt: float, bar) -> list[Prediction]:
+def _run_group(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSpec], dt: float,
+               bar) -> list[Prediction]:
     n = len(specs)
     keys = sorted({k for s in specs for k, _ in s.values if not k.startswith("input.")})
     over = {}

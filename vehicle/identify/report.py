@@ -35,8 +35,9 @@ def extended_preset_text(res: CalibrationResult, params: PlantParams, preset: st
         for e, th in zip(model.effects, model.thetas, strict=True):
             vals = e.preset_keys(th, params) if e.preset_keys is not None else None
             if vals is None:
-                notes.append(f"# {e.name} ({e.kind}): {', '.join(f'{p.name} = {float(x):.6g}' for p, x in zip(e.params, th, strict=True))}"
-                             " -- not a preset parameter; apply it where the replay applies it (vehicle.identify.library)")
+                vals_txt = ", ".join(f"{p.name} = {float(x):.6g}" for p, x in zip(e.params, th, strict=True))
+                notes.append(f"# {e.name} ({e.kind}): {vals_txt} -- not a preset parameter; apply it where the "
+                             "replay applies it (vehicle.identify.library)")
                 continue
             for key, v in vals.items():
                 sec, name = key.split(".", 1)
@@ -49,7 +50,8 @@ def extended_preset_text(res: CalibrationResult, params: PlantParams, preset: st
                 notes.append(f"# {key} = {float(v):.6g} (calibrated: {e.name})")
     name_line = re.compile(r'^name\s*=\s*"([^"]*)"', re.M)
     text = name_line.sub(lambda m: f'name = "{m.group(1)}-calibrated"', text, count=1)
-    head = ["# Extended by `regen calibrate` (vehicle.identify): " + (", ".join(res.final_effects) or "no significant finding"),
+    head = ["# Extended by `regen calibrate` (vehicle.identify): "
+            + (", ".join(res.final_effects) or "no significant finding"),
             f"# {res.split}"] + notes
     return "\n".join(head) + "\n" + text
 
@@ -123,7 +125,8 @@ def markdown(res: CalibrationResult, plots: dict[str, str]) -> str:
     j = res.as_json()
     lines = [f"# Calibration report: {res.target}", "", f"Metric: {res.metric}. {res.split}.", ""]
     lines += [f"Baseline median held-out error: **{j['baseline']['median_held_out_error']:.2f} %**; "
-              f"final ({', '.join(res.final_effects) or 'nominal'}): **{j['final']['median_held_out_error']:.2f} %**.", ""]
+              f"final ({', '.join(res.final_effects) or 'nominal'}): "
+              f"**{j['final']['median_held_out_error']:.2f} %**.", ""]
     lines += ["## Findings", ""]
     if not res.findings:
         lines += ["No candidate extension gives a significant held-out gain.", ""]
@@ -144,9 +147,11 @@ def markdown(res: CalibrationResult, plots: dict[str, str]) -> str:
     for c in res.diagnosis_before["correlations"][:12]:
         lines.append(f"| {c['signal']} | {c['peak_correlation']:+.3f} | {c['lag_windows']} | {c['band_95']:.3f} | "
                      f"{c['p_value']:.3f} |")
-    lines += ["", "| speed band km/h | share of time | mean residual | share of squared error |", "|---|---:|---:|---:|"]
+    lines += ["", "| speed band km/h | share of time | mean residual | share of squared error |",
+              "|---|---:|---:|---:|"]
     for b in res.diagnosis_before["where"]["speed_kmh"]:
-        lines.append(f"| {b['band']} | {b['share_of_time']:.2f} | {b['mean_residual']:.4g} | {b['share_of_squared_error']:.2f} |")
+        lines.append(f"| {b['band']} | {b['share_of_time']:.2f} | {b['mean_residual']:.4g} | "
+                     f"{b['share_of_squared_error']:.2f} |")
     lines += ["", "## Candidates (screening, cross-validated)", "", "| effect | median held-out error % | p |",
               "|---|---:|---:|"]
     for c in sorted(res.candidates, key=lambda c: c["mean_held_out_error"]):

@@ -1,0 +1,118 @@
+"""A generator of "measured" BEV drives for the calibration tests: the plant with an effect the nominal preset
+lacks, realistic sensor noise and quantisation, several drives of different cycles and ambient temperatures.
+
+The effect, its size and the noise come from a seed; the code under test (vehicle.identify) never sees them.
+Effects are injected by the generator's own means (preset fields, the logged signals), not through the
+library under test. `TRUTH` names each effect by the library name the pipeline should report.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from vehicle.cycles import load_cycle
+from vehicle.logs import MeasuredLog
+from vehicle.params import load_preset
+from vehicle.sim import simulate
+
+SEGMENT_S = 100.0
+CYCLES = (("udds", 180.0), ("hwfet", 200.0), ("us06", 120.0), ("wltc3b", 1400.0), ("udds", 700.0), ("nedc", 850.0))
+# library name -> (how the generator injects it, low, high); sizes chosen to move drive energy by >= ~5 %
+TRUTH = {
+    "auxiliary_base_load": ("propulsion.auxiliary_power_w+", 500.0, 900.0),
+    "auxiliary_load_vs_ambient": ("aux_per_k", 40.0, 70.0),
+    "heating_signal_gain": ("heating_gain", 0.3, 0.6),
+    "mass": ("chassis.mass_kg", 1600.0, 1700.0),
+    "aero_drag": ("chassis.drag_area_m2", 0.95, 1.1),
+    "rolling_resistance": ("chassis.rolling_resistance_coefficient", 0.013, 0.016),
+    "grade_offset": ("grade_offset", 0.006, 0.009),
+    "inverter_efficiency": ("power_electronics.efficiency", 0.82, 0.85),
+    "drivetrain_efficiency": ("propulsion.motor_drivetrain_efficiency", 0.88, 0.91),
+    "regen_lift_off": ("propulsion.regen_lift_off_decel_mps2", 0.5, 0.7),
+    "regen_charge_power_limit": ("battery.max_charge_c_rate_per_h", 0.5, 0.6),
+    "battery_current_sensor": ("current_gain", 1.07, 1.10),
+}
+AMBIENT_C = (-5.0, 2.0, 10.0, 18.0, 27.0, 34.0)
+
+
+def effect_of_seed(seed: int) -> str:
+    """Seeds 0..len(TRUTH)-1 draw every effect once, in an order fixed by the generator's own master seed."""
+    names = sorted(TRUTH)
+    return names[int(np.random.default_rng(20261216).permutation(len(names))[seed % len(names)])]
+
+
+def make_drives(seed: int, effect: str | None, n_drives: int = 6) -> tuple[list[MeasuredLog], dict]:
+    """n_drives measured logs and the truth {"effect", "value"}; effect None: no effect, "drift": a current
+    sensor offset drifting linearly over each drive (zero mean, outside the library)."""
+    rng = np.random.default_rng([seed, 991])
+    base = load_preset("bev-compact").replace(**{"sim.physics_dt_s": 0.005})
+    truth: dict = {"effect": effect, "value": None}
+    sets: dict = {}
+    aux_per_k = heating_gain = current_gain = 0.0
+    grade_offset = 0.0
+    if effect in TRUTH:
+        how, lo, hi = TRUTH[effect]
+        val = float(rng.uniform(lo, hi))
+        truth["value"] = val
+        if how.endswith("+"):
+            key = how[:-1]
+            sets[key] = float(np.mean(getattr(base.propulsion, key.split(".")[1]))) + val
+            truth["value"] = val
+        elif "." in how:
+            sets[how] = val
+        elif how == "aux_per_k":
+            aux_per_k = val
+        elif how == "heating_gain":
+            heating_gain = val
+        elif how == "current_gain":
+            current_gain = val
+        elif how == "grade_offset":
+            grade_offset = val
+    params = base.replace(**sets) if sets else base
+    amb = np.array(AMBIENT_C[:n_drives]) + rng.uniform(-1.5, 1.5, n_drives)
+    scen, heat, ac = [], [], []
+    for k in range(n_drives):
+        name, t0 = CYCLES[k % len(CYCLES)]
+        cyc = load_cycle(name, dt_s=0.1)
+        i0 = int(t0 / 0.1)
+        n = int(SEGMENT_S / 0.1) + 1
+        v = cyc.target_speed_mps[i0:i0 + n]
+        t = np.arange(len(v)) * 0.1
+        g = np.full_like(v, float(rng.uniform(-0.01, 0.01)))
+        h_log = np.full_like(v, 2500.0 if amb[k] < 12.0 else 0.0)
+        a_c = np.full_like(v, 600.0 if amb[k] > 25.0 else 0.0)
+        h_true = h_log * (heating_gain if heating_gain else 1.0)
+        aux_extra = max(aux_per_k * (amb[k] - 20.0), -300.0)
+        sc = dataclasses.replace(cyc, name=f"{name}_{k}", time_s=t, target_speed_mps=v, grade=g + grade_offset,
+                                 initial_speed_mps=float(v[0]),
+                                 meta={"aux_power_w": np.maximum(h_true + a_c + aux_extra, 0.0)})
+        scen.append(sc)
+        heat.append(h_log)
+        ac.append(a_c)
+    res = simulate(params, scen, n_envs=n_drives, log_period_s=0.1, seeds=[seed * 100 + k for k in range(n_drives)],
+                   initial_temperature_c=list(amb), initial_soc_percent=list(rng.uniform(50, 90, n_drives)))
+    logs = []
+    for k in range(n_drives):
+        t = res.signal("time_s")[k]
+        m = t <= SEGMENT_S + 1e-9
+        t = t[m]
+        cur = res.signal("meas_battery_current_a")[k][m]
+        if current_gain:
+            cur = cur * current_gain
+        if effect == "drift":
+            cur = cur + 25.0 * (t / t[-1] - 0.5)
+            truth["value"] = 25.0
+        cur = np.round((cur + rng.normal(0, 0.5, cur.shape)) / 0.1) * 0.1
+        volt = np.round((res.signal("meas_battery_voltage_v")[k][m] + rng.normal(0, 0.2, cur.shape)) / 0.1) * 0.1
+        speed = np.round(np.maximum(res.signal("speed_mps")[k][m] + rng.normal(0, 0.03, cur.shape), 0) * 360) / 360
+        sig = {"speed_mps": speed, "battery_current_a": cur, "battery_voltage_v": volt,
+               "grade": scen[k].grade[: len(t)] - grade_offset,
+               "heating_power_w": heat[k][: len(t)], "aircon_power_w": ac[k][: len(t)],
+               "ambient_temperature_c": np.full(len(t), amb[k]),
+               "battery_temperature_c": np.full(len(t), amb[k] + 5.0),
+               "soc_percent": np.round(res.signal("soc_percent")[k][m], 1),
+               "motor_torque_nm": res.signal("meas_motor_torque_nm")[k][m]}
+        logs.append(MeasuredLog(name=f"drive{k}", time_s=t, signals=sig, meta={"format": "table"}))
+    return logs, truth

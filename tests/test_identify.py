@@ -1,0 +1,119 @@
+"""vehicle.identify: hidden effects found and named, no false alarms, an out-of-library effect left unexplained,
+and the pipeline on a real-data excerpt.
+
+The "measured" drives come from tests/identify_synth.py: the plant with an effect drawn from a seed that the
+code under test never sees, sensor noise and quantisation, six 100 s drives of different cycles and ambient
+temperatures. The pipeline gets the nominal preset only.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from identify_synth import TRUTH, effect_of_seed, make_drives  # noqa: E402
+
+from vehicle.identify import calibrate  # noqa: E402
+from vehicle.identify import fit as F  # noqa: E402
+from vehicle.identify.library import by_name, library_names  # noqa: E402
+from vehicle.params import load_preset  # noqa: E402
+
+# parameter tolerance per effect (absolute), stated here and in docs/calibration.md
+TOLERANCE = {"auxiliary_base_load": 80.0, "auxiliary_load_vs_ambient": 10.0, "heating_signal_gain": 0.08,
+             "mass": 60.0, "aero_drag": 0.06, "rolling_resistance": 0.0012, "grade_offset": 0.0012,
+             "inverter_efficiency": 0.015, "drivetrain_efficiency": 0.015, "regen_lift_off": 0.25,
+             "regen_charge_power_limit": 0.25, "battery_current_sensor": 0.015}
+
+
+@pytest.fixture(scope="module")
+def bev():
+    return load_preset("bev-compact")
+
+
+def test_generator_covers_the_library(bev):
+    assert set(TRUTH) == set(library_names(bev, "battery_energy"))
+    assert {effect_of_seed(s) for s in range(len(TRUTH))} == set(TRUTH)
+
+
+@pytest.mark.parametrize("seed", range(len(TRUTH)))
+def test_hidden_effect_named_fitted_and_cut(bev, seed):
+    logs, truth = make_drives(seed, effect_of_seed(seed))
+    res = calibrate(bev, logs)
+    j = res.as_json()
+    assert j["findings"], f"seed {seed}: {truth} not found; candidates {j['candidates']}"
+    top = j["findings"][0]["effect"]
+    partners = {n for pair in j["not_separable"] for n in pair if top in pair}
+    assert top == truth["effect"] or truth["effect"] in partners, (seed, truth, top, j["not_separable"])
+    before = j["baseline"]["median_held_out_error"]
+    after = j["final"]["median_held_out_error"]
+    assert after <= 0.4 * before, (seed, truth, before, after)  # held-out error cut by >= 60 %
+    if top == truth["effect"]:
+        est = j["findings"][0]["parameters"][0]["value"]  # auxiliary_base_load: the change the generator added
+        assert abs(est - truth["value"]) <= TOLERANCE[top], (seed, truth, est)
+
+
+def test_effect_free_control_gives_no_finding(bev):
+    found = []
+    for seed in range(100, 120):
+        logs, _ = make_drives(seed, None)
+        res = calibrate(bev, logs)
+        found.append([f.effect for f in res.findings])
+    assert sum(1 for f in found if f) <= 1, found
+
+
+def test_out_of_library_drift_lands_in_unexplained(bev):
+    logs, truth = make_drives(7, "drift")
+    res = calibrate(bev, logs)
+    j = res.as_json()
+    assert j["findings"] == [], j["findings"]
+    assert "elapsed_time_s" in [u["signal"] for u in j["unexplained"]], j["unexplained"]
+
+
+def test_bootstrap_and_folds():
+    rng = np.random.default_rng(0)
+    a = rng.normal(5, 1, 12)
+    assert F.paired_bootstrap_p(a, a * 0.5) < 0.01
+    assert F.paired_bootstrap_p(a, a) == 1.0
+    assert F.paired_bootstrap_p(a * 0.5, a) > 0.9
+    folds = F.folds_of(10, 3)
+    assert sorted(np.concatenate(folds).tolist()) == list(range(10)) and len(folds) == 3
+    assert len(F.folds_of(5, None)) == 5
+
+
+def test_unknown_candidate_refused(bev):
+    with pytest.raises(ValueError, match="candidate 'warp_drive' is not in the library"):
+        by_name(bev, "battery_energy", ["warp_drive"])
+
+
+def test_real_excerpt_runs_through_the_cli(tmp_path):
+    """The shipped i3 excerpt cut into three drives: the command runs and reports its JSON schema."""
+    from regen_env.cli import main
+    from vehicle.logs import read_bmw_i3
+
+    src = Path(__file__).resolve().parent / "data" / "bmw_i3_excerpt.csv"
+    lines = src.read_bytes().decode("latin-1").splitlines(keepends=True)
+    n = (len(lines) - 1) // 3
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    for k in range(3):
+        (folder / f"Trip{k}.csv").write_bytes("".join([lines[0]] + lines[1 + k * n:1 + (k + 1) * n]).encode("latin-1"))
+    (folder / "broken.csv").write_text("not a log\n")
+    assert read_bmw_i3(folder / "Trip0.csv").n_samples == n
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["calibrate", "--preset", "bev-compact", "--log", str(folder), "--format", "bmw-i3",
+                   "--candidates", "auxiliary_base_load,mass", "--out", str(tmp_path / "out"), "--json"])
+    assert rc == 0
+    j = json.loads(buf.getvalue().strip().splitlines()[-1])
+    assert set(j) >= {"baseline", "findings", "unexplained", "not_separable", "final", "extended_preset"}
+    assert len(j["baseline"]["per_drive"]) == 3 and j["skipped"][0]["file"].endswith("broken.csv")
+    assert Path(j["extended_preset"]).exists()
+    load_preset(j["extended_preset"])  # every command accepts the written preset
