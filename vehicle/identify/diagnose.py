@@ -27,7 +27,7 @@ from statsmodels.stats.diagnostic import acorr_ljungbox
 from .replay import Drive
 
 MAX_LAG = 5
-SURROGATES = 99
+SURROGATES = 999
 SPEED_BANDS_KMH = (0.0, 1.0, 30.0, 60.0, 90.0, 250.0)
 
 
@@ -64,31 +64,35 @@ class SignalCorrelation:
 def cross_correlations(res: Sequence[np.ndarray], drives: Sequence[Drive], max_lag: int = MAX_LAG,
                        surrogates: int = SURROGATES, seed: int = 0,
                        exclude: Sequence[str] = ()) -> list[SignalCorrelation]:
-    """Residual cross-correlation with every measured signal present in all drives, with surrogate p-values."""
+    """Residual cross-correlation with every measured signal present in all drives, with surrogate p-values.
+
+    The correlation is circular (the drive's signal wraps around), so a circular shift by s moves lag k to
+    k + s: one FFT per drive and signal gives the observed and every surrogate statistic.
+    """
     names = sorted(set.intersection(*(set(d.signals) for d in drives)) - set(exclude))
     rng = np.random.default_rng(seed)
     ez = [_z(e) for e in res]
-    w = np.array([len(e) for e in res], dtype=float)
-    w /= w.sum()
+    n_d = np.array([len(e) for e in res])
+    w = n_d / n_d.sum()
+    lags = np.arange(-max_lag, max_lag + 1)
+    shifts = [rng.integers(min(max_lag + 1, n - 1), max(n - max_lag - 1, max_lag + 2), size=surrogates) for n in n_d]
+    fe = [np.fft.rfft(e) for e in ez]
     out = []
     for nm in names:
         uz = [_z(d.signals[nm]) for d in drives]
         if all(np.all(u == 0) for u in uz):
             continue
-        r = sum(wi * _xcorr(e, u, max_lag) for wi, e, u in zip(w, ez, uz, strict=True))
-        stat = float(np.max(np.abs(r)))
-        sur = np.zeros(surrogates)
-        for s in range(surrogates):
-            acc = 0.0
-            for wi, e, u in zip(w, ez, uz, strict=True):
-                n = len(u)
-                lo = min(max_lag + 1, n - 1)
-                shift = int(rng.integers(lo, max(n - lo, lo + 1)))
-                acc = acc + wi * _xcorr(e, np.roll(u, shift), max_lag)
-            sur[s] = np.max(np.abs(acc))
-        p = float((1 + np.sum(sur >= stat)) / (surrogates + 1))
-        j = int(np.argmax(np.abs(r)))
-        out.append(SignalCorrelation(nm, float(r[j]), j - max_lag, float(np.quantile(sur, 0.95)), p))
+        obs = np.zeros(len(lags))
+        sur = np.zeros((surrogates, len(lags)))
+        for wi, f, u, n, sh in zip(w, fe, uz, n_d, shifts, strict=True):
+            c = np.fft.irfft(f * np.conj(np.fft.rfft(u)), n) / n  # c[k] = mean(e[t] u[t - k]) circularly
+            obs += wi * c[lags % n]
+            sur += wi * c[(lags[None, :] + sh[:, None]) % n]
+        stat = float(np.max(np.abs(obs)))
+        smax = np.max(np.abs(sur), axis=1)
+        p = float((1 + np.sum(smax >= stat)) / (surrogates + 1))
+        j = int(np.argmax(np.abs(obs)))
+        out.append(SignalCorrelation(nm, float(obs[j]), int(lags[j]), float(np.quantile(smax, 0.95)), p))
     return sorted(out, key=lambda c: (c.p_value, -abs(c.peak)))
 
 

@@ -4,7 +4,7 @@ bootstrap over drives, forward selection, not-separable flags and confidence int
 The plant is the expensive part, so a model's predictions are linearised around a reference parameter
 vector: one batched plant run holds, for every drive, the reference env and one env per perturbed plant or
 input parameter of every candidate (finite differences; sensor transforms are differentiated on the
-prediction, no run). `scipy.optimize.least_squares` (bounded, trust-region reflective) then fits each
+prediction, no run). `scipy.optimize.lsq_linear` (bounded least squares, trust-region reflective) fits each
 candidate and fold on that model at no plant cost; a second run re-linearises the promising candidates at
 their fitted values (one Gauss-Newton step), and the selected model's held-out errors are finally checked
 by a plain (not linearised) plant run of every held-out drive at its fold's parameters.
@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import lsq_linear
 
 from vehicle.params import PlantParams
 
@@ -158,13 +158,12 @@ def predicted(lin: Linear, x: np.ndarray, i: int) -> np.ndarray:
     return lin.y0[i] + lin.jac[i] @ (x - lin.x0)
 
 
-def fit_linear(lin: Linear, drives: Sequence[Drive], idx: Sequence[int],
-               x_start: np.ndarray | None = None) -> np.ndarray:
-    """Bounded least squares (scipy, trust-region reflective) of the linearised model on drives idx."""
+def fit_linear(lin: Linear, drives: Sequence[Drive], idx: Sequence[int]) -> np.ndarray:
+    """Bounded least squares (scipy.optimize.lsq_linear, trust-region reflective) of the linearised model on
+    drives idx."""
     lo, hi = lin.model.bounds()
     if lo.size == 0:
         return np.zeros(0)
-    x0 = np.clip(lin.x0 if x_start is None else x_start, lo, hi)
     jac_rows = []
     for i in idx:
         d = drives[i]
@@ -174,8 +173,9 @@ def fit_linear(lin: Linear, drives: Sequence[Drive], idx: Sequence[int],
             dt = np.diff(d.t_s)
             jac_rows.append((dt @ lin.jac[i])[None, :] / abs(d.measured_energy_j))
     jmat = np.vstack(jac_rows)
-    res = least_squares(lambda x: residuals(lin, x, drives, idx), x0, jac=lambda x: jmat, bounds=(lo, hi),
-                        method="trf", x_scale=np.maximum(hi - lo, 1e-12))
+    r0 = residuals(lin, lin.x0, drives, idx)
+    # the linearised residual is r0 + J (x - x0): bounded linear least squares (scipy, trust-region reflective)
+    res = lsq_linear(jmat, jmat @ lin.x0 - r0, bounds=(lo, hi), method="trf")
     return res.x
 
 
