@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test lint bench clean
+.PHONY: install demo test lint bench mutants mutants-fast clean
 
 install: $(STAMP)
 
@@ -24,6 +24,13 @@ lint: install
 
 test: install lint
 	$(VENV)/bin/pytest -q
+
+# mutation testing (docs/testing.md): every mutant of mutants/*.toml, or only the CI subset (fast = true)
+mutants: install
+	$(PY) tools/mutants.py $(MUTANTS_ARGS)
+
+mutants-fast: install
+	$(PY) tools/mutants.py --fast $(MUTANTS_ARGS)
 
 bench: install
 	$(PY) benchmarks/plant_throughput.py

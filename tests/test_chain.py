@@ -68,7 +68,9 @@ def test_no_regen_request_and_no_propulsion_gives_no_pressure(car, dl):
     ch = EmulationChain(car, dl, ChainParams(hybrid_share=0.5))
     p = ch.step(signals(t_engine_nm=150.0), regen_request_nm=[[0.0]])
     assert np.all(p == 0.0)  # propulsion torque does not reach the EHB (saturation layout 4.8.1)
-    assert ch.outputs()["motor0_torque_nm"][0] > 0  # but the emulated motor drives
+    # but the emulated motor drives: its share of the Eq 4.3 wheel torque, through the gear
+    t_wheel = 150.0 * 200.0 / (20.0 / 0.3168)
+    assert ch.outputs()["motor0_torque_nm"][0] == pytest.approx(0.5 * t_wheel / 8.0, rel=1e-9)
 
 
 def test_propulsion_is_eq_4_3(car, dl):
@@ -128,17 +130,34 @@ def test_chain_estimates_match_the_plant(closed_loop):
     assert acc["ehb_brake_heat"][0] == pytest.approx(e["brake_ehb"][0], rel=0.05)
 
 
-def test_chain_energy_bookkeeping_closes(closed_loop):
-    _, ch, _ = closed_loop
+def test_chain_energy_bookkeeping_closes(closed_loop, dl):
+    _, ch, logs = closed_loop
     a = ch.energy_accounts_j()
+    # these books close by construction; the sizes of the losses below are what can be wrong
     electrical = a["motor_drive_work"] - a["motor_regen_work"] + a["copper_loss"] + a["inverter_loss"] + a["auxiliary"]
     # the battery solves its current with the step's opening OCV and books energy with the step-mean OCV
     assert a["battery_terminal"][0] == pytest.approx(electrical[0], rel=1e-6)
     assert a["battery_terminal"][0] == pytest.approx(a["battery_out"][0] - a["battery_in"][0], rel=1e-9)
     assert a["battery_chemical"][0] - a["battery_resistive_loss"][0] == pytest.approx(a["battery_terminal"][0],
                                                                                      rel=1e-9)
+    # inverter (4.6.3): loss = M (1/eta - 1) + R (1 - eta) over the motoring and regenerating electrical energies
+    # M, R, with drive work <= M <= drive work + copper loss and 0 <= R <= regen work
+    eta = dl.power_electronics.efficiency
+    drive, regen, copper = a["motor_drive_work"][0], a["motor_regen_work"][0], a["copper_loss"][0]
+    assert drive * (1 / eta - 1) <= a["inverter_loss"][0] <= (drive + copper) * (1 / eta - 1) + regen * (1 - eta)
+    # battery resistance: loss = R * integral of I^2 (logged every 0.1 s, so within a few per cent)
+    i = logs["battery_current_a"][0]
+    i2_dt = float(np.sum(i**2)) * ch.dt_s * 10
+    assert a["battery_resistive_loss"][0] == pytest.approx(dl.battery.internal_resistance_ohm * i2_dt, rel=0.05)
+    # economy by hand (thesis 4.10): C = dSOC[%] / 100 * V_max Q / distance, R = d / dSOC * (SOC_max - SOC_min)
     r, c = ch.economy()
-    assert np.isfinite(c[0]) and c[0] > 0 and r[0] > 0
+    soc0, soc1 = ch.initial_soc_percent[0], ch.battery_state["soc_percent"][0]
+    d_m = a["distance_m"][0]
+    assert soc0 - soc1 > 0.1 and d_m > 5e3  # net discharge over kilometres
+    b = dl.battery
+    v_max = b.cells_in_series * max(v for _, v in b.ocv_vs_soc_cell_v)
+    assert c[0] == pytest.approx((soc0 - soc1) / 100.0 * v_max * b.capacity_ah / 1e3 / (d_m / 1e5), rel=1e-9)
+    assert r[0] == pytest.approx(d_m / (soc0 - soc1) * (b.soc_max_percent - b.soc_min_percent), rel=1e-9)
 
 
 def test_batch_equals_single_envs(car, dl):

@@ -81,6 +81,18 @@ def test_power_balance_of_electrics(dl):
     el = m.electrical([150.0, -150.0, 40.0, -40.0], [100.0, 100.0, 900.0, 900.0], 350.0)
     np.testing.assert_allclose(el["electrical_power_w"], el["mechanical_power_w"] + el["copper_loss_w"], rtol=1e-12)
     assert el["current_a"][0] > 0 and el["current_a"][1] < 0  # Eq 4.1 sign: braking torque, negative current
+    # by hand: I = T / (k_f k), V = k_f k omega + I R; k_f = 1 below base speed, E_peak / (k omega) above it,
+    # E_peak = V_supply - I_rated R (4.5): 100 rad/s is below the ~297 rad/s base speed, 900 rad/s above
+    p = dl.motor
+    k, r = p.torque_constant_nm_per_a, p.winding_resistance_ohm
+    e_peak = 350.0 - p.rated_current_a * r
+    w = np.array([100.0, 100.0, 900.0, 900.0])
+    kf = np.where(k * w > e_peak, e_peak / (k * w), 1.0)
+    assert kf[2] == pytest.approx(0.3303, abs=1e-4)
+    current = np.array([150.0, -150.0, 40.0, -40.0]) / (kf * k)
+    np.testing.assert_allclose(el["field_factor"], kf, rtol=1e-12)
+    np.testing.assert_allclose(el["current_a"], current, rtol=1e-12)
+    np.testing.assert_allclose(el["voltage_v"], kf * k * w + current * r, rtol=1e-12)
     assert el["regenerating"].tolist() == [0, 1, 0, 1]
 
 
@@ -107,8 +119,10 @@ def test_regen_current_negative_and_v0_limit(dl):
     assert plug["current_a"][0] < 0 and plug["voltage_v"][0] < 0
     assert plug["electrical_power_w"][0] > 0 and plug["regenerating"][0] == 0
     pe = D.PowerElectronics(dl.power_electronics, 1)
-    assert pe.battery_power_w(plug["electrical_power_w"])[0] > 0
-    assert pe.battery_power_w(half["electrical_power_w"])[0] < 0
+    eta = dl.power_electronics.efficiency
+    # plugging draws from the battery (P / eta), the half-limit regen charges it (P eta), thesis 4.6.3
+    assert pe.battery_power_w(plug["electrical_power_w"])[0] == pytest.approx(plug["electrical_power_w"][0] / eta)
+    assert pe.battery_power_w(half["electrical_power_w"])[0] == pytest.approx(half["electrical_power_w"][0] * eta)
     bat = D.Battery(dl.battery, 1)
     soc0 = bat.soc_percent[0]
     bat.step(pe.battery_power_w(plug["electrical_power_w"]), 1.0)
@@ -152,8 +166,10 @@ def test_battery_energy_conservation(dl, power_w):
                       "battery.capacity_fade_per_cycle": 0.0}).battery
     soc0 = 80.0 if power_w > 0 else 20.0
     bat = D.Battery(p, 1, initial_soc_percent=soc0, dt_s=1.0)
+    i2_sum = 0.0
     for _ in range(150):
         bat.step(power_w, 1.0)
+        i2_sum += float(bat.state["current_a"][0]) ** 2
     s = bat.state[0]
     assert abs(s["soc_percent"] - soc0) > 20.0  # a long swing through the curve
     q_as = p.capacity_ah * 3600.0
@@ -161,7 +177,9 @@ def test_battery_energy_conservation(dl, power_w):
     assert s["chemical_energy_j"] == pytest.approx(chem_expected, rel=0.005)
     assert s["terminal_energy_j"] == pytest.approx(s["chemical_energy_j"] - s["resistive_loss_j"], rel=1e-10)
     assert s["terminal_energy_j"] == pytest.approx(power_w * 150.0, rel=1e-3)  # the request was met
-    assert s["resistive_loss_j"] > 0
+    # the loss is I^2 R dt summed over the steps' currents (and a real share of the energy: R is not lost)
+    assert s["resistive_loss_j"] == pytest.approx(p.internal_resistance_ohm * i2_sum * 1.0, rel=1e-9)
+    assert s["resistive_loss_j"] > 1e-3 * abs(power_w) * 150.0
 
 
 def test_c_rate_limits(dl):

@@ -94,8 +94,41 @@ def test_preset_is_shipped_and_loads(p: PlantParams) -> None:
         assert isinstance(getattr(p, name), cls)
 
 
+def nudged_text(text: str, factor: float) -> tuple[str, int]:
+    """The preset with every scalar float (`key = 1.5`, `key = 2.0e4`) inside a section multiplied by factor."""
+    out, n, section = [], 0, None
+    for line in text.splitlines():
+        header = re.match(r"^\[([^\]]+)\]\s*$", line)
+        if header:
+            section = header.group(1)
+        m = re.match(r"^(\w+) = (-?\d+\.\d*(?:e-?\d+)?)\s*$", line)
+        if m and section in SECTIONS:
+            line = f"{m.group(1)} = {float(m.group(2)) * factor!r}"
+            n += 1
+        out.append(line)
+    return "\n".join(out) + "\n", n
+
+
+def test_loader_reads_every_number_from_the_file(p: PlantParams) -> None:
+    """The loader on a TOML whose numbers all differ from the shipped preset's (x 1.001): each field holds the
+    file's value, not the preset's or a default, so a loader that ignored a key could not pass."""
+    text, n = nudged_text(preset_text(), 1.001)
+    assert n > 80
+    data, orig = tomllib.loads(text), tomllib.loads(preset_text())
+    q = params_from_dict(data, origin="nudged")
+    changed = 0
+    for sec in SECTIONS:
+        for key, value in data.get(sec, {}).items():
+            if isinstance(value, float) and value != orig[sec][key]:
+                assert getattr(getattr(q, sec), key) == value, (sec, key)
+                assert getattr(getattr(p, sec), key) == orig[sec][key]
+                changed += 1
+    assert changed > 80  # every non-zero scalar of the preset
+
+
 def test_preset_values_are_the_toml_values(p: PlantParams) -> None:
-    """Every field holds exactly what the TOML says (tables as tuples of rows); defaults fill the rest."""
+    """Every field holds exactly what the TOML says (tables as tuples of rows); defaults fill the rest. (A check
+    of the loader only: the preset's values themselves are checked against the thesis in the next tests.)"""
     data = tomllib.loads(preset_text())
     for sec in SECTIONS:
         obj = getattr(p, sec)
@@ -139,6 +172,12 @@ def test_preset_is_physically_consistent(p: PlantParams) -> None:
     # thesis 5.4: AP Racing CP5317 / CP5316 pistons 41.28 / 38.10 mm
     assert p.ehb.front_piston_diameter_m == pytest.approx(0.04128)
     assert p.ehb.rear_piston_diameter_m == pytest.approx(0.03810)
+    # thesis 6.3.2: front OEM pads 0.41-0.43 at low to medium temperature, dropping continuously beyond
+    mu = np.asarray(p.oem_brake.front_pad_mu_vs_temperature)
+    low, hot = mu[(mu[:, 0] >= 20.0) & (mu[:, 0] <= 200.0)], mu[mu[:, 0] >= 300.0]
+    assert np.all((low[:, 1] >= 0.41) & (low[:, 1] <= 0.43)) and np.all(np.diff(hot[:, 1]) < 0.0)
+    # thesis 6.3.1: EHB pads ~0.1 below the maker's ~0.45, parabolic in temperature
+    assert p.ehb.pad_mu_peak == pytest.approx(0.35)
     # the OEM rear circuit never exceeds the front (EBD approximation)
     assert 0.0 <= p.oem_brake.rear_slope_above_knee <= 1.0
 

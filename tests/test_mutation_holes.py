@@ -1,0 +1,93 @@
+"""Holes the mutation harness found in regen_env (tools/mutants.py, mutants/regen_env.toml): evaluate's episode
+returns per policy and the step-in gain, each checked against a reference built without the code under test."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agents.baselines import make_policy
+from regen_env.core import RegenCore, car_setup
+from regen_env.evaluate import rollout
+from regen_env.metrics import TRACE_ARRAYS, MetricSettings, Trace, episode_metrics
+from regen_env.scenarios import Drive, Randomisation
+from vehicle import cycles
+
+POLICIES = ("proportional-0.4", "no-regen")
+PERIOD_S = 0.01  # 4 envs x 10 physics steps per call: the serial control loop (plant.PARALLEL_MIN_ENV_STEPS)
+
+
+@pytest.fixture(scope="module")
+def drives() -> list[Drive]:
+    # two drives of different length, so that one env's episode ends while the other's runs on
+    return [Drive(cycles.stop(v0_mps=12.0, decel_mps2=3.0, hold_s=1.0, dt_s=0.1)),
+            Drive(cycles.constant_pedal_stop(v0_mps=20.0, pedal_travel_m=0.05, hold_s=1.0))]
+
+
+def stepped_returns(drives: list[Drive]) -> dict[str, np.ndarray]:
+    """The reference: the same envs (policy-major, one per policy and drive, seed 0) stepped by hand, each env
+    summing its step rewards up to the end of its own episode."""
+    setup = car_setup("saab-93-ehb")
+    n_d = len(drives)
+    core = RegenCore(setup, len(POLICIES) * n_d, PERIOD_S, pool=drives, randomisation=Randomisation.none(),
+                     max_episode_steps=0, seed=0)
+    core.reset_envs(rows=list(range(n_d)) * len(POLICIES))
+    pols = [make_policy(p) for p in POLICIES]
+    for p in pols:
+        p.bind(core.spec, n_d)
+        p.reset()
+    total = np.zeros(core.n)
+    done = np.zeros(core.n, dtype=bool)
+    n_steps = int(math.ceil(max(d.scenario.duration_s for d in drives) / PERIOD_S)) + 1
+    for _ in range(n_steps):
+        core.step(np.concatenate([p.act(core.obs.out[j * n_d:(j + 1) * n_d]) for j, p in enumerate(pols)]))
+        total += np.where(done, 0.0, core.reward)
+        done |= core.terminated | core.truncated
+        if done.all():
+            break
+    assert done.all()
+    return {p: total[j * n_d:(j + 1) * n_d] for j, p in enumerate(POLICIES)}
+
+
+def test_evaluate_returns_are_each_policys_summed_step_rewards(drives):
+    _, returns = rollout(POLICIES, drives, control_period_s=PERIOD_S, seed=0)
+    assert set(returns) == set(POLICIES)
+    ref = stepped_returns(drives)
+    # the policies differ enough that a swap or a return counted past the episode end shows
+    assert abs(ref[POLICIES[0]].sum() - ref[POLICIES[1]].sum()) > 1e-3 * np.abs(ref[POLICIES[1]]).sum()
+    for p in POLICIES:
+        np.testing.assert_allclose(returns[p], ref[p], rtol=1e-9, atol=1e-12)
+
+
+def ramp_trace(dt: float, pedal_rate_mps: float, gain_mps2_per_m: float, decel0_mps2: float, n: int) -> Trace:
+    """Pedal ramping at pedal_rate_mps from 0; deceleration decel0 + gain * pedal; 15 m/s throughout."""
+    t = np.arange(n) * dt
+    pedal = np.minimum(pedal_rate_mps * t, 0.1)
+    arrays = {k: np.zeros(n) for k in TRACE_ARRAYS}
+    arrays.update(speed_mps=np.full(n, 15.0), soc_percent=np.full(n, 50.0), pedal_travel_m=pedal,
+                  accel_mps2=-(decel0_mps2 + gain_mps2_per_m * pedal))
+    meta = dict(front_static_load_fraction=0.6, cg_height_m=0.55, wheelbase_m=2.7, gravity_mps2=9.81,
+                soc_max_percent=60.0, soc_min_percent=40.0, battery_max_voltage_v=400.0, battery_capacity_ah=8.0)
+    return Trace.from_arrays(dt, arrays, meta)
+
+
+@pytest.mark.parametrize("dt", [0.01, 0.02])
+def test_step_in_gain_on_a_ramped_pedal(dt):
+    """Thesis 7: gain = (decel(t_a + W) - decel(t_a)) / pedal(t_a + W), t_a where the pedal rises through the
+    braking threshold. On pedal = rate t and decel = d0 + k pedal that is k (p(t_a + W) - p(t_a)) / p(t_a + W),
+    worked here on the sample grid."""
+    s = MetricSettings()
+    rate, k, d0 = 0.04, 80.0, 0.3
+    tr = ramp_trace(dt, rate, k, d0, n=int(round(3.0 / dt)))
+    # first sample at or above the threshold, and the sample one window later
+    i_a = int(math.ceil(s.braking_pedal_min_m / (rate * dt) - 1e-9))
+    w = int(math.floor(s.step_in_window_s / dt + 1e-9))
+    p_a, p_e = rate * dt * i_a, rate * dt * (i_a + w)
+    expected = k * (p_e - p_a) / p_e
+    m = episode_metrics(tr, s)
+    assert m["n_brake_applications"] == 1.0
+    assert m["step_in_gain_mps2_per_m"] == pytest.approx(expected, rel=1e-9)
+    # it is not the gain of the map itself (k) on a ramp, and the start-of-window pedal would give far more
+    assert expected < 0.7 * k and k * (p_e - p_a) / p_a > 2.0 * expected

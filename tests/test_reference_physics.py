@@ -1,0 +1,242 @@
+"""Models against independent references worked here by hand (not the code's own expressions): a battery step,
+the inverter on a drive and a regen step, disc cool-down against Eq 3.7 in the thesis's HIL calibration
+procedure (6.3.3.1), and pad friction (EHB parabola, 6.3.1; OEM fade, 6.3.2) up to 600 degC.
+
+These are the tests that kill the mutants of mutants/*.toml which the rest of the suite let through."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vehicle.chain import ChainParams, EmulationChain
+from vehicle.driveline import Battery, PowerElectronics, load_driveline_preset
+from vehicle.params import load_preset
+from vehicle.scenario import Scenario
+from vehicle.signals import CORNERS
+from vehicle.sim import simulate
+
+SAAB = "saab-93-ehb"
+
+
+# ------------------------------------------------------------------------------------------ battery
+@pytest.fixture(scope="module")
+def pack():
+    return load_driveline_preset("default").battery
+
+
+def ocv_by_hand(pack, soc_percent: float) -> float:
+    """Pack OCV: cells in series x the cell table, linear between its rows (thesis Fig 11)."""
+    rows = sorted(pack.ocv_vs_soc_cell_v)
+    for (s0, v0), (s1, v1) in zip(rows, rows[1:], strict=False):
+        if s0 <= soc_percent <= s1:
+            return pack.cells_in_series * (v0 + (v1 - v0) * (soc_percent - s0) / (s1 - s0))
+    raise AssertionError("SOC outside the table")
+
+
+@pytest.mark.parametrize("power_w", [20e3, -15e3], ids=["discharge", "charge"])
+def test_battery_step_worked_by_hand(pack, power_w):
+    """V = OCV - I R with (OCV - I R) I = P; SOC falls by I dt / (3600 Q) as a fraction; loss = I^2 R dt."""
+    soc0, dt = 50.0, 1.0
+    bat = Battery(pack, n_envs=1, initial_soc_percent=soc0, dt_s=dt)
+    r, q = pack.internal_resistance_ohm, pack.capacity_ah
+    ocv0 = ocv_by_hand(pack, soc0)
+    assert ocv0 == pytest.approx(96 * 3.76)
+    # C-rate limits: 25C discharge, 15C charge of the 8 Ah pack (the SOC window allows more in 1 s)
+    assert bat.state["discharge_current_limit_a"][0] == pytest.approx(pack.max_discharge_c_rate_per_h * q)
+    assert bat.state["charge_current_limit_a"][0] == pytest.approx(pack.max_charge_c_rate_per_h * q)
+    delivered = bat.step(power_w, dt)[0]
+    s = bat.state[0]
+    current = (ocv0 - math.sqrt(ocv0**2 - 4.0 * r * power_w)) / (2.0 * r)  # the root near P / OCV
+    assert s["current_a"] == pytest.approx(current, rel=1e-9)
+    assert abs(current) > 40.0 and np.sign(current) == np.sign(power_w)
+    soc1 = soc0 - 100.0 * current * dt / (3600.0 * q)
+    assert s["soc_percent"] == pytest.approx(soc1, rel=1e-12)
+    ocv_mean = 0.5 * (ocv0 + ocv_by_hand(pack, soc1))
+    v = ocv_mean - current * r
+    assert s["terminal_voltage_v"] == pytest.approx(v, rel=1e-9)
+    assert (v < ocv_mean) == (power_w > 0)  # the resistance drops the voltage discharging, raises it charging
+    assert s["resistive_loss_j"] == pytest.approx(current**2 * r * dt, rel=1e-9)
+    assert s["chemical_energy_j"] == pytest.approx(ocv_mean * current * dt, rel=1e-9)
+    assert delivered == pytest.approx(v * current, rel=1e-9)
+    # the step-mean OCV differs from the opening one by under 0.1 %, so the request is met that closely
+    assert delivered == pytest.approx(power_w, rel=1e-3)
+
+
+def test_inverter_power_on_a_drive_and_a_regen_step():
+    """Thesis 4.6.3: battery power = P / eta when motoring, P eta when regenerating."""
+    dl = load_driveline_preset("default", **{"power_electronics.efficiency": 0.9})
+    pe = PowerElectronics(dl.power_electronics, n_envs=2)
+    np.testing.assert_allclose(pe.battery_power_w([9e3, -9e3]), [1e4, -8.1e3], rtol=1e-12)
+
+
+# ------------------------------------------------------------------------------------------ chain inverter
+def chain_signals(v_mps: float, radius_m: float, t_engine_nm: float = 0.0, w_engine: float = 200.0) -> dict:
+    s = {"vehicle_speed_mps": v_mps, "oem_pressure_front_pa": 0.0, "oem_pressure_rear_pa": 0.0,
+         "engine_torque_nm": t_engine_nm, "engine_speed_rad_s": w_engine}
+    s.update({f"wheel_speed_{c}_rad_s": v_mps / radius_m for c in CORNERS})
+    return s
+
+
+@pytest.mark.parametrize("mode", ["drive", "regen"])
+def test_chain_battery_power_through_the_inverter(mode):
+    """One chain period at 5 m/s (below base speed, no field weakening): motor torque from the request, the
+    DC-equivalent machine I = T / k, V = k omega + I R (Eq 4.1, 3.16), battery power P / eta or P eta."""
+    car = load_preset(SAAB)
+    dl = load_driveline_preset("default")
+    gear, v = 8.0, 5.0
+    radius = car.wheel.front_rolling_radius_m
+    w_wheel = v / radius
+    if mode == "drive":  # Eq 4.3 with the full hybridisation share: 40 Nm at 150 rad/s of the engine
+        params = ChainParams(layout="fwd1", hybrid_share=1.0, auxiliary_power_w=0.0, motor_gear_ratio=gear)
+        sig, req = chain_signals(v, radius, t_engine_nm=40.0, w_engine=150.0), [[0.0]]
+        t_motor = 40.0 * 150.0 / w_wheel / gear
+    else:
+        params = ChainParams(layout="fwd1", hybrid_share=0.0, auxiliary_power_w=0.0, motor_gear_ratio=gear)
+        sig, req = chain_signals(v, radius), [[400.0]]
+        t_motor = -400.0 / gear
+    ch = EmulationChain(car, dl, params)
+    ch.step(sig, regen_request_nm=req)
+    m, eta = dl.motor, dl.power_electronics.efficiency
+    w_motor = w_wheel * gear
+    current = t_motor / m.torque_constant_nm_per_a
+    p_el = (m.torque_constant_nm_per_a * w_motor + current * m.winding_resistance_ohm) * current
+    p_batt = p_el / eta if mode == "drive" else p_el * eta
+    out = ch.outputs()
+    assert out["motor0_field_factor"][0] == 1.0
+    assert out["motor0_torque_nm"][0] == pytest.approx(t_motor, rel=1e-9)
+    assert out["motor0_current_a"][0] == pytest.approx(current, rel=1e-9)
+    assert abs(p_el) > 5e3
+    # the battery solves its current with the opening OCV and books V I with the step-mean OCV: < 1e-5 apart
+    assert ch.battery_state["delivered_power_w"][0] == pytest.approx(p_batt, rel=1e-5)
+    acc = ch.energy_accounts_j()
+    assert acc["inverter_loss"][0] == pytest.approx((p_batt - p_el) * params.period_s, rel=1e-9)
+    assert acc["inverter_loss"][0] > 0.0
+
+
+# ------------------------------------------------------------------------------------------ disc cool-down
+def constant_speed(v_mps: float, duration_s: float) -> Scenario:
+    t = np.arange(int(round(duration_s / 0.1)) + 1) * 0.1
+    return Scenario(name=f"constant_{v_mps:g}mps", time_s=t, target_speed_mps=np.full_like(t, v_mps),
+                    grade=np.zeros_like(t), mode="follow", initial_speed_mps=v_mps)
+
+
+def eq_3_7(x: float, y: float, v: np.ndarray) -> np.ndarray:
+    """Thesis Eq 3.7, h = X + Y sqrt(v) - v (W/m^2/K, v in m/s), not below zero."""
+    return np.maximum(x + y * np.sqrt(np.abs(v)) - np.abs(v), 0.0)
+
+
+def lumped_cooling_by_hand(disc, t_log: np.ndarray, v_log: np.ndarray, t0_c: float, ambient_c: float) -> np.ndarray:
+    """m c(T) dT/dt = -(A_faces h_face(v) + A_vents h_vent(v)) (T - T_amb), Newton's law (Eq 3.6) with Eq 3.7;
+    both friction faces of the ring plus the vent channels; c(T) linear between the preset's rows. RK4 in 0.05 s
+    steps (the time constant is minutes) for each row of v_log (n_runs, n_samples) on the time grid t_log."""
+    faces = 2.0 * math.pi * (disc.outer_radius_m**2 - disc.inner_radius_m**2)
+    ct = np.asarray(disc.specific_heat_j_per_kg_k, dtype=float)
+
+    def rate(temp, t):
+        v = np.array([np.interp(t, t_log, row) for row in v_log])
+        ha = faces * eq_3_7(disc.face_convection_x_w_per_m2_k, disc.face_convection_y_w_s05_per_m25_k, v) \
+            + disc.vent_area_m2 * eq_3_7(disc.vent_convection_x_w_per_m2_k, disc.vent_convection_y_w_s05_per_m25_k, v)
+        return -ha * (temp - ambient_c) / (disc.mass_kg * np.interp(temp, ct[:, 0], ct[:, 1]))
+
+    out = np.empty(v_log.shape)
+    temp, t, h = np.full(v_log.shape[0], t0_c), 0.0, 0.05
+    for k, t_next in enumerate(t_log):
+        while t < t_next - 1e-9:
+            step = min(h, t_next - t)
+            k1 = rate(temp, t)
+            k2 = rate(temp + 0.5 * step * k1, t + 0.5 * step)
+            k3 = rate(temp + 0.5 * step * k2, t + 0.5 * step)
+            k4 = rate(temp + step * k3, t + step)
+            temp = temp + step * (k1 + 2 * k2 + 2 * k3 + k4) / 6.0
+            t += step
+        out[:, k] = temp
+    return out
+
+
+def test_convection_constants_give_the_cited_disc_cooling_data():
+    """The thesis calibrates Eq 3.7 on its HIL rig (6.3.3.1) but prints no constants (Figs 57-58 are plots), so the
+    preset's X, Y are held to the published disc cooling data its sources cite (Limpert, Brake Design and Safety,
+    ch. 3): ~55 W/m^2/K on the faces at 28 m/s, vents ~1.8x the faces."""
+    d = load_preset(SAAB).front_disc
+    face = eq_3_7(d.face_convection_x_w_per_m2_k, d.face_convection_y_w_s05_per_m25_k, np.array([28.0]))[0]
+    vent = eq_3_7(d.vent_convection_x_w_per_m2_k, d.vent_convection_y_w_s05_per_m25_k, np.array([28.0]))[0]
+    assert face == pytest.approx(55.0, rel=0.1)
+    assert vent / face == pytest.approx(1.8, rel=0.1)
+
+
+COOL_S = 40.0
+SPEEDS = (1.0, 10.0, 25.0)  # 6.3.3.1: a very low speed for X, then higher speeds for Y
+
+
+@pytest.fixture(scope="module", params=["lumped", "pie", "radial"])
+def cool_down(request):
+    """6.3.3.1: discs heated to 550 degC, released, left to cool at constant speed, for several speeds."""
+    model = request.param
+    car = load_preset(SAAB, **{"front_disc.model": model, "rear_disc.model": model})
+    r = simulate(car, [constant_speed(v, COOL_S) for v in SPEEDS], n_envs=len(SPEEDS), initial_temperature_c=550.0,
+                 log_period_s=0.5, duration_s=COOL_S)
+    return model, car, r
+
+
+def test_disc_cool_down_follows_eq_3_7(cool_down):
+    model, car, r = cool_down
+    e = r.energy_balance()
+    assert np.all(e["brake_oem"] == 0.0) and np.all(e["brake_ehb"] == 0.0)  # no heat enters: pure cool-down
+    t, v = r.signal("time_s"), r.signal("speed_mps")
+    assert np.max(np.abs(v - np.asarray(SPEEDS)[:, None])) < 0.3
+    amb = car.sim.ambient_temperature_c
+    # The reference is the disc alone. Its pads start as hot, convect little and feed the cooling disc through
+    # the contact (their heat capacity is 15 % of the front disc's, 34 % of the rear's), and the radial disc's
+    # surface layers cool ahead of its core: both only slow the mean disc down, by 1.0-2.6 % of the drop over
+    # these 40 s (measured for all three models). So the model may cool up to 3 % less than Eq 3.7 alone, never
+    # more; a 10 % error in h, area, mass or time step falls outside.
+    for disc, stem in ((car.front_disc, "fl"), (car.rear_disc, "rl")):
+        sim = r.signal(f"disc_temperature_{stem}_c")
+        ref = lumped_cooling_by_hand(disc, t[0], v, 550.0, amb)
+        for k, speed in enumerate(SPEEDS):
+            drop_sim, drop_ref = 550.0 - sim[k, -1], 550.0 - ref[k, -1]
+            assert drop_ref > 10.0, (stem, speed)  # a clear cool-down even at the lowest speed
+            assert 0.0 < 1.0 - drop_sim / drop_ref < 0.03, (model, stem, speed, drop_sim, drop_ref)
+    # faster air cools faster (Eq 3.7 rises with v up to v = Y^2 / 4, far above these speeds)
+    drops = 550.0 - r.signal("disc_temperature_fl_c")[:, -1]
+    assert np.all(np.diff(drops) > 0.0)
+
+
+# ------------------------------------------------------------------------------------------ pad friction
+HOT_C = (300.0, 400.0, 500.0, 600.0)
+
+
+@pytest.fixture(scope="module")
+def hot_discs():
+    car = load_preset(SAAB)
+    return car, simulate(car, constant_speed(15.0, 1.0), n_envs=len(HOT_C), initial_temperature_c=list(HOT_C),
+                         log_period_s=0.1, duration_s=1.0)
+
+
+def test_oem_pad_friction_fades_at_high_temperature(hot_discs):
+    """Thesis 6.3.2: the OEM pad friction 'drops continuously as the temperature increases' beyond its
+    0.41-0.43 level at low to medium temperature: strictly falling from 300 to 600 degC, well below 0.41."""
+    _, r = hot_discs
+    temp = r.signal("disc_surface_temperature_fl_c")[:, -1]
+    mu = r.signal("mu_oem_fl")[:, -1]
+    np.testing.assert_allclose(temp, HOT_C, atol=5.0)
+    assert np.all(np.diff(mu) < -0.01), mu
+    assert mu[0] <= 0.43 and mu[-1] < 0.41 - 0.05
+
+
+def test_ehb_pad_friction_is_the_thesis_parabola(hot_discs):
+    """Thesis 6.3.1: EHB pad friction parabolic in disc temperature, peak ~0.1 below the maker's ~0.45."""
+    car, r = hot_discs
+    e = car.ehb
+    assert e.pad_mu_peak == pytest.approx(0.45 - 0.1)
+    for c in CORNERS:
+        temp = r.signal(f"disc_surface_temperature_{c}_c")[:, -1]
+        mu = r.signal(f"mu_ehb_{c}")[:, -1]
+        expected = np.maximum(e.pad_mu_peak - e.pad_mu_curvature_per_k2 * (temp - e.pad_mu_peak_temperature_c) ** 2,
+                              e.pad_mu_floor)
+        # the EHB pads sit on the outer part of the ring, a few tenths of a K off the OEM contact temperature
+        np.testing.assert_allclose(mu, expected, atol=2e-3)
+    assert mu[-1] < mu[0] - 0.05  # 600 degC is far past the 250 degC peak
