@@ -1,4 +1,4 @@
-"""The `regen` command line: simulate, validate, replay, evaluate, demo."""
+"""The `regen` command line: simulate, validate, replay, evaluate, demo, sil, deploy."""
 
 from __future__ import annotations
 
@@ -156,6 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
         e.add_argument("--json", action="store_true", help="print one JSON list of objects, one per policy")
         e.add_argument("--quiet", action="store_true", help="no progress bar")
         e.set_defaults(func=_cmd_evaluate if name == "evaluate" else _cmd_demo)
+    from hardware.cli import add_subparsers  # regen sil, regen deploy
+
+    add_subparsers(sub)
     return ap
 
 

@@ -1,0 +1,110 @@
+"""The hardware runner's loop timing at 100 Hz against the simulated car over CAN (SIL).
+
+The simulated car (plant + SBC EHB unit + operator panel, hardware.sil.serve_car) runs in a second process
+on the wall clock and talks to the runner over python-can's udp_multicast interface (or, --interface virtual,
+in a thread of this process, sharing its interpreter lock). The runner runs its real-time loop
+(hardware.runner.Runner.run) with SCHED_FIFO, mlockall, the garbage collector off and a pinned core where the
+OS allows (warnings say where not), arms, and drives the EHB with the proportional strategy over WLTC.
+
+Reported (last line JSON):
+    runner_cycle_p50_us, runner_cycle_p99_us: one cycle's work (drain and check frames, decode, observation,
+        chain, gate, encode, send, log) EXCLUDING the policy's own call;
+    command_jitter_p99_us: |interval between two command frames - 10 ms|, 99th percentile;
+    deadline_misses: cycles whose work ended after their deadline, per --cycles cycles.
+Targets (idle machine): p99 cycle <= 1000 us, zero misses.
+
+    .venv/bin/python benchmarks/runner_latency.py               # 10 000 cycles (100 s)
+    .venv/bin/python benchmarks/runner_latency.py --cycles 500  # smoke test
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import platform
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.append(str(REPO))
+
+TARGETS = {"runner_cycle_p99_us": 1000.0, "deadline_misses": 0}
+
+
+def _car(interface: str, channel: str, duration_s: float, q) -> None:
+    from hardware.sil import serve_car
+
+    q.put(serve_car(interface, channel, "wltc3b", duration_s=duration_s))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cycles", type=int, default=10_000)
+    ap.add_argument("--interface", default="udp_multicast", choices=("udp_multicast", "virtual"))
+    ap.add_argument("--policy", default="proportional-0.4")
+    ap.add_argument("--no-realtime", action="store_true")
+    ap.add_argument("--cpu", type=int, default=None)
+    a = ap.parse_args()
+
+    from hardware import rt
+    from hardware.runner import Runner
+    from hardware.sil import make_bus
+
+    period = 0.01
+    channel = f"bench-{uuid.uuid4().hex[:8]}"
+    duration = a.cycles * period
+    warm_s = 1.0
+    q = mp.get_context("spawn").Queue() if a.interface == "udp_multicast" else None
+    if a.interface == "udp_multicast":
+        car = mp.get_context("spawn").Process(target=_car, args=(a.interface, channel, duration + warm_s + 2.0, q))
+    else:
+        import queue
+
+        q = queue.Queue()
+        car = threading.Thread(target=_car, args=(a.interface, channel, duration + warm_s + 2.0, q), daemon=True)
+    from hardware.replay import ReplayBus
+
+    warm = Runner(ReplayBus(), a.policy)  # compile and warm the kernels before the clock starts
+    for k in range(5):
+        warm.cycle(k * period)
+    bus = make_bus(a.interface, channel)
+    runner = Runner(bus, a.policy)
+    car.start()
+    time.sleep(warm_s + (8.0 if a.interface == "udp_multicast" else 0.0))  # the car process imports and compiles
+    settings = None if a.no_realtime else rt.RealtimeSettings(cpu=a.cpu)
+    print(f"runner: {a.cycles} cycles at 100 Hz over {a.interface} ...", file=sys.stderr, flush=True)
+    stats = runner.run(duration_s=duration, realtime=settings)
+    car_stats = q.get(timeout=duration + 120)
+    car.join(timeout=30)
+    bus.shutdown()
+    misses_per_10k = stats["deadline_misses"] * 10_000 / max(1, stats["cycles"])
+    result = {
+        "runner_cycle_p50_us": round(stats["runner_cycle_p50_us"], 1),
+        "runner_cycle_p99_us": round(stats["runner_cycle_p99_us"], 1),
+        "command_jitter_p99_us": round(stats["command_jitter_p99_us"], 1),
+        "deadline_misses": stats["deadline_misses"],
+        "deadline_misses_per_10k": round(misses_per_10k, 2),
+        "cycles": stats["cycles"], "lagging": stats["lagging"], "final_gate_state": runner.gate.state.name.lower(),
+        "ehb_remote_cycles": car_stats["remote_cycles"], "interface": a.interface, "policy": a.policy,
+        "realtime_applied": stats["realtime_applied"], "realtime_warnings": stats["realtime_warnings"],
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+                   f"load {os.getloadavg()[0]:.1f}",
+        "targets_met": stats["runner_cycle_p99_us"] <= TARGETS["runner_cycle_p99_us"]
+        and stats["deadline_misses"] == 0,
+    }
+    print(f"cycle p50 {result['runner_cycle_p50_us']} us, p99 {result['runner_cycle_p99_us']} us; command jitter "
+          f"p99 {result['command_jitter_p99_us']} us; deadline misses {result['deadline_misses']} / "
+          f"{result['cycles']}; gate {result['final_gate_state']}; EHB remote for {result['ehb_remote_cycles']} "
+          f"cycles")
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

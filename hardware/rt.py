@@ -1,0 +1,98 @@
+"""Real-time hygiene for the runner's loop: SCHED_FIFO, mlockall, a pinned core, the garbage collector off.
+
+Each step is tried separately; where the OS refuses one, `enter` returns a warning that says what is missing
+and what it costs (the loop then runs, but may miss deadlines). `exit` undoes what it can.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import os
+import sys
+from dataclasses import dataclass, field
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+@dataclass
+class RealtimeSettings:
+    """What to ask of the OS. cpu: the core to pin to (None: the last one this process may use)."""
+
+    priority: int = 50
+    cpu: int | None = None
+    lock_memory: bool = True
+    gc_off: bool = True
+    switch_interval_s: float = 2e-4  # GIL hand-over: the loop thread gets the interpreter back quickly
+
+
+@dataclass
+class RealtimeState:
+    applied: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    _old_policy: tuple | None = None
+    _old_affinity: set[int] | None = None
+    _old_switch: float | None = None
+    _gc_was_enabled: bool = True
+
+
+def enter(settings: RealtimeSettings | None = None) -> RealtimeState:
+    """Apply the settings to the calling thread; never raises for a refusal (see RealtimeState.warnings)."""
+    s = settings or RealtimeSettings()
+    st = RealtimeState()
+    try:
+        st._old_policy = (os.sched_getscheduler(0), os.sched_getparam(0))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(s.priority))
+        st.applied.append(f"SCHED_FIFO priority {s.priority}")
+    except (AttributeError, OSError) as e:
+        st._old_policy = None
+        st.warnings.append(f"SCHED_FIFO unavailable ({e}): the loop runs at normal priority and other processes "
+                           "can delay it (run as root or grant CAP_SYS_NICE)")
+    try:
+        st._old_affinity = os.sched_getaffinity(0)
+        cpu = max(st._old_affinity) if s.cpu is None else int(s.cpu)
+        os.sched_setaffinity(0, {cpu})
+        st.applied.append(f"pinned to CPU {cpu}")
+    except (AttributeError, OSError, ValueError) as e:
+        st._old_affinity = None
+        st.warnings.append(f"CPU pinning unavailable ({e}): the scheduler may migrate the loop between cores")
+    if s.lock_memory:
+        libc_name = ctypes.util.find_library("c")
+        try:
+            libc = ctypes.CDLL(libc_name, use_errno=True)
+            if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+                err = ctypes.get_errno()
+                raise OSError(err, os.strerror(err))
+            st.applied.append("mlockall(MCL_CURRENT | MCL_FUTURE)")
+        except (OSError, AttributeError) as e:
+            st.warnings.append(f"mlockall unavailable ({e}): page faults can stall the loop (raise RLIMIT_MEMLOCK "
+                               "or run as root)")
+    if s.gc_off:
+        st._gc_was_enabled = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        st.applied.append("garbage collector off in the loop")
+    st._old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(s.switch_interval_s)
+    return st
+
+
+def exit(st: RealtimeState) -> None:
+    """Undo `enter` (scheduler, affinity, garbage collector, switch interval; memory stays locked)."""
+    if st._old_policy is not None:
+        try:
+            os.sched_setscheduler(0, st._old_policy[0], st._old_policy[1])
+        except OSError:
+            pass
+    if st._old_affinity is not None:
+        try:
+            os.sched_setaffinity(0, st._old_affinity)
+        except OSError:
+            pass
+    if st._gc_was_enabled:
+        gc.enable()
+        gc.unfreeze()
+    if st._old_switch is not None:
+        sys.setswitchinterval(st._old_switch)

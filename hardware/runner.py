@@ -1,0 +1,473 @@
+"""The hardware runner: the env's policy and emulation chain in the car, at a fixed rate over CAN.
+
+Every period (100 Hz): drain the bus and check each frame (ID, DLC, checksum, counter, sender), decode the car's
+signals into the measured-signal array (vehicle.signals.MEASURED_SIGNALS order), build the observation with the
+env's ObservationBuilder, call the Policy, run the EmulationChain on the measured signals to turn the regen
+request into EHB pressures, pass them through the SafetyGate and send the command frame (and a heartbeat).
+A policy trained in the env therefore runs here without a line changed.
+
+`Runner.cycle(now)` is one period (the lock-step SIL and the log replay call it directly); `Runner.run()` is
+the real-time loop on the monotonic clock, with deadline misses counted and a "lagging" flag (openpilot's
+Ratekeeper pattern).
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+
+from agents.policy import ControlSpec, Policy
+from regen_env.core import CarSetup, RegenCore, car_setup
+from regen_env.observation import ObservationBuilder
+from vehicle import kernels as K
+from vehicle.chain import EmulationChain
+from vehicle.params import per_env
+from vehicle.signals import CORNERS, MEASURED_INDEX, MEASURED_NAMES
+
+from . import rt
+from .dbc import (
+    CAR_FRAMES,
+    CMD,
+    EHB_FRAMES,
+    EHB_FRONT,
+    EHB_REAR,
+    HEARTBEAT,
+    OPERATOR,
+    REQUIRED_INPUTS,
+    Codec,
+    FrameError,
+    codec,
+)
+from .gate import GateConfig, GateInputs, GateOutput, GateState, SafetyGate
+from .record import Recorder
+
+CAN_ERR_BUSOFF = 0x40  # socketcan error class bit (linux/can/error.h) in an error frame's ID
+
+
+@dataclass(frozen=True)
+class RunnerConfig:
+    """The runner's timing and checks.
+
+    Arguments:
+        period_s: loop period (100 Hz).
+        stale_cycles: an input is stale after this many of its own cycle times without a valid frame.
+        policy_budget_fraction: the policy may take at most this share of the period.
+        max_clock_gap_periods: a gap between two cycle starts beyond this many periods is a clock jump.
+        heartbeat_every: send the heartbeat every this many periods.
+        gate: the safety gate's limits.
+    """
+
+    period_s: float = 0.01
+    stale_cycles: int = 3
+    policy_budget_fraction: float = 0.5
+    max_clock_gap_periods: float = 3.0
+    heartbeat_every: int = 10
+    gate: GateConfig = field(default_factory=GateConfig)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.period_s) and 1e-3 <= self.period_s <= 0.1):
+            raise ValueError(f"RunnerConfig.period_s = {self.period_s!r}: expected seconds in [0.001, 0.1]")
+        if abs(self.gate.period_s - self.period_s) > 1e-12:
+            raise ValueError(f"RunnerConfig.gate.period_s = {self.gate.period_s!r} differs from period_s = "
+                             f"{self.period_s!r}")
+        if not isinstance(self.stale_cycles, int) or self.stale_cycles < 1:
+            raise ValueError(f"RunnerConfig.stale_cycles = {self.stale_cycles!r}: expected an integer >= 1")
+        if not 0 < self.policy_budget_fraction <= 1:
+            raise ValueError(f"RunnerConfig.policy_budget_fraction = {self.policy_budget_fraction!r}: "
+                             "expected (0, 1]")
+
+
+class InputMonitor:
+    """Per input message: the latest valid payload, its age in periods and its counter (panda's rx checks)."""
+
+    def __init__(self, cdc: Codec, names, period_s: float, stale_cycles: int) -> None:
+        self.codec = cdc
+        self.names = tuple(names)
+        self.ids = {cdc.spec(n).frame_id for n in self.names}
+        self.limit = {n: stale_cycles * max(1, round(cdc.spec(n).cycle_time_s / period_s)) for n in self.names}
+        self.age = dict.fromkeys(self.names, 1 << 30)
+        self.counter: dict[str, int | None] = dict.fromkeys(self.names)
+        self.values = {n: np.zeros(len(cdc.spec(n).signals)) for n in self.names}
+        self.updated: set[str] = set()
+
+    def begin_cycle(self) -> None:
+        for n in self.names:
+            self.age[n] += 1
+
+    def accept(self, msg: can.Message) -> tuple[str, str] | None:
+        """Take a frame: None if valid (or not an input), else (fault name, reason)."""
+        if msg.arbitration_id not in self.ids:
+            return None
+        try:
+            sp, vals, ctr = self.codec.decode(msg.arbitration_id, msg.data, msg.is_extended_id)
+        except FrameError as e:
+            return e.kind, str(e)
+        prev = self.counter[sp.name]
+        self.counter[sp.name] = ctr
+        if prev is not None and self.age[sp.name] <= self.limit[sp.name] and ctr != (prev + 1) & 0xF:
+            kind = "repeated" if ctr == prev else "skipped"
+            return "counter", f"{sp.name}: counter {ctr} after {prev} ({kind})"
+        self.values[sp.name] = vals
+        self.age[sp.name] = 0
+        self.updated.add(sp.name)
+        return None
+
+    def fresh(self, name: str) -> bool:
+        return self.age[name] <= self.limit[name]
+
+    def stale(self, names) -> list[str]:
+        return [n for n in names if not self.fresh(n)]
+
+
+def control_spec(setup: CarSetup, obs: ObservationBuilder, n_motors: int, period_s: float) -> ControlSpec:
+    """The ControlSpec the env gives its policies for the same car (RegenCore's own construction, reused)."""
+    from types import SimpleNamespace
+
+    return RegenCore._control_spec(SimpleNamespace(setup=setup, obs=obs, n_motors=n_motors,
+                                                   control_period_s=period_s))
+
+
+def load_policy(policy: str | Policy | Callable) -> Policy:
+    """A Policy from a make_policy name ("proportional-0.4", "sb3:PATH" where agents supports it), a saved
+    stable-baselines3 model (a .zip path, through make_policy("sb3:PATH")), a Policy object, or a callable
+    obs (1, n_obs) -> action (1, n_motors)."""
+    from agents.baselines import make_policy
+
+    if isinstance(policy, str):
+        name = policy
+        if name.endswith(".zip") and not name.startswith("sb3:"):
+            if not Path(name).is_file():
+                raise ValueError(f"policy = {name!r}: no such model file")
+            name = f"sb3:{name}"
+        try:
+            return make_policy(name)
+        except ValueError as e:
+            if name.startswith("sb3:"):
+                raise ValueError(f"policy = {policy!r}: this version of agents cannot load saved models "
+                                 f"({e}); pass a Policy object instead") from None
+            raise
+    if isinstance(policy, Policy):
+        return policy
+    if callable(policy):
+        return _CallablePolicy(policy)
+    raise ValueError(f"policy = {policy!r}: expected a strategy name, a model .zip, a Policy or a callable")
+
+
+class _CallablePolicy:
+    def __init__(self, fn: Callable) -> None:
+        self.fn = fn
+        self.name = getattr(fn, "__name__", "callable")
+
+    def bind(self, spec: ControlSpec, n_envs: int):
+        return self
+
+    def reset(self, mask=None) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.fn(obs)
+
+
+# runner-side columns of the signal table beyond the measured signals
+TABLE_EXTRA = ("speed_mps", "pedal_travel_m", "throttle", "oem_pressure_front_pa", "oem_pressure_rear_pa",
+               *(f"ehb_request_{c}_pa" for c in CORNERS), *(f"ehb_pressure_{c}_pa" for c in CORNERS),
+               *(f"wheel_speed_{c}_rad_s" for c in CORNERS), *(f"disc_temperature_{c}_c" for c in CORNERS),
+               "engine_torque_nm", "engine_speed_rad_s", "regen_request_nm", "soc_percent", "ehb_enable",
+               "gate_state", "fault_code", "policy_action", "runner_cycle_time_us")
+
+
+class Runner:
+    """The car's real-time computer: policy, emulation chain and safety gate on a CAN bus.
+
+    Description:
+        One `cycle(now)` per period decodes the latest frames, builds the observation (regen_env.observation),
+        calls the policy, runs the chain (vehicle.chain.EmulationChain.step_measured) and sends the gated
+        command. Without an ACTIVE gate the chain gets no regen request, so its energy books match what the
+        car did.
+
+    Arguments:
+        bus: a python-can bus (socketcan in the car; virtual or udp_multicast for the simulated car).
+        policy: a make_policy name, a saved model .zip, a Policy or a callable (see load_policy).
+        setup: car, driveline and chain (regen_env.core.car_setup; an EHB car).
+        config: RunnerConfig.
+        recorder: a Recorder for frames, signals and events (None: no files).
+        dry_run: listen and compute without sending anything.
+    """
+
+    def __init__(self, bus: can.BusABC, policy, setup: str | CarSetup = "saab-93-ehb",
+                 config: RunnerConfig | None = None, recorder: Recorder | None = None, dry_run: bool = False,
+                 out_dir: str | Path | None = None, stem: str = "run") -> None:
+        self.setup = car_setup(setup) if isinstance(setup, str) else setup
+        if self.setup.is_bev or not self.setup.car.has_ehb:
+            raise ValueError(f"car {self.setup.car.name!r}: the runner commands EHB pressures; this car "
+                             "regenerates through its own motor")
+        self.config = cfg = config or RunnerConfig()
+        chain_params = self.setup.chain
+        if abs(chain_params.period_s - cfg.period_s) > 1e-12:
+            import dataclasses
+
+            chain_params = dataclasses.replace(chain_params, period_s=cfg.period_s)
+        self.bus = bus
+        self.dry_run = bool(dry_run)
+        self.codec = codec()
+        car = self.setup.car
+        self.chain = EmulationChain(car, self.setup.driveline, chain_params, 1)
+        self.obs = ObservationBuilder(car, self.chain, cfg.period_s, self.setup.measured_driveline)
+        self.spec = control_spec(self.setup, self.obs, self.chain.n_motors, cfg.period_s)
+        self.peak_nm = np.asarray(self.spec.peak_wheel_torque_nm)
+        self.policy = load_policy(policy)
+        self.policy.bind(self.spec, 1)
+        self.policy.reset()
+        self.gate = SafetyGate(cfg.gate)
+        self.inputs = InputMonitor(self.codec, (*CAR_FRAMES, *EHB_FRAMES, OPERATOR), cfg.period_s, cfg.stale_cycles)
+        self.meas = np.zeros((1, K.N_MEAS))
+        self._scatter = {}
+        self._names = {n: self.codec.spec(n).signals for n in (EHB_FRONT, EHB_REAR, OPERATOR)}
+        for name in (*CAR_FRAMES, *EHB_FRAMES):
+            sig = self.codec.spec(name).signals
+            cols = np.array([MEASURED_INDEX.get(s, -1) for s in sig])
+            self._scatter[name] = (np.flatnonzero(cols >= 0), cols[cols >= 0])
+        prop = car.effective_propulsion
+        rear_undriven = prop.driven_axle == "front"
+        self._undriven = (2, 3) if rear_undriven else (0, 1)
+        radius = (car.wheel.rear_rolling_radius_m if rear_undriven else car.wheel.front_rolling_radius_m)
+        self._undriven_radius_m = float(np.max(per_env(radius, 1)))
+        self._tx_ids = {self.codec.spec(CMD).frame_id, self.codec.spec(HEARTBEAT).frame_id}
+        self._cmd_counter = 0
+        self._sent_recent: collections.deque = collections.deque(maxlen=8)
+        self._hb_counter = 0
+        self.cycles = 0
+        self.deadline_misses = 0
+        self.lagging = False
+        self.last_cycle_us = 0.0
+        self.cycle_us: collections.deque = collections.deque(maxlen=100_000)  # runner work per cycle, no policy
+        self.send_times: collections.deque = collections.deque(maxlen=100_000)
+        self._dt_window: collections.deque = collections.deque(maxlen=100)
+        self._last_now: float | None = None
+        self.events: list[tuple[float, str, str, str]] = []
+        self.last_output: GateOutput | None = None
+        self.last_action = np.zeros((1, self.chain.n_motors))
+        self.regen_nm = np.zeros((1, self.chain.n_motors))
+        if recorder is None and out_dir is not None:
+            recorder = Recorder(out_dir, stem, ["env", "time_s", *TABLE_EXTRA,
+                                                *(f"meas_{n}" for n in MEASURED_NAMES)])
+        self.recorder = recorder
+        # the policy's time: wall time in the car; the lock-step SIL sets thread CPU time (time.thread_time), so
+        # that other processes preempting this one on a shared machine do not read as an overrun
+        self.policy_clock: Callable[[], float] = time.perf_counter
+
+    # ------------------------------------------------------------------ one period
+    def _drain(self, now: float, faults: list) -> None:
+        while True:
+            try:
+                msg = self.bus.recv(0.0)
+            except can.CanError as e:
+                faults.append(("bus_off", f"receive failed: {e}"))
+                return
+            if msg is None:
+                return
+            if self.recorder is not None:
+                msg.timestamp = now
+                msg.is_rx = True
+                self.recorder.frame(msg)
+            if msg.is_error_frame:
+                if msg.arbitration_id & CAN_ERR_BUSOFF:
+                    faults.append(("bus_off", "error frame: controller bus-off"))
+                continue
+            if msg.arbitration_id in self._tx_ids and not msg.is_extended_id:
+                if (msg.arbitration_id, bytes(msg.data)) in self._sent_recent:
+                    continue  # our own frame looped back (udp_multicast, socketcan loopback)
+                faults.append(("foreign_sender", f"frame 0x{msg.arbitration_id:X} "
+                               f"({self.codec.by_id[msg.arbitration_id].name}) from another sender"))
+                continue
+            bad = self.inputs.accept(msg)
+            if bad is not None:
+                faults.append(bad)
+
+    def _chain_request(self, regen_nm: np.ndarray) -> np.ndarray:
+        """The emulation chain's EHB pressure requests (4,) Pa for this period's regen request."""
+        return self.chain.step_measured(self.meas, regen_nm)[0]
+
+    def _gate_inputs(self, faults: list) -> GateInputs:
+        inp = self.inputs
+        for name in inp.updated:  # the frames that arrived valid this period
+            if name in self._scatter:
+                idx, cols = self._scatter[name]
+                self.meas[0, cols] = inp.values[name][idx]
+        inp.updated.clear()
+        front = dict(zip(self._names[EHB_FRONT], inp.values[EHB_FRONT].tolist(), strict=True))
+        rear = dict(zip(self._names[EHB_REAR], inp.values[EHB_REAR].tolist(), strict=True))
+        op = dict(zip(self._names[OPERATOR], inp.values[OPERATOR].tolist(), strict=True))
+        op_fresh = inp.fresh(OPERATOR)
+        v = self.meas[0]
+        w = v[MEASURED_INDEX["wheel_speed_fl_rad_s"]:MEASURED_INDEX["wheel_speed_fl_rad_s"] + 4]
+        undriven = 0.5 * (w[self._undriven[0]] + w[self._undriven[1]]) * self._undriven_radius_m
+        return GateInputs(
+            faults=faults, inputs_fresh=not inp.stale(REQUIRED_INPUTS), operator_fresh=op_fresh,
+            arm=op_fresh and op["operator_arm"] > 0.5, disarm=op_fresh and op["operator_disarm"] > 0.5,
+            estop=op_fresh and op["operator_estop"] > 0.5, reset=op_fresh and op["operator_reset"] > 0.5,
+            ehb_ready=rear["ehb_ready"] > 0.5, ehb_fault=rear["ehb_fault"] > 0.5,
+            ehb_remote=rear["ehb_remote_active"] > 0.5, usam_on=rear["ehb_usam_on"] > 0.5,
+            k15_on=rear["ehb_k15_on"] > 0.5, accumulator_pa=float(front["ehb_accumulator_pressure_pa"]),
+            measured_pa=np.array([front["ehb_pressure_fl_pa"], front["ehb_pressure_fr_pa"],
+                                  rear["ehb_pressure_rl_pa"], rear["ehb_pressure_rr_pa"]]),
+            vehicle_speed_mps=float(v[MEASURED_INDEX["vehicle_speed_mps"]]), undriven_wheel_speed_mps=float(undriven))
+
+    def cycle(self, now: float) -> GateOutput:
+        """One period at loop time `now` (s, monotonic): read, decide, gate, send, log."""
+        t0 = time.perf_counter()
+        cfg = self.config
+        faults: list[tuple[str, str]] = []
+        if self._last_now is not None:
+            gap = now - self._last_now
+            if not (0.0 < gap <= cfg.max_clock_gap_periods * cfg.period_s):
+                faults.append(("clock_jump", f"loop clock moved {gap * 1e3:.1f} ms in one period "
+                               f"(period {cfg.period_s * 1e3:g} ms)"))
+            self._dt_window.append(gap)
+        self._last_now = now
+        self.inputs.begin_cycle()
+        self._drain(now, faults)
+        stale = self.inputs.stale(REQUIRED_INPUTS)
+        if stale and self.gate.state in (GateState.ARMED, GateState.ACTIVE):
+            n = stale[0]
+            faults.append(("input_stale", f"{n}: no valid frame for {self.inputs.age[n]} periods "
+                           f"(limit {self.inputs.limit[n]})"))
+        if self.recorder is not None:
+            problem = self.recorder.healthy()
+            if problem:
+                faults.append(("logger", problem))
+        inp = self._gate_inputs(faults)
+        obs = self.obs.build(self.meas)
+        t_pol = time.perf_counter()
+        c_pol = self.policy_clock()
+        try:
+            action = np.asarray(self.policy.act(obs), dtype=np.float64).reshape(1, self.chain.n_motors)
+        except Exception as e:  # any policy failure is a fault, never a crash of the loop
+            faults.append(("policy_exception", f"policy {self.policy.name!r} raised {e!r}"))
+            action = np.zeros((1, self.chain.n_motors))
+        dt_policy = time.perf_counter() - t_pol
+        took = self.policy_clock() - c_pol
+        if not np.all(np.isfinite(action)):
+            faults.append(("policy_nan", f"policy {self.policy.name!r} returned {action.tolist()}"))
+            action = np.zeros_like(action)
+        if took > cfg.policy_budget_fraction * cfg.period_s:
+            faults.append(("policy_overrun", f"policy took {took * 1e3:.2f} ms, budget "
+                           f"{cfg.policy_budget_fraction * cfg.period_s * 1e3:.2f} ms"))
+        self.last_action = action
+        allowed = self.gate.state == GateState.ACTIVE and not faults
+        self.regen_nm[...] = np.clip(action, 0.0, 1.0) * self.peak_nm if allowed else 0.0
+        request = self._chain_request(self.regen_nm)
+        out = self.gate.step(inp, request)
+        self._send_command(now, out)
+        self.cycles += 1
+        if self.cycles % cfg.heartbeat_every == 0:
+            self._send_heartbeat(now)
+        for kind, name, reason in self.gate.events:
+            self.events.append((now, kind, name, reason))
+            if self.recorder is not None:
+                self.recorder.event(now, kind, name, reason)
+        self.gate.events.clear()
+        self.last_output = out
+        work = time.perf_counter() - t0 - dt_policy
+        self.last_cycle_us = work * 1e6
+        self.cycle_us.append(self.last_cycle_us)
+        if self.recorder is not None:
+            self._record_row(now, out, request)
+        return out
+
+    def _send(self, name: str, values, counter: int, now: float) -> bool:
+        data = self.codec.encode(name, values, counter)
+        msg = can.Message(arbitration_id=self.codec.spec(name).frame_id, data=data, is_extended_id=False,
+                          timestamp=now, is_rx=False)
+        if self.dry_run:
+            return True
+        self._sent_recent.append((msg.arbitration_id, bytes(data)))
+        try:
+            self.bus.send(msg, timeout=0.0)
+        except can.CanError as e:
+            self.gate.force_fault("bus_off", f"send of {name} failed: {e}")
+            return False
+        if self.recorder is not None:
+            self.recorder.frame(msg)
+        return True
+
+    def _send_command(self, now: float, out: GateOutput) -> None:
+        p = out.pressure_pa if out.enable else np.zeros(4)
+        if self._send(CMD, (*p, 1.0 if out.enable else 0.0), self._cmd_counter, now):
+            self._cmd_counter = (self._cmd_counter + 1) & 0xF
+            self.send_times.append(time.perf_counter())
+
+    def _send_heartbeat(self, now: float) -> None:
+        if self._send(HEARTBEAT, (int(self.gate.state), float(self.lagging), self.gate.fault_code,
+                                  min(self.deadline_misses, 65535), min(self.last_cycle_us, 65535.0)),
+                      self._hb_counter, now):
+            self._hb_counter = (self._hb_counter + 1) & 0xF
+
+    def _record_row(self, now: float, out: GateOutput, request: np.ndarray) -> None:
+        m = self.meas[0]
+        g = lambda n: m[MEASURED_INDEX[n]]  # noqa: E731
+        disc = self.inputs.values["DISC_TEMPERATURES"]
+        row = (0, now, g("vehicle_speed_mps"), g("brake_pedal_travel_m"), g("throttle"), g("oem_pressure_front_pa"),
+               g("oem_pressure_rear_pa"), *(out.pressure_pa if out.enable else np.zeros(4)),
+               *(g(f"ehb_pressure_{c}_pa") for c in CORNERS), *(g(f"wheel_speed_{c}_rad_s") for c in CORNERS),
+               *disc, g("engine_torque_nm"), g("engine_speed_rad_s"), float(self.regen_nm.sum()),
+               float(self.chain.battery_state["soc_percent"][0]), int(out.enable), int(out.state),
+               self.gate.fault_code, float(self.last_action.sum()), round(self.last_cycle_us, 1), *m)
+        self.recorder.row(row)
+
+    # ------------------------------------------------------------------ the real-time loop
+    def run(self, duration_s: float | None = None, should_stop: Callable[[], bool] | None = None,
+            realtime: rt.RealtimeSettings | None = None, clock: Callable[[], float] = time.monotonic) -> dict:
+        """Cycle at the period on the monotonic clock until duration_s or should_stop(); returns stats."""
+        cfg = self.config
+        state = rt.enter(realtime) if realtime is not None else None
+        for w in (state.warnings if state else []):
+            import warnings
+
+            warnings.warn(f"regen runner real-time: {w}", RuntimeWarning, stacklevel=2)
+        start = clock()
+        deadline = start
+        try:
+            while True:
+                now = clock()
+                if duration_s is not None and now - start >= duration_s:
+                    break
+                if should_stop is not None and should_stop():
+                    break
+                self.cycle(now)
+                deadline += cfg.period_s
+                remaining = deadline - clock()
+                if remaining < 0.0:
+                    self.deadline_misses += 1
+                    if remaining < -cfg.period_s:  # far behind: restart the schedule instead of bursting
+                        deadline = clock()
+                else:
+                    time.sleep(remaining)
+                if len(self._dt_window) == self._dt_window.maxlen:
+                    self.lagging = sum(self._dt_window) / len(self._dt_window) > 1.1 * cfg.period_s
+        finally:
+            if state is not None:
+                rt.exit(state)
+        return self.stats(state)
+
+    def stats(self, state: rt.RealtimeState | None = None) -> dict:
+        """Cycle work (excluding the policy) p50/p99, command period jitter p99, deadline misses."""
+        cyc = np.asarray(self.cycle_us) if self.cycle_us else np.zeros(1)
+        st = np.asarray(self.send_times)
+        jit = np.abs(np.diff(st) - self.config.period_s) * 1e6 if st.size > 2 else np.zeros(1)
+        return {"cycles": self.cycles, "runner_cycle_p50_us": float(np.percentile(cyc, 50)),
+                "runner_cycle_p99_us": float(np.percentile(cyc, 99)),
+                "command_jitter_p99_us": float(np.percentile(jit, 99)), "deadline_misses": self.deadline_misses,
+                "lagging": self.lagging, "realtime_applied": state.applied if state else [],
+                "realtime_warnings": state.warnings if state else []}
+
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()

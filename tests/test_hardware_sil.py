@@ -1,0 +1,220 @@
+"""The runner against the simulated car over CAN: parity with the env, every listed fault, replay determinism,
+crash-surviving logs, the signal table, real time and the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from hardware.faults import FAULTS, run_fault
+from hardware.gate import GateState
+from hardware.replay import read_periods, replay_log
+from hardware.sil import PARITY_KEYS, run_sil
+from regen_env.cli import main
+from vehicle import cycles
+
+ROOT = Path(__file__).resolve().parents[1]
+STOP = cycles.stop(v0_mps=25.0, decel_mps2=4.0)
+
+
+@pytest.fixture(scope="module")
+def sil_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sil")
+    return run_sil("proportional-0.4", cycle=STOP, out_dir=out), out
+
+
+def test_sil_matches_the_env_within_two_percent(sil_run):
+    res, _ = sil_run
+    assert res.final_state == "active" and res.unsafe_commands == 0
+    assert res.sil["regen_energy_kwh"] > 0.01  # the EHB really emulated regen over CAN
+    for k in PARITY_KEYS:
+        assert res.difference_percent[k] is not None and abs(res.difference_percent[k]) <= 2.0, (k, res.sil[k],
+                                                                                                 res.env[k])
+    assert res.parity_ok()
+
+
+def test_sil_without_the_gate_active_recovers_nothing():
+    """Negative control: never armed, the same drive and policy recover no energy over CAN (the parity above
+    is not a comparison of the env with itself)."""
+    res = run_sil("proportional-0.4", cycle=STOP, with_env=False, duration_s=6.0, arm_at_cycle=10**9)
+    assert res.final_state == "disarmed" and res.sil["regen_energy_kwh"] == 0.0
+
+
+def test_replay_of_the_log_gives_identical_commands(sil_run):
+    res, _ = sil_run
+    rep = replay_log(res.files["frames"], "proportional-0.4")
+    assert rep["commands_compared"] > 1000 and rep["identical"] == rep["commands_compared"], rep["first_difference"]
+    assert rep["final_state"] == "active"
+
+
+def test_replay_detects_a_changed_policy(sil_run):
+    res, _ = sil_run
+    rep = replay_log(res.files["frames"], "proportional-0.2")
+    assert rep["identical"] < rep["commands_compared"]
+
+
+def test_signal_table_is_read_by_regen_replay(sil_run, capsys):
+    res, _ = sil_run
+    from vehicle.logs import read_log
+
+    log = read_log(res.files["signals"])
+    assert log.n_samples > 1000 and "speed_mps" in log and "meas_wheel_speed_fl_rad_s" in log
+    assert float(np.max(log["ehb_request_fl_pa"])) > 5e5 and float(np.max(log["gate_state"])) == 2.0
+    rc = main(["replay", "--log", res.files["signals"], "--preset", "saab-93-ehb", "--json"])
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 0 and row["distance_km"] == pytest.approx(log.distance_m() / 1000, rel=0.02)
+
+
+def test_events_log_says_why(sil_run):
+    res, _ = sil_run
+    text = Path(res.files["events"]).read_text()
+    assert " armed -: operator arm with all interlocks" in text and " active -: EHB follows" in text
+
+
+@pytest.mark.parametrize("name", sorted(FAULTS))
+def test_fault_reaches_the_safe_state_with_zero_unsafe_commands(name):
+    r = run_fault(name)
+    assert r["active_at_injection"] and r["ehb_pressure_at_injection_bar"] > 5.0  # braking when it struck
+    assert r["unsafe_commands"] == 0, r["unsafe_detail"]
+    assert r["reaction_periods"] is not None and r["reaction_periods"] <= 1, r
+    want = {"disarmed": "disarmed", "ehb_timeout": "ehb_timeout"}.get(r["expected"], "fault")
+    assert r["safe_state"] == want
+    assert r["logged_reason"], r
+    if want == "fault":
+        assert r["detected_cycle"] <= r["condition_cycle"]
+    if name == "bus_off":
+        assert r["recovered_active"]  # after recovery, reset and re-arm it runs again
+
+
+def test_fault_list_covers_the_issue():
+    issue = {"dropped_frames", "stale_inputs", "counter_skip", "counter_repeat", "bad_checksum", "wrong_dlc",
+             "foreign_sender", "bus_off", "policy_raises", "policy_nan", "policy_overrun", "estop",
+             "interlock_k15", "interlock_usam", "ehb_fault", "pressure_mismatch", "wheel_speed_mismatch",
+             "clock_jump", "logger_killed", "runner_killed", "disarm_during_braking", "pressure_above_max",
+             "pressure_rate", "request_while_disarmed"}
+    assert issue <= set(FAULTS)
+
+
+def test_cli_inject_json_and_list(capsys):
+    assert main(["sil", "--inject", "estop", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert {"fault", "safe_state", "reaction_periods", "unsafe_commands", "logged_reason"} <= set(r)
+    assert r["fault"] == "estop" and r["unsafe_commands"] == 0 and "e-stop" in r["logged_reason"]
+    assert main(["sil", "--list-faults", "--json"]) == 0
+    assert {f["fault"] for f in json.loads(capsys.readouterr().out)} == set(FAULTS)
+    assert main(["sil", "--inject", "no_such_fault"]) == 2
+    assert "unknown fault" in capsys.readouterr().err
+
+
+def test_cli_sil_json(tmp_path, capsys):
+    rc = main(["sil", "--cycle", "stop:v0_mps=15,decel_mps2=3", "--policy", "coast", "--json", "--out",
+               str(tmp_path)])
+    r = json.loads(capsys.readouterr().out)
+    assert rc == 0 and set(r["sil"]) == set(r["env"]) and set(r["difference_percent"]) <= set(r["sil"])
+    assert r["final_state"] == "active" and r["unsafe_commands"] == 0
+
+
+def test_realtime_sil_arms_and_brakes_over_udp_multicast():
+    from hardware.runner import RunnerConfig
+
+    # a shared test machine can stall either thread for tens of ms: wide stale and clock limits, so that this
+    # test checks the real-time path end to end (the limits themselves are tested in lock step)
+    cfg = RunnerConfig(stale_cycles=30, max_clock_gap_periods=30.0)
+    res = run_sil("proportional-0.4", cycle=STOP, realtime=True, with_env=False, duration_s=4.0,
+                  interface="udp_multicast", config=cfg)
+    assert res.unsafe_commands == 0 and res.final_state == "active", res.events
+    assert res.stats["cycles"] > 300 and res.sil["regen_energy_kwh"] > 0.0
+
+
+_KILL_CHILD = textwrap.dedent("""
+    import os, sys
+    from hardware.runner import Runner
+    from hardware.sil import run_sil
+    from vehicle import cycles
+
+    class Marking(Runner):
+        def cycle(self, now):
+            out = super().cycle(now)
+            os.write(1, f"{now:.6f}\\n".encode())  # reaches the parent even after kill -9 (pipe buffer)
+            return out
+
+    run_sil("proportional-0.4", cycle=cycles.stop(v0_mps=25.0, decel_mps2=1.0), realtime=True, with_env=False,
+            out_dir=sys.argv[1], runner_factory=Marking)
+""")
+
+
+def test_frame_log_survives_kill_9_losing_at_most_100_ms(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-c", _KILL_CHILD, str(tmp_path)], stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, env=env, cwd=ROOT)
+    log = tmp_path / "sil.log"
+    t_end = time.monotonic() + 240
+    while time.monotonic() < t_end and (not log.exists() or log.stat().st_size < 200_000):
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    out, _ = proc.communicate(timeout=30)
+    marks = [float(x) for x in out.decode().split()]
+    assert log.exists() and len(marks) > 100
+    periods = read_periods(log)
+    last_logged = periods[-1][0]
+    loss_s = marks[-1] - last_logged
+    assert 0.0 <= loss_s <= 0.1, loss_s
+    # and everything before is intact: the logged periods are the marked ones, in order
+    assert [round(t, 6) for t, _, _ in periods] == [round(m, 6) for m in marks[:len(periods)]]
+
+
+def test_deploy_dry_run_sends_nothing(tmp_path, capsys):
+    ch = f"deploy-test-{os.getpid()}"
+    mon = can.Bus(interface="virtual", channel=ch)
+    try:
+        rc = main(["deploy", "--policy", "proportional-0.4", "--interface", "virtual", "--channel", ch,
+                   "--dry-run", "--duration", "0.3", "--no-realtime", "--json", "--out", str(tmp_path)])
+        stats = json.loads(capsys.readouterr().out)
+        assert rc == 0 and stats["dry_run"] and stats["cycles"] >= 10
+        assert mon.recv(0.0) is None  # not one frame on the bus
+        assert Path(stats["files"]["signals"]).read_text().count("\n") >= 10
+    finally:
+        mon.shutdown()
+
+
+def test_deploy_with_a_bad_interface_is_one_line_exit_2(capsys):
+    assert main(["deploy", "--policy", "proportional-0.4", "--interface", "no-such-interface", "--dry-run",
+                 "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no-such-interface" in err[0]
+
+
+@pytest.mark.skipif(not Path("/sys/class/net/vcan0").exists(),
+                    reason="no vcan0 on this kernel (modprobe vcan; ip link add dev vcan0 type vcan; "
+                           "ip link set up vcan0): the socketcan paths run where it exists")
+def test_deploy_dry_run_on_socketcan_vcan0(tmp_path, capsys):
+    rc = main(["deploy", "--policy", "proportional-0.4", "--interface", "socketcan", "--channel", "vcan0",
+               "--dry-run", "--duration", "0.3", "--json", "--out", str(tmp_path)])
+    assert rc == 0 and json.loads(capsys.readouterr().out)["cycles"] >= 10
+
+
+def test_runner_refuses_a_bev():
+    from hardware.replay import ReplayBus
+    from hardware.runner import Runner
+
+    with pytest.raises(ValueError, match="own motor"):
+        Runner(ReplayBus(), "no-regen", "bev-compact")
+
+
+def test_runner_accepts_a_callable_policy():
+    from hardware.replay import ReplayBus
+    from hardware.runner import Runner
+
+    r = Runner(ReplayBus(), lambda obs: np.full((1, 1), 0.5))
+    out = r.cycle(1.0)
+    assert out.state == GateState.DISARMED and r.last_action[0, 0] == 0.5 and r.regen_nm.sum() == 0.0
