@@ -20,6 +20,7 @@ from pathlib import Path
 
 import can
 import numpy as np
+from can.interfaces.virtual import VirtualBus
 
 from regen_env.core import CarSetup, RegenCore, car_setup
 from regen_env.evaluate import _Recorder, rollout
@@ -42,7 +43,7 @@ def make_bus(interface: str, channel: str, **kwargs) -> can.BusABC:
     """A python-can bus. virtual: buses with the same channel name see each other; udp_multicast: the channel
     name picks a port on python-can's default multicast group (so parallel runs do not mix)."""
     if interface == "virtual":
-        return can.Bus(interface="virtual", channel=channel, receive_own_messages=False, **kwargs)
+        return _VirtualBus(channel=channel, receive_own_messages=False, **kwargs)
     if interface == "udp_multicast":
         import zlib
 
@@ -52,6 +53,22 @@ def make_bus(interface: str, channel: str, **kwargs) -> can.BusABC:
         return can.Bus(interface="udp_multicast", channel=UdpMulticastBus.DEFAULT_GROUP_IPv4, port=port,
                        receive_own_messages=False, **kwargs)
     return can.Bus(interface=interface, channel=channel, **kwargs)
+
+
+class _VirtualBus(VirtualBus):
+    """python-can's virtual bus, handing each receiver a plain copy of the frame instead of a deepcopy (which
+    costs more than the rest of a SIL period)."""
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_if_open()
+        ts = msg.timestamp if self.preserve_timestamps else time.time()
+        data = bytes(msg.data)
+        for q in self.channel:
+            if q is self.queue and not self.receive_own_messages:
+                continue
+            q.put(can.Message(timestamp=ts, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                              is_error_frame=msg.is_error_frame, dlc=len(data), data=data, channel=self.channel_id,
+                              is_rx=q is not self.queue, check=False), block=True, timeout=timeout)
 
 
 class BusMonitor:

@@ -145,7 +145,8 @@ class SimulatedCar:
         self._counters = {}
         self._every = {}
         self._cols = {}
-        for name in (*CAR_FRAMES, EHB_FRONT, EHB_REAR):
+        frames = [n for n in CAR_FRAMES if setup.is_bev or not n.startswith("EV_")]  # no BMS, no inverter
+        for name in (*frames, EHB_FRONT, EHB_REAR):
             sp = self.codec.spec(name)
             self._counters[name] = 0
             self._every[name] = max(1, round(sp.cycle_time_s / period_s))

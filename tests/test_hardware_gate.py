@@ -44,13 +44,23 @@ def test_arming_sequence_and_pass_through():
 
 @pytest.mark.parametrize("missing, why", [
     (dict(ehb_ready=False), "EHB not ready"), (dict(usam_on=False), "Usam"), (dict(k15_on=False), "K15"),
-    (dict(accumulator_pa=119e5), "accumulator"), (dict(inputs_fresh=False), "inputs not fresh"),
+    (dict(accumulator_pa=119e5), "accumulator"), (dict(accumulator_pa=float("nan")), "accumulator"),
+    (dict(inputs_fresh=False), "inputs not fresh"),
     (dict(operator_fresh=False), "operator panel stale")])
 def test_arming_needs_every_interlock(missing, why):
     g = SafetyGate()
     g.step(ok_inputs(arm=True, **missing), np.zeros(4))
     assert g.state == GateState.DISARMED
     assert g.events[-1][0] == "arm_refused" and why in g.events[-1][2]
+
+
+def test_armed_waits_for_the_units_acknowledgement():
+    g = SafetyGate()
+    g.step(ok_inputs(arm=True), np.zeros(4))
+    for _ in range(5):
+        out = g.step(ok_inputs(ehb_remote=False), np.zeros(4))
+        assert out.state == GateState.ARMED and out.enable and not np.any(out.pressure_pa)
+    assert g.step(ok_inputs(ehb_remote=True), np.zeros(4)).state == GateState.ACTIVE
 
 
 def test_arm_is_an_edge_not_a_level():
@@ -175,6 +185,27 @@ def test_wheel_speed_mismatch_after_its_debounce():
                      np.zeros(4))
         assert (out.state == GateState.FAULT) == (k == CFG.wheel_speed_periods - 1)
     assert out.fault == "wheel_speed_mismatch"
+
+
+def test_wheel_speed_glitches_shorter_than_the_debounce_pass():
+    g = active_gate()
+    for _ in range(10):
+        for _ in range(CFG.wheel_speed_periods - 1):
+            g.step(ok_inputs(ehb_remote=True, vehicle_speed_mps=20.0, undriven_wheel_speed_mps=10.0), np.zeros(4))
+        g.step(ok_inputs(ehb_remote=True, vehicle_speed_mps=20.0, undriven_wheel_speed_mps=20.0), np.zeros(4))
+    assert g.state == GateState.ACTIVE
+
+
+def test_pressure_mismatch_glitches_shorter_than_the_debounce_pass():
+    g = active_gate()
+    req = np.full(4, 10e5)
+    for _ in range(CFG.mismatch_delay_periods + 1):
+        g.step(ok_inputs(ehb_remote=True, measured_pa=req), req)
+    for _ in range(5):
+        for _ in range(CFG.mismatch_periods - 1):
+            g.step(ok_inputs(ehb_remote=True, measured_pa=np.full(4, 40e5)), req)
+        g.step(ok_inputs(ehb_remote=True, measured_pa=req), req)
+    assert g.state == GateState.ACTIVE
 
 
 # ---------------------------------------------------------------- fuzz: random inputs, random orders
