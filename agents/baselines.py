@@ -618,7 +618,9 @@ def make_policy(name: str) -> Policy:
         Knows the names of BASELINES and NEGATIVE_CONTROLS, "proportional-<k>" for any k >= 0, and the
         wrapper suffixes "+slip" (SlipRampOut) and "+panic" (PanicRampOut), applied left to right, so
         "proportional-0.3+slip+panic" is PanicRampOut(SlipRampOut(ProportionalRegen(0.3))). A policy's name
-        given back to make_policy builds the same strategy (with default wrapper settings).
+        given back to make_policy builds the same strategy (with default wrapper settings). "sb3:PATH" (a
+        `regen train` run directory or model .zip) and "zoo:NAME" (a shipped model, `regen zoo`) load a
+        trained model with its normalisation (agents.trained.TrainedPolicy).
 
     Arguments:
         name: the strategy's name.
@@ -627,6 +629,10 @@ def make_policy(name: str) -> Policy:
         raise ValueError(f"name = {name!r}: expected a strategy name, one of {_known_names()}")
     if name in BASELINES:
         return BASELINES[name]()
+    if name.startswith(("sb3:", "zoo:")):  # trained models (agents.trained; needs the rl extra)
+        from agents.trained import load_trained
+
+        return load_trained(name)
     base, *suffixes = name.strip().split("+")
     if base in BASELINES:
         policy = BASELINES[base]()

@@ -99,12 +99,15 @@ def _evaluate(policies: list[str], suite: str, car: str, control_period: float, 
 
 
 def _cmd_demo(a: argparse.Namespace) -> int:
+    from agents.modelzoo import demo_models
+
     from .evaluate import DEMO_POLICIES
 
-    a.policies, a.suite, a.car = ",".join(DEMO_POLICIES), "wltc", "saab-93-ehb"
+    zoo = demo_models("saab-93-ehb")
+    a.policies, a.suite, a.car = ",".join([*DEMO_POLICIES, *zoo]), "wltc", "saab-93-ehb"
     if not a.json:
         print("regen demo: the thesis car (SAAB 9-3 with EHB-emulated regen) on the WLTC with the baseline "
-              "strategies")
+              "strategies" + (f" and the zoo's {', '.join(zoo)}" if zoo else ""))
     return _cmd_evaluate(a)
 
 
@@ -148,7 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "evaluate":
             e.add_argument("--policies", default=",".join(BASELINES),
                            help="comma-separated strategy names: " + ", ".join(BASELINES)
-                                + ", proportional-<k>, random-toggle, each optionally with +slip and +panic")
+                                + ", proportional-<k>, random-toggle, each optionally with +slip and +panic; "
+                                  "trained models: sb3:RUN_DIR_OR_ZIP, zoo:NAME (regen zoo)")
             e.add_argument("--suite", default="standard", choices=SUITES)
             e.add_argument("--car", default="saab-93-ehb", help="saab-93-ehb (EHB emulation) or bev-compact")
         e.add_argument("--control-period", type=float, default=0.02, help="strategy period (s), >= 0.001")
@@ -156,6 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
         e.add_argument("--json", action="store_true", help="print one JSON list of objects, one per policy")
         e.add_argument("--quiet", action="store_true", help="no progress bar")
         e.set_defaults(func=_cmd_evaluate if name == "evaluate" else _cmd_demo)
+    from agents.cli import add_commands
+
+    add_commands(sub)  # train, zoo, pareto
     return ap
 
 

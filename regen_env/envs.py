@@ -218,11 +218,29 @@ class RegenBrakingVectorEnv(_Common, VectorEnv):
 
         self.history = History(self.core, seconds=20.0) if render_mode else None
 
-    def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
-        if isinstance(seed, list):
-            seed = seed[0] if seed else None
+    def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None):
+        """Start new episodes in all envs. seed: one int (seeds the shared generator all envs draw from), or one
+        seed per env as SyncVectorEnv takes them: env i's first episode is drawn from its own seed[i] (None:
+        from the shared generator), and the shared generator for the autoresets after it is seeded from the
+        whole list."""
+        per_env = None
+        if isinstance(seed, (list, tuple, np.ndarray)):
+            per_env = list(seed)
+            if len(per_env) != self.num_envs:
+                raise ValueError(f"seed: a list of {len(per_env)} seeds for {self.num_envs} envs; expected one "
+                                 "seed per env (or one int)")
+            given = [int(s) for s in per_env if s is not None]
+            seed = int(np.random.SeedSequence(given).generate_state(1)[0]) if given else None
         super().reset(seed=seed)
-        self.core.reset_envs(None, rng=self.np_random)
+        if per_env is None:
+            self.core.reset_envs(None, rng=self.np_random)
+        else:
+            shared = [i for i, s in enumerate(per_env) if s is None]
+            if shared:
+                self.core.reset_envs(shared, rng=self.np_random)
+            for i, s in enumerate(per_env):
+                if s is not None:
+                    self.core.reset_envs([i], rng=np.random.default_rng(int(s)))
         self._started = True
         if self.history is not None:
             self.history.reset()

@@ -18,7 +18,7 @@ from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv, Vecto
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-__all__ = ["SB3VecEnv"]
+__all__ = ["SB3VecEnv", "from_symmetric", "to_symmetric"]
 
 # info keys the adapter consumes itself instead of passing them through per env
 _FINAL_OBS, _FINAL_INFO, _EPISODE = "final_obs", "final_info", "episode"
@@ -63,6 +63,17 @@ def _sb3_episode(ep: Any) -> Any:
     if isinstance(ep, dict) and {"r", "l"} <= ep.keys():
         return {**ep, "r": float(ep["r"]), "l": int(ep["l"]), "t": float(ep.get("t", 0.0))}
     return ep
+
+
+def from_symmetric(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """An action in SB3's symmetric box [-1, 1] as one in [low, high] (affine; clipped to the box)."""
+    a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+    return low + 0.5 * (a + 1.0) * (high - low)
+
+
+def to_symmetric(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """The inverse of from_symmetric: an action in [low, high] as one in [-1, 1]."""
+    return 2.0 * (np.asarray(action, dtype=np.float64) - low) / (high - low) - 1.0
 
 
 def _autoreset_mode(vector_env: VectorEnv) -> AutoresetMode | None:
@@ -153,6 +164,9 @@ class SB3VecEnv(VecEnv):
       passed through as they are).
     - `fresh_infos`: build a new dict for every env every step instead of sharing pooled empty dicts
       (O(N) Python work per step; default False).
+    - `symmetric_actions`: present a bounded `Box` action space as `Box(-1, 1)` of the same shape (what
+      SB3's Gaussian and squashed policies are tuned for, as rl-zoo3 rescales) and map each action affinely
+      onto the vector env's bounds (`from_symmetric`); default False (the space as it is).
 
     ## Seeding, reset options, attributes
 
@@ -169,7 +183,7 @@ class SB3VecEnv(VecEnv):
     """
 
     def __init__(self, vector_env: VectorEnv, per_env_infos: Literal["done", "all"] = "done",
-                 copy_obs: bool = True, fresh_infos: bool = False):
+                 copy_obs: bool = True, fresh_infos: bool = False, symmetric_actions: bool = False):
         if not isinstance(vector_env, VectorEnv):
             raise TypeError(f"SB3VecEnv wraps a gymnasium.vector.VectorEnv, got {type(vector_env).__name__}")
         mode = _autoreset_mode(vector_env)
@@ -196,6 +210,13 @@ class SB3VecEnv(VecEnv):
         else:
             self._obs_dtype = np.int64
 
+        self._act_bounds: tuple[np.ndarray, np.ndarray] | None = None
+        if symmetric_actions:
+            if not isinstance(act_space, spaces.Box) or not (np.all(np.isfinite(act_space.low))
+                                                           and np.all(np.isfinite(act_space.high))):
+                raise ValueError(f"SB3VecEnv: symmetric_actions needs a bounded Box action space, got {act_space}")
+            self._act_bounds = (act_space.low.astype(np.float64), act_space.high.astype(np.float64))
+            act_space = spaces.Box(-1.0, 1.0, act_space.shape, dtype=np.float32)
         self.vector_env = vector_env
         self.per_env_infos = per_env_infos
         self.copy_obs = copy_obs
@@ -282,6 +303,8 @@ class SB3VecEnv(VecEnv):
         return self._obs(obs)
 
     def step_async(self, actions: np.ndarray) -> None:
+        if self._act_bounds is not None:
+            actions = from_symmetric(np.reshape(actions, self._act_shape), *self._act_bounds)
         self._actions = np.asarray(actions, dtype=self._act_dtype).reshape(self._act_shape)
 
     def step_wait(self) -> VecEnvStepReturn:

@@ -91,11 +91,17 @@ def with_grade(scenario: Scenario, grade: float) -> Scenario:
                                grade=np.full_like(scenario.grade, grade))
 
 
+# Whole cycles held out of training (the held-out suite; the BMW i3 speed traces are held out too, as a folder).
+HELD_OUT_CYCLES = ("hwfet", "us06", "nedc", "tsdc")
+TRAINING_CYCLES = ("wltc3b", "wltc3a", "udds", "ftp75")
+
+
 def training_pool(seed: int = 0, n_windows: int = 24, window_s: float = 100.0) -> list[Drive]:
-    """The default training pool: seeded windows of the shipped cycles and of synthetic cycles on random
-    grades and dry or wet roads, plus panic stops, stops on low friction, repeated stops and a long descent."""
+    """The default training pool: seeded windows of the shipped training cycles (TRAINING_CYCLES; the
+    HELD_OUT_CYCLES never appear) and of synthetic cycles on random grades and dry or wet roads, plus panic
+    stops, stops on low friction, repeated stops and a long descent."""
     rng = np.random.default_rng([seed, 4242])
-    names = ("wltc3b", "udds", "hwfet", "us06", "nedc", "ftp75")
+    names = TRAINING_CYCLES
     sources = [cycles.load_cycle(n) for n in names]
     sources += [cycles.synthetic_cycle(seed=int(s), duration_s=900.0) for s in rng.integers(0, 2**31, 4)]
     pool = []
@@ -113,7 +119,7 @@ def training_pool(seed: int = 0, n_windows: int = 24, window_s: float = 100.0) -
     return pool
 
 
-SUITES = ("wltc", "standard", "low-mu", "train")
+SUITES = ("wltc", "standard", "low-mu", "held-out", "train")
 
 
 def evaluation_suite(name: str = "standard", seed: int = 0) -> list[Drive]:
@@ -121,8 +127,11 @@ def evaluation_suite(name: str = "standard", seed: int = 0) -> list[Drive]:
 
     wltc: the WLTC class 3b on a dry road. standard: WLTC, UDDS, HWFET, a panic stop, stops on wet, snow
     and ice, repeated stops and a long descent. low-mu: stops on wet, snow, ice and a mu-split.
-    train: the training pool (seeded).
+    held-out: the whole HELD_OUT_CYCLES (HWFET, US06, NEDC, the measured TSDC trip with its grade), dry, none
+    of which the training pool draws from. train: the training pool (seeded).
     """
+    if name == "held-out":
+        return [Drive(cycles.load_cycle(n)) for n in HELD_OUT_CYCLES]
     if name == "wltc":
         return [Drive(cycles.load_cycle("wltc3b"))]
     low_mu = [Drive(cycles.stop(v0_mps=15.0, decel_mps2=d, dt_s=0.1), (r,))

@@ -1,0 +1,127 @@
+"""`regen train`, `regen zoo` and `regen pareto`: subcommands added to the `regen` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def _env_id(a: argparse.Namespace) -> str:
+    from agents.train import ENV_IDS
+
+    if a.env:
+        return a.env
+    if a.car not in ENV_IDS:
+        raise ValueError(f"--car {a.car!r}: expected one of {sorted(ENV_IDS)} (or give --env)")
+    return ENV_IDS[a.car]
+
+
+def _cmd_train(a: argparse.Namespace) -> int:
+    from agents.train import command_line, parse_overrides, train
+
+    out = Path(a.out) if a.out else Path("out/train") / f"{a.algo}_{_env_id(a)}_{a.seed}"
+    res = train(_env_id(a), a.algo, a.n_timesteps, a.seed, a.n_envs, parse_overrides(a.params), out,
+                env_kwargs=parse_overrides(a.env_kwargs), eval_freq=a.eval_freq, n_eval_episodes=a.n_eval_episodes,
+                checkpoint_freq=a.save_freq, resume=a.trained_agent, progress=not (a.quiet or a.json),
+                tensorboard=not a.no_tensorboard, command=command_line(), torch_threads=a.torch_threads)
+    if a.json:
+        print(json.dumps({"out": str(res.out_dir), "model": str(res.model_path), **res.meta}))
+    else:
+        print(f"trained {res.meta['algo']} on {res.meta['env_id']} for {res.meta['n_timesteps']} timesteps in "
+              f"{res.meta['wall_time_s']} s\nmodel: {res.model_path}  (use it as --policies sb3:{res.out_dir})")
+    return 0
+
+
+def _cmd_zoo(a: argparse.Namespace) -> int:
+    from agents.modelzoo import publish, zoo_entries
+
+    if a.publish:
+        dest = publish(a.publish, a.name or Path(a.publish).name)
+        print(f"published {a.publish} as zoo:{dest.name} ({dest})")
+        return 0
+    rows = zoo_entries()
+    if a.json:
+        print(json.dumps(rows))
+        return 0
+    for r in rows:
+        m = r["metrics"].get("policy", {})
+        print(f"zoo:{r['name']:24s} car {r['car']:12s} {r['algo']:4s} {r['n_timesteps']} steps, "
+              f"{r['wall_time_s']} s; held-out recovered {m.get('recovered_share', float('nan')):.1f} %")
+        print(f"    {r['train_command']}")
+    return 0
+
+
+def _cmd_pareto(a: argparse.Namespace) -> int:
+    from agents.pareto import run_pareto
+
+    weights = [float(w) for w in a.weights.split(",") if w.strip()] if a.weights else []
+    gains = [float(k) for k in a.gains.split(",") if k.strip()]
+    res = run_pareto(car=a.car, suite=a.suite, weights=weights, n_timesteps=a.n_timesteps, algo=a.algo,
+                     gains=gains, backend=a.backend, address=a.address, out=a.out, seed=a.seed,
+                     feel_metric=a.feel_metric, workers=a.workers, progress=not (a.quiet or a.json),
+                     format=a.format)
+    if a.json:
+        print(json.dumps(res.as_dict()))
+        return 0
+    print(res.table())
+    print(f"plot: {res.plot_path}\njson: {res.json_path}")
+    return 0
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    """Add train, zoo and pareto to the `regen` subparsers."""
+    from agents.train import ALGOS
+
+    t = sub.add_parser("train", help="train a strategy with stable-baselines3 (rl-zoo3 conventions)")
+    t.add_argument("--car", default="saab-93-ehb", help="saab-93-ehb (RegenBraking-v0) or bev-compact")
+    t.add_argument("--env", default=None, help="env id instead of --car (an entry of the hyper-parameter YAML)")
+    t.add_argument("--algo", default="ppo", choices=ALGOS)
+    t.add_argument("-n", "--n-timesteps", type=int, default=None, help="timesteps (default: the YAML's)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--n-envs", type=int, default=None, help="envs of the batched vector env (default: the YAML's)")
+    t.add_argument("-params", "--hyperparams", dest="params", nargs="+", default=None, metavar="KEY:VALUE",
+                   help="override hyper-parameters, e.g. -params learning_rate:1e-4 n_steps:256")
+    t.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE",
+                   help="env arguments, e.g. --env-kwargs control_period_s:0.1 "
+                        "reward_weights:\"{decel_error_per_mps2_sq_s: 4}\"")
+    t.add_argument("--eval-freq", type=int, default=20_000, help="timesteps between held-out evaluations (0: none)")
+    t.add_argument("--n-eval-episodes", type=int, default=None, help="default: one per held-out window")
+    t.add_argument("--save-freq", type=int, default=100_000, help="timesteps between checkpoints (0: none)")
+    t.add_argument("-i", "--trained-agent", default=None, metavar="PATH",
+                   help="resume from a run directory or checkpoint .zip (trains --n-timesteps more)")
+    t.add_argument("--torch-threads", type=int, default=1)
+    t.add_argument("--no-tensorboard", action="store_true")
+    t.add_argument("--out", default=None, help="run directory (default out/train/<algo>_<env>_<seed>)")
+    t.add_argument("--json", action="store_true", help="print the run's meta as one JSON object")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=_cmd_train)
+
+    z = sub.add_parser("zoo", help="list the shipped trained models (or publish a run into the zoo)")
+    z.add_argument("--json", action="store_true", help="one JSON list: name, car, algo, train_command, metrics")
+    z.add_argument("--publish", default=None, metavar="RUN_DIR", help="copy a `regen train` run into the zoo")
+    z.add_argument("--name", default=None, help="zoo name for --publish (default: the run directory's name)")
+    z.set_defaults(func=_cmd_zoo)
+
+    p = sub.add_parser("pareto", help="energy against pedal feel: trained sweeps, zoo models and baselines")
+    p.add_argument("--car", default="saab-93-ehb")
+    p.add_argument("--suite", default="held-out",
+                   help="a suite name (held-out, standard, ...) or a folder of speed traces / measured logs")
+    p.add_argument("--format", default="auto", choices=("auto", "bmw-i3", "table", "cycle"),
+                   help="format of the files in a --suite folder (as regen replay; cycle: speed-trace CSVs)")
+    p.add_argument("--weights", default="0.25,1,4",
+                   help="pedal-feel weight factors to train one policy each ('' for none)")
+    p.add_argument("--n-timesteps", type=int, default=200_000, help="timesteps per trained policy")
+    p.add_argument("--algo", default="ppo", choices=ALGOS)
+    p.add_argument("--gains", default="0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9,1.0",
+                   help="proportional gains of the baseline sweep")
+    p.add_argument("--feel-metric", default="pedal_map_deviation_mps2",
+                   help="the pedal-feel axis (a lower-is-better metric)")
+    p.add_argument("--backend", default="local", choices=("local", "ray"))
+    p.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray)")
+    p.add_argument("--workers", type=int, default=1, help="local backend: trainings at once")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="out/pareto")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_pareto)

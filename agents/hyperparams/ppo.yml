@@ -1,0 +1,21 @@
+# PPO hyper-parameters per environment, in rl-zoo3's format (one entry per env id; keys as in
+# rl_zoo3/hyperparams/ppo.yml). Why these values: docs/training.md, "Hyper-parameters".
+RegenBraking-v0: &regen-ppo
+  n_timesteps: !!float 1e6
+  policy: 'MlpPolicy'
+  n_envs: 32            # one batched native vector env: 32 envs cost about what 1 does in Python overhead
+  normalize: "{'norm_obs': True, 'norm_reward': True}"
+  n_steps: 128          # 32 x 128 = 4096 transitions per update (12.8 s of driving per env)
+  batch_size: 512
+  n_epochs: 10
+  gamma: 0.99           # 0.1 s control period: a horizon of ~10 s, one braking event
+  gae_lambda: 0.95
+  learning_rate: lin_3e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(log_std_init=-1.0, ortho_init=True, net_arch=dict(pi=[64, 64], vf=[64, 64]))"
+
+RegenBrakingBEV-v0:
+  <<: *regen-ppo

@@ -1,0 +1,19 @@
+# TD3 hyper-parameters per environment (rl-zoo3 format). Why: docs/training.md, "Hyper-parameters".
+RegenBraking-v0: &regen-td3
+  n_timesteps: !!float 3e5
+  policy: 'MlpPolicy'
+  n_envs: 4
+  normalize: "{'norm_obs': True, 'norm_reward': True}"
+  learning_rate: !!float 1e-3
+  buffer_size: 300000
+  batch_size: 256
+  learning_starts: 5000
+  gamma: 0.99
+  train_freq: 1
+  gradient_steps: 1
+  noise_type: 'normal'
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=[64, 64])"
+
+RegenBrakingBEV-v0:
+  <<: *regen-td3

@@ -1,0 +1,85 @@
+"""The model zoo shipped in the package (agents/zoo/<name>/): listing (`regen zoo`) and publishing a run.
+
+Each entry is what `regen train` wrote, less its checkpoints and logs: model.zip, vecnormalize.pkl, meta.json
+(car, algo, train_command, wall time, ...), curve.png and evaluations.npz (the held-out evaluation callback) and,
+added by `publish`, the held-out metrics of the model beside the thesis's proportional-0.4 rule.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+from agents.trained import ZOO_DIR, zoo_names
+
+ZOO_FILES = ("model.zip", "vecnormalize.pkl", "meta.json", "curve.png", "evaluations.npz")
+MAX_MODEL_BYTES = 1_000_000
+# what `regen zoo --json` reports of each policy's held-out metrics
+ZOO_METRICS = ("regen_energy_kwh", "recovered_share", "consumption_kwh_per_100km", "pedal_map_deviation_mps2",
+               "pedal_predictability", "jerk_rms", "peak_rear_slip", "episode_return")
+OPTIONAL_METRICS = ("braking_reference_kwh", "trace_violation_s", "valid")
+
+
+def zoo_entries(zoo_dir: Path = ZOO_DIR) -> list[dict[str, Any]]:
+    """One dict per shipped model: name, car, algo, train_command, metrics (and the rest of its meta)."""
+    out = []
+    for name in (zoo_names() if zoo_dir == ZOO_DIR else sorted(p.name for p in zoo_dir.iterdir()
+                                                                 if (p / "meta.json").is_file())):
+        meta = json.loads((zoo_dir / name / "meta.json").read_text())
+        out.append({"name": name, "car": meta.get("car"), "algo": meta.get("algo"),
+                    "train_command": meta.get("train_command"), "metrics": meta.get("metrics", {}),
+                    "env_id": meta.get("env_id"), "n_timesteps": meta.get("n_timesteps"),
+                    "wall_time_s": meta.get("wall_time_s"), "control_period_s": meta.get("control_period_s"),
+                    "size_bytes": sum(f.stat().st_size for f in (zoo_dir / name).iterdir() if f.is_file())})
+    return out
+
+
+def zoo_model_for(car: str) -> list[str]:
+    """The zoo: names of the shipped models of `car` (for `regen demo` and `regen pareto`)."""
+    return [f"zoo:{e['name']}" for e in zoo_entries() if e["car"] == car]
+
+
+def demo_models(car: str) -> list[str]:
+    """The zoo models `regen demo` shows beside the baselines: the car's, where stable-baselines3 is installed."""
+    try:
+        import stable_baselines3  # noqa: F401
+    except ImportError:
+        return []
+    return zoo_model_for(car)
+
+
+def held_out_metrics(policy: str, car: str, baseline: str = "proportional-0.4",
+                     suite: str = "held-out") -> dict[str, Any]:
+    """The policy's and the baseline's suite metrics on the held-out drives (regen_env.evaluate)."""
+    from regen_env.evaluate import evaluate
+
+    ev = evaluate([policy, baseline], suite, car)
+    keep = ZOO_METRICS + OPTIONAL_METRICS
+    rows = {r["policy"]: {k: r[k] for k in keep if k in r} for r in ev.summary}
+    return {"suite": suite, "drives": ev.suite, "control_period_s": ev.control_period_s, "policy": rows[policy],
+            baseline: rows[baseline]}
+
+
+def publish(run_dir: str | Path, name: str, zoo_dir: Path = ZOO_DIR, evaluate: bool = True) -> Path:
+    """Copy a `regen train` run into the zoo as `name`, with its held-out metrics in meta.json."""
+    run = Path(run_dir)
+    meta_path = run / "meta.json"
+    if not meta_path.is_file():
+        raise ValueError(f"run_dir {str(run)!r}: no meta.json (expected a directory `regen train` wrote)")
+    if not name or "/" in name or name.startswith("."):
+        raise ValueError(f"name = {name!r}: expected a plain directory name")
+    model = run / "model.zip"
+    if model.stat().st_size > MAX_MODEL_BYTES:
+        raise ValueError(f"{model}: {model.stat().st_size} bytes; a zoo model must stay under {MAX_MODEL_BYTES}")
+    dest = zoo_dir / name
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in ZOO_FILES:
+        if (run / f).is_file():
+            shutil.copy2(run / f, dest / f)
+    meta = json.loads(meta_path.read_text())
+    if evaluate:
+        meta["metrics"] = held_out_metrics(f"sb3:{dest}", meta["car"])
+    (dest / "meta.json").write_text(json.dumps(meta, indent=1))
+    return dest

@@ -1,0 +1,360 @@
+"""`regen pareto`: energy against pedal feel for trained sweeps, zoo models and baselines, with both fronts.
+
+A sweep of pedal-feel weights is trained (each factor w scales the reward's pedal-feel weights,
+decel_error_per_mps2_sq_s and jerk_per_mps3_sq_s), on local processes or on Ray Tune; the trained policies,
+the car's zoo models and the baselines (the proportional gain swept, coast, speed-scheduled, no-regen) are then
+evaluated together on held-out drives (one batched rollout, regen_env.evaluate). Two fronts are drawn: the
+baselines' and the learned strategies' (trained and zoo); each point is marked dominated or not (against all
+valid points), and each front gets its hypervolume against one reference point.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FEEL_WEIGHTS = ("decel_error_per_mps2_sq_s", "jerk_per_mps3_sq_s")
+DEFAULT_ENERGY_METRIC = "recovered_share"
+
+
+# ------------------------------------------------------------------------------------------ fronts
+def nondominated(feel: Sequence[float], energy: Sequence[float]) -> np.ndarray:
+    """Mask of the points no other point dominates (lower feel and higher energy are better; a point is
+    dominated by one at least as good on both axes and better on one)."""
+    x, y = np.asarray(feel, dtype=float), np.asarray(energy, dtype=float)
+    keep = np.ones(x.size, dtype=bool)
+    for i in range(x.size):
+        better_eq = (x <= x[i]) & (y >= y[i])
+        strictly = (x < x[i]) | (y > y[i])
+        keep[i] = not np.any(better_eq & strictly)
+    return keep
+
+
+def hypervolume(feel: Sequence[float], energy: Sequence[float], ref_feel: float, ref_energy: float) -> float:
+    """Area of the (feel, energy) region the points dominate, bounded by the reference point (worst feel,
+    worst energy): sum over the front sorted by feel of (next feel - feel) x (energy - ref_energy)."""
+    x, y = np.asarray(feel, dtype=float), np.asarray(energy, dtype=float)
+    ok = (x < ref_feel) & (y > ref_energy)
+    x, y = x[ok], y[ok]
+    if x.size == 0:
+        return 0.0
+    front = nondominated(x, y)
+    x, y = x[front], y[front]
+    order = np.argsort(x)
+    x, y = x[order], y[order]
+    nxt = np.append(x[1:], ref_feel)
+    return float(np.sum((nxt - x) * (y - ref_energy)))
+
+
+# ------------------------------------------------------------------------------------------ training sweep
+def feel_weights(factor: float) -> dict[str, float]:
+    """The reward weights with the pedal-feel terms scaled by `factor` (the rest at their defaults)."""
+    from regen_env.reward import RewardWeights
+
+    if not (math.isfinite(factor) and factor >= 0):
+        raise ValueError(f"pedal-feel weight factor {factor!r}: expected a finite number >= 0")
+    base = RewardWeights()
+    return {f.name: getattr(base, f.name) * (factor if f.name in FEEL_WEIGHTS else 1.0) for f in fields(base)
+            if f.name in FEEL_WEIGHTS}
+
+
+def train_trial(config: dict[str, Any]) -> dict[str, Any]:
+    """One trained point of the sweep (a plain function of a dict: local processes and Ray run the same)."""
+    from agents.train import train
+
+    w = float(config["weight"])
+    t0 = time.perf_counter()
+    res = train(config["env_id"], config["algo"], int(config["n_timesteps"]), int(config["seed"]),
+                config.get("n_envs"), config.get("hyperparams"), config["out"],
+                env_kwargs={"reward_weights": feel_weights(w), **config.get("env_kwargs", {})},
+                eval_freq=int(config.get("eval_freq", 0)), checkpoint_freq=0, progress=False,
+                tensorboard=bool(config.get("tensorboard", False)),
+                command=config.get("command"))
+    return {"weight": w, "run_dir": str(res.out_dir), "wall_time_s": time.perf_counter() - t0,
+            "n_timesteps": res.meta["n_timesteps"]}
+
+
+def _ray_trainable(config: dict[str, Any]) -> None:
+    from ray import tune
+
+    tune.report(train_trial(config["trial"]))
+
+
+def run_sweep(configs: list[dict[str, Any]], backend: str = "local", address: str | None = None,
+              workers: int = 1, storage: str | Path | None = None, ray_cpus: int | None = None) -> list[dict]:
+    """Run train_trial over configs: one after another (workers=1) or in a process pool (forkserver), or as
+    Ray Tune trials (one CPU each) on the cluster at `address` or on a local Ray (ray_cpus CPUs)."""
+    if backend == "local":
+        if workers <= 1:
+            return [train_trial(c) for c in configs]
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver")) as pool:
+            return list(pool.map(train_trial, configs))
+    if backend != "ray":
+        raise ValueError(f"backend = {backend!r}: expected 'local' or 'ray'")
+    try:
+        import ray
+        from ray import tune
+    except ImportError:
+        raise ValueError("backend 'ray' needs Ray Tune: pip install 'regen-env[ray]'") from None
+    started = False
+    if not ray.is_initialized():
+        if address:
+            ray.init(address=address)
+        else:
+            ray.init(num_cpus=ray_cpus or max(workers, 1), include_dashboard=False)
+        started = True
+    try:
+        storage_path = str(Path(storage or "out/ray").resolve())
+        tuner = tune.Tuner(tune.with_resources(_ray_trainable, {"cpu": 1}),
+                           param_space={"trial": tune.grid_search(configs)},
+                           run_config=tune.RunConfig(storage_path=storage_path, name="pareto", verbose=0))
+        grid = tuner.fit()
+        out = []
+        for r in grid:
+            if r.error is not None:
+                raise RuntimeError(f"Ray trial failed: {r.error}")
+            out.append({k: r.metrics[k] for k in ("weight", "run_dir", "wall_time_s", "n_timesteps")})
+        return sorted(out, key=lambda d: d["weight"])
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# ------------------------------------------------------------------------------------------ suites
+def load_drives(suite: str, format: str = "auto", dt_s: float = 0.1):
+    """A suite name (regen_env.scenarios.SUITES) or a folder (or file) of speed traces / measured logs: the
+    formats `regen replay` reads (bmw-i3, table), or "cycle": CSVs with a time and a speed column."""
+    from regen_env.scenarios import SUITES, Drive, evaluation_suite
+    from vehicle import cycles
+    from vehicle.logs import read_logs
+
+    p = Path(suite)
+    if suite in SUITES and not p.exists():
+        return evaluation_suite(suite), suite
+    if not p.exists():
+        raise ValueError(f"--suite {suite!r}: neither a suite ({', '.join(SUITES)}) nor a file or folder")
+    files = sorted(f for f in p.iterdir() if f.suffix.lower() in (".csv", ".parquet")) if p.is_dir() else [p]
+    if format == "cycle":
+        return [Drive(cycles.load_cycle(f)) for f in files], str(p)
+    try:
+        logs = read_logs(p, format)
+    except ValueError:
+        if format != "auto":
+            raise
+        return [Drive(cycles.load_cycle(f)) for f in files], str(p)
+    return [Drive(log.to_scenario(dt_s)) for log in logs], str(p)
+
+
+# ------------------------------------------------------------------------------------------ the benchmark
+@dataclass
+class ParetoResult:
+    """Points (one per strategy), the fronts, dominated points and hypervolumes."""
+
+    car: str
+    suite: str
+    drives: list[str]
+    feel_metric: str
+    energy_metric: str
+    points: list[dict[str, Any]]
+    hypervolume: dict[str, float]
+    reference: dict[str, float]
+    trained: list[dict[str, Any]] = field(default_factory=list)
+    targets: dict[str, Any] = field(default_factory=dict)
+    plot_path: Path | None = None
+    json_path: Path | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        from regen_env.metrics import json_safe
+
+        d = {k: getattr(self, k) for k in ("car", "suite", "drives", "feel_metric", "energy_metric", "hypervolume",
+                                           "reference", "trained", "targets")}
+        d["points"] = [{**{k: v for k, v in p.items() if k != "metrics"}, "metrics": json_safe(p["metrics"])}
+                       for p in self.points]
+        d["plot"], d["json"] = str(self.plot_path), str(self.json_path)
+        return json.loads(json.dumps(d, default=str))
+
+    def table(self) -> str:
+        lines = [f"{self.car} on {self.suite} ({len(self.drives)} drives): {self.energy_metric} (higher better) "
+                 f"against {self.feel_metric} (lower better)",
+                 f"{'policy':34s} {'kind':9s} {'energy':>9s} {'feel':>9s}  front  dominated  valid"]
+        for p in sorted(self.points, key=lambda p: (p["kind"], p["feel"])):
+            lines.append(f"{p['name']:34s} {p['kind']:9s} {p['energy']:9.4g} {p['feel']:9.4g}  "
+                         f"{'yes' if p['on_front'] else '   '}    {'yes' if p['dominated'] else 'no ':9s}  "
+                         f"{'yes' if p['valid'] else 'no'}")
+        lines.append("hypervolume: " + ", ".join(f"{k} {v:.4g}" for k, v in self.hypervolume.items())
+                     + f" (reference: feel {self.reference['feel']:.4g}, energy {self.reference['energy']:.4g})")
+        for k, v in self.targets.items():
+            lines.append(f"{k}: {v}")
+        return "\n".join(lines)
+
+
+def baseline_policies(gains: Sequence[float]) -> list[str]:
+    """no-regen, the proportional sweep, coast and speed-scheduled."""
+    return ["no-regen", *(f"proportional-{k:g}" for k in gains), "coast", "speed-scheduled"]
+
+
+def score(summary: list[dict], kinds: dict[str, str], feel_metric: str, energy_metric: str) -> tuple[list, dict, dict]:
+    """Points with front / dominated flags, hypervolume of each front, and the reference point."""
+    pts = []
+    for r in summary:
+        if feel_metric not in r or energy_metric not in r:
+            raise ValueError(f"metric {feel_metric!r} or {energy_metric!r} not in the evaluation's metrics "
+                             f"{sorted(k for k in r if k != 'policy')}")
+        valid = bool(r.get("valid", True)) and all(math.isfinite(float(r[m])) for m in (feel_metric, energy_metric))
+        pts.append({"name": r["policy"], "kind": kinds[r["policy"]], "feel": float(r[feel_metric]),
+                    "energy": float(r[energy_metric]), "valid": valid, "metrics": r})
+    ok = [p for p in pts if p["valid"]]
+    all_front = nondominated([p["feel"] for p in ok], [p["energy"] for p in ok])
+    for p, f in zip(ok, all_front, strict=True):
+        p["dominated"] = not bool(f)
+    groups = {"baselines": [p for p in ok if p["kind"] == "baseline"],
+              "learned": [p for p in ok if p["kind"] in ("trained", "zoo")]}
+    for name, g in groups.items():
+        front = nondominated([p["feel"] for p in g], [p["energy"] for p in g]) if g else []
+        for p, f in zip(g, front, strict=True):
+            p["on_front"] = bool(f)
+            p["front"] = name
+    for p in pts:
+        p.setdefault("dominated", None)
+        p.setdefault("on_front", False)
+        p.setdefault("front", None)
+    ref = {"feel": max((p["feel"] for p in ok), default=1.0) * 1.05,
+           "energy": min((p["energy"] for p in ok), default=0.0)}
+    hv = {name: hypervolume([p["feel"] for p in g], [p["energy"] for p in g], ref["feel"], ref["energy"])
+          for name, g in groups.items()}
+    return pts, hv, ref
+
+
+def targets(points: list[dict], baseline: str = "proportional-0.4", margin: float = 0.10) -> dict[str, Any]:
+    """The issue's targets for the learned points: none dominated by a baseline (valid, and no safety metric
+    worse than the baseline's), and >= margin more energy than `baseline` at equal or better feel."""
+    base = next((p for p in points if p["name"] == baseline), None)
+    baselines = [p for p in points if p["kind"] == "baseline" and p["valid"]]
+    out: dict[str, Any] = {}
+    safety = ("peak_rear_slip", "abs_interventions", "time_above_slip_threshold_s")
+    for p in points:
+        if p["kind"] not in ("trained", "zoo"):
+            continue
+        dominated_by = [b["name"] for b in baselines if b["feel"] <= p["feel"] and b["energy"] >= p["energy"]
+                        and (b["feel"] < p["feel"] or b["energy"] > p["energy"])]
+        entry: dict[str, Any] = {"valid": p["valid"], "dominated_by_baselines": dominated_by}
+        if base is not None:
+            entry["safety_no_worse_than_" + baseline] = all(
+                float(p["metrics"].get(s, 0.0)) <= float(base["metrics"].get(s, 0.0)) + 1e-9 for s in safety
+                if s in p["metrics"])
+            entry["energy_vs_" + baseline] = (p["energy"] / base["energy"] - 1.0) if base["energy"] else None
+            entry["feel_no_worse"] = p["feel"] <= base["feel"]
+            entry["target_10pct_met"] = bool(entry["feel_no_worse"] and entry["energy_vs_" + baseline] is not None
+                                             and entry["energy_vs_" + baseline] >= margin and p["valid"])
+        out[p["name"]] = entry
+    return out
+
+
+def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Sequence[float] = (0.25, 1.0, 4.0),
+               n_timesteps: int = 200_000, algo: str = "ppo", gains: Sequence[float] = tuple(np.arange(1, 11) / 10),
+               backend: str = "local", address: str | None = None, out: str | Path = "out/pareto", seed: int = 0,
+               feel_metric: str = "pedal_map_deviation_mps2", energy_metric: str = DEFAULT_ENERGY_METRIC,
+               workers: int = 1, progress: bool = True, format: str = "auto", n_envs: int | None = None,
+               hyperparams: dict[str, Any] | None = None, zoo: bool = True,
+               control_period_s: float | None = None) -> ParetoResult:
+    """Train the weight sweep, evaluate it with the zoo and the baselines on the suite, score and plot."""
+    from agents.modelzoo import zoo_model_for
+    from agents.train import ENV_IDS
+    from agents.trained import TrainedPolicy
+    from regen_env.evaluate import evaluate
+
+    if car not in ENV_IDS:
+        raise ValueError(f"--car {car!r}: expected one of {sorted(ENV_IDS)}")
+    if n_timesteps < 1:
+        raise ValueError(f"--n-timesteps {n_timesteps}: expected a positive integer")
+    for k in gains:
+        if not (math.isfinite(k) and k >= 0):
+            raise ValueError(f"--gains: {k!r} is not a gain >= 0")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {str(out)!r} is a file: expected a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    drives, suite_name = load_drives(suite, format)
+    configs = [{"weight": float(w), "env_id": ENV_IDS[car], "algo": algo, "n_timesteps": int(n_timesteps),
+                "seed": int(seed), "n_envs": n_envs, "hyperparams": hyperparams,
+                "out": str((out / f"{algo}_feel_x{w:g}").resolve())} for w in weights]
+    trained = run_sweep(configs, backend, address, workers, storage=out / "ray") if configs else []
+    policies: list[Any] = []
+    kinds: dict[str, str] = {}
+    periods = []
+    for t in trained:
+        p = TrainedPolicy(t["run_dir"], name=f"{algo}-feel-x{t['weight']:g}")
+        policies.append(p)
+        kinds[p.name] = "trained"
+        periods.append(p.meta.get("control_period_s"))
+    for z in zoo_model_for(car) if zoo else []:
+        p = TrainedPolicy(Path(__file__).parent / "zoo" / z[4:], name=z)
+        policies.append(p)
+        kinds[z] = "zoo"
+        periods.append(p.meta.get("control_period_s"))
+    for b in baseline_policies(gains):
+        policies.append(b)
+        kinds[b] = "baseline"
+    if control_period_s is None:
+        known = {float(x) for x in periods if x is not None}
+        control_period_s = known.pop() if len(known) == 1 else 0.1
+    ev = evaluate(policies, drives, car, control_period_s, progress=progress)
+    pts, hv, ref = score(ev.summary, kinds, feel_metric, energy_metric)
+    res = ParetoResult(car=car, suite=suite_name, drives=ev.suite, feel_metric=feel_metric,
+                       energy_metric=energy_metric, points=pts, hypervolume=hv, reference=ref, trained=trained,
+                       targets=targets(pts))
+    res.plot_path = plot_pareto(res, out / "pareto.png")
+    res.json_path = out / "pareto.json"
+    res.json_path.write_text(json.dumps(res.as_dict(), indent=1))
+    return res
+
+
+def plot_pareto(res: ParetoResult, path: str | Path) -> Path:
+    """Energy against pedal feel: baselines and learned points, both fronts as staircases, dominated points
+    hollow, invalid runs grey."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = {"baseline": "C0", "trained": "C1", "zoo": "C2"}
+    fig, ax = plt.subplots(figsize=(9, 6), constrained_layout=True)
+    for k, p in enumerate(res.points):
+        c = colours[p["kind"]] if p["valid"] else "0.7"
+        face = "none" if p["dominated"] else c
+        ax.scatter(p["feel"], p["energy"], s=60, edgecolors=c, facecolors=face, zorder=3,
+                   marker={"baseline": "o", "trained": "s", "zoo": "D"}[p["kind"]])
+        ax.annotate(p["name"], (p["feel"], p["energy"]), textcoords="offset points", xytext=(5, 5 - 11 * (k % 2)),
+                    fontsize=7, color=c)
+    for name, c in (("baselines", "C0"), ("learned", "C1")):
+        f = sorted((p for p in res.points if p.get("front") == name and p["on_front"]), key=lambda p: p["feel"])
+        if not f:
+            continue
+        xs, ys = [f[0]["feel"]], [res.reference["energy"]]
+        for a, b in zip(f, f[1:] + [None], strict=True):
+            xs += [a["feel"], b["feel"] if b else res.reference["feel"]]
+            ys += [a["energy"], a["energy"]]
+        ax.plot(xs, ys, color=c, lw=1.2, alpha=0.8,
+                label=f"{name} front (hypervolume {res.hypervolume[name]:.3g})")
+    for kind, c in colours.items():
+        ax.scatter([], [], color=c, label=kind)
+    ax.scatter([], [], facecolors="none", edgecolors="k", label="dominated")
+    ax.scatter([], [], color="0.7", label="invalid (outside the trace tolerance)")
+    ax.set_xlabel(f"{res.feel_metric} (lower is better)")
+    ax.set_ylabel(f"{res.energy_metric} (higher is better)")
+    ax.set_title(f"{res.car}: energy against pedal feel on {res.suite} ({len(res.drives)} drives)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)

@@ -1,0 +1,378 @@
+"""`regen train`: stable-baselines3 (+ sb3-contrib) training on the native vector envs, rl-zoo3 conventions.
+
+Hyper-parameters live in agents/hyperparams/<algo>.yml, one entry per env id, in rl-zoo3's format
+(`n_timesteps`, `policy`, `n_envs`, `normalize`, schedules as "lin_<x>", `policy_kwargs` as a "dict(...)"
+string, `env_kwargs`); `-params key:value` overrides them as rl-zoo3's `--hyperparams` does. A run directory
+holds, as rl-zoo3's log folders do: the model (model.zip), its VecNormalize statistics (vecnormalize.pkl),
+meta.json (what was trained, on what, with which command), checkpoints/, tb/ (TensorBoard), evaluations.npz and
+curve.png (the evaluation callback on held-out drives). Why SB3 directly and not rl-zoo3: docs/training.md.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
+ALGOS = ("ppo", "sac", "td3", "tqc")
+ENV_IDS = {"saab-93-ehb": "RegenBraking-v0", "bev-compact": "RegenBrakingBEV-v0"}
+CARS = {v: k for k, v in ENV_IDS.items()}
+# keys of a hyper-parameter entry that are not arguments of the algorithm's constructor (rl-zoo3's own)
+_ZOO_KEYS = ("n_timesteps", "policy", "n_envs", "normalize", "env_kwargs", "noise_type", "noise_std")
+HELD_OUT_WINDOW_S = 120.0
+
+
+def algo_class(algo: str):
+    """The stable-baselines3 / sb3-contrib class of an algorithm name (ppo, sac, td3, tqc)."""
+    if algo == "ppo":
+        from stable_baselines3 import PPO as cls
+    elif algo == "sac":
+        from stable_baselines3 import SAC as cls
+    elif algo == "td3":
+        from stable_baselines3 import TD3 as cls
+    elif algo == "tqc":
+        try:
+            from sb3_contrib import TQC as cls
+        except ImportError:
+            raise ValueError("algo = 'tqc' needs sb3-contrib: pip install 'regen-env[rl]'") from None
+    else:
+        raise ValueError(f"algo = {algo!r}: expected one of {ALGOS}")
+    return cls
+
+
+# ------------------------------------------------------------------------------------------ hyper-parameters
+def parse_overrides(items: Sequence[str] | None) -> dict[str, Any]:
+    """rl-zoo3's `-params key:value ...`: values read as YAML (numbers, booleans, lists); strings stay strings
+    ("lin_3e-4", "dict(net_arch=[64, 64])" are interpreted where the hyper-parameter is used)."""
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items or ():
+        key, sep, raw = item.partition(":")
+        if not sep or not key.strip():
+            raise ValueError(f"-params {item!r}: expected key:value, e.g. learning_rate:1e-4")
+        try:
+            value = yaml.safe_load(raw) if raw.strip() else None
+        except yaml.YAMLError:
+            value = raw
+        if isinstance(value, str):  # YAML 1.1 reads "1e-4" (no dot) as a string
+            try:
+                value = float(value)
+            except ValueError:
+                pass
+        out[key.strip()] = value
+    return out
+
+
+def load_hyperparams(algo: str, env_id: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The YAML entry of env_id in agents/hyperparams/<algo>.yml, with overrides applied."""
+    import yaml
+
+    algo_class(algo)
+    path = HYPERPARAMS_DIR / f"{algo}.yml"
+    table = yaml.safe_load(path.read_text())
+    if env_id not in table:
+        raise ValueError(f"env {env_id!r} has no entry in {path.name}; it has {sorted(table)}")
+    hp = dict(table[env_id])
+    hp.update(overrides or {})
+    return hp
+
+
+def _schedule(value: Any) -> Any:
+    """rl-zoo3's "lin_<x>": a linear schedule from x to 0 over the run; numbers as they are."""
+    if isinstance(value, str) and value.startswith("lin_"):
+        from stable_baselines3.common.utils import LinearSchedule
+
+        return LinearSchedule(float(value[4:]), 0.0, 1.0)
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            raise ValueError(f"schedule {value!r}: expected a number or 'lin_<number>'") from None
+    return value
+
+
+def _literal(key: str, value: Any) -> Any:
+    """A "dict(...)" / "(1, 'step')" string of rl-zoo3's YAML, evaluated with only dict, nn and tuples in scope."""
+    if not isinstance(value, str):
+        return value
+    import torch.nn as nn
+
+    try:
+        return eval(value, {"__builtins__": {}}, {"dict": dict, "nn": nn, "list": list, "tuple": tuple})  # noqa: S307
+    except Exception as e:  # noqa: BLE001 - any error here is a bad hyper-parameter string
+        raise ValueError(f"hyper-parameter {key} = {value!r}: not a valid expression ({e})") from None
+
+
+def algo_kwargs(algo: str, hp: dict[str, Any], n_actions: int) -> dict[str, Any]:
+    """Constructor arguments of the algorithm from a hyper-parameter entry (rl-zoo3's conversions)."""
+    kw = {k: v for k, v in hp.items() if k not in _ZOO_KEYS}
+    for key in ("learning_rate", "clip_range", "clip_range_vf"):
+        if key in kw:
+            kw[key] = _schedule(kw[key])
+    for key in ("policy_kwargs", "train_freq"):
+        if key in kw:
+            kw[key] = _literal(key, kw[key])
+    if isinstance(kw.get("train_freq"), list):
+        kw["train_freq"] = tuple(kw["train_freq"])
+    if hp.get("noise_type") is not None:
+        from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+        std = float(hp.get("noise_std", 0.1)) * np.ones(n_actions)
+        noise = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}
+        if hp["noise_type"] not in noise:
+            raise ValueError(f"noise_type = {hp['noise_type']!r}: expected one of {sorted(noise)}")
+        kw["action_noise"] = noise[hp["noise_type"]](np.zeros(n_actions), std)
+    return kw
+
+
+def _normalize_kwargs(hp: dict[str, Any]) -> dict[str, Any] | None:
+    norm = _literal("normalize", hp.get("normalize", False))
+    if norm is True:
+        return {}
+    if not norm:
+        return None
+    if not isinstance(norm, dict):
+        raise ValueError(f"normalize = {hp['normalize']!r}: expected true, false or a dict of VecNormalize arguments")
+    return dict(norm)
+
+
+# ------------------------------------------------------------------------------------------ envs
+def held_out_windows(window_s: float = HELD_OUT_WINDOW_S):
+    """The held-out cycles (regen_env.scenarios.HELD_OUT_CYCLES) cut into consecutive windows: the evaluation
+    callback's drives during training (whole cycles are the final evaluation's)."""
+    from regen_env.scenarios import Drive, evaluation_suite, window
+
+    drives = []
+    for d in evaluation_suite("held-out"):
+        sc = d.scenario
+        for start in np.arange(0.0, max(sc.duration_s - window_s, 0.0) + 1e-9, window_s):
+            drives.append(Drive(window(sc, float(start), window_s), d.roads))
+    return drives
+
+
+def make_venv(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any] | None = None):
+    """SB3 VecEnv on the native vector env (one batched core for all n_envs), symmetric actions, VecMonitor."""
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    import regen_env  # noqa: F401  (registers the ids)
+    from regen_env.sb3 import SB3VecEnv
+
+    vec = gym.make_vec(env_id, num_envs=int(n_envs), vectorization_mode="vector_entry_point", seed=int(seed),
+                       **(env_kwargs or {}))
+    venv = VecMonitor(SB3VecEnv(vec, symmetric_actions=True))
+    venv.seed(int(seed))
+    return venv
+
+
+@dataclass
+class TrainResult:
+    """Where a run wrote its files, and what it did."""
+
+    out_dir: Path
+    model_path: Path
+    vecnormalize_path: Path | None
+    meta: dict[str, Any]
+
+
+def _json_safe(hp: dict[str, Any]) -> dict[str, Any]:
+    return {k: (v if isinstance(v, (int, float, str, bool, type(None), list)) else repr(v)) for k, v in hp.items()}
+
+
+def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int | None = None, seed: int = 0,
+          n_envs: int | None = None, hyperparams: dict[str, Any] | None = None, out: str | Path = "out/train",
+          env_kwargs: dict[str, Any] | None = None, eval_freq: int = 20_000, n_eval_episodes: int | None = None,
+          checkpoint_freq: int = 100_000, resume: str | Path | None = None, progress: bool = True,
+          tensorboard: bool = True, verbose: int = 0, command: str | None = None,
+          torch_threads: int = 1) -> TrainResult:
+    """Train `algo` on `env_id` and save model, normalisation, meta, checkpoints, logs and curve under `out`.
+
+    Arguments:
+        env_id: RegenBraking-v0 (thesis car) or RegenBrakingBEV-v0 (or any id with an entry in the YAML).
+        algo: ppo, sac, td3 or tqc (sb3-contrib).
+        n_timesteps, n_envs: override the YAML's (env steps, summed over the envs).
+        hyperparams: overrides of the YAML entry (`-params`).
+        env_kwargs: arguments of the env (control_period_s, reward_weights, ...), over the YAML's env_kwargs.
+        eval_freq: timesteps between evaluations on held-out windows (0: none).
+        n_eval_episodes: episodes per evaluation (default: one per held-out window).
+        checkpoint_freq: timesteps between checkpoints (model and VecNormalize; 0: none).
+        resume: a run directory or a checkpoint .zip to continue from (n_timesteps more, same normalisation).
+        command: the command line recorded in meta.json as `train_command`.
+        torch_threads: torch's intra-op threads (1: the simulation keeps the other core).
+    """
+    import stable_baselines3
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    cls = algo_class(algo)
+    hp = load_hyperparams(algo, env_id, hyperparams)
+    total = int(n_timesteps if n_timesteps is not None else float(hp["n_timesteps"]))
+    n_envs = int(n_envs if n_envs is not None else hp.get("n_envs", 1))
+    if total < 1:
+        raise ValueError(f"n_timesteps = {total}: expected a positive integer")
+    if n_envs < 1:
+        raise ValueError(f"n_envs = {n_envs}: expected a positive integer")
+    ekw = {**dict(hp.get("env_kwargs") or {}), **dict(env_kwargs or {})}
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out = {str(out)!r} is a file: expected a directory to write the run into")
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(int(torch_threads))
+
+    venv = make_venv(env_id, n_envs, seed, ekw)
+    norm = _normalize_kwargs(hp)
+    start_steps = 0
+    if resume is not None:
+        model_zip, vn_path = find_model_files(resume)
+        if vn_path is not None:
+            venv = VecNormalize.load(str(vn_path), venv)
+            venv.training, venv.norm_reward = True, bool((norm or {}).get("norm_reward", True))
+        model = cls.load(str(model_zip), env=venv, device="cpu", seed=seed,
+                         tensorboard_log=str(out / "tb") if tensorboard else None)
+        start_steps = int(model.num_timesteps)
+    else:
+        if norm is not None:
+            venv = VecNormalize(venv, gamma=float(hp.get("gamma", 0.99)), **norm)
+        model = cls(hp.get("policy", "MlpPolicy"), venv, seed=seed, device="cpu", verbose=verbose,
+                    tensorboard_log=str(out / "tb") if tensorboard else None,
+                    **algo_kwargs(algo, hp, venv.action_space.shape[0]))
+
+    callbacks = []
+    if checkpoint_freq > 0:
+        callbacks.append(CheckpointCallback(max(checkpoint_freq // n_envs, 1), str(out / "checkpoints"),
+                                            name_prefix="model", save_vecnormalize=norm is not None))
+    windows = held_out_windows() if eval_freq > 0 else []
+    if eval_freq > 0:
+        from regen_env.scenarios import Randomisation
+
+        n_eval = int(n_eval_episodes or len(windows))
+        eval_env = make_venv(env_id, min(len(windows), 16), seed + 10_000,
+                             {**ekw, "suite": windows, "randomisation": Randomisation.none()})
+        if norm is not None:
+            eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
+                                    **{k: v for k, v in norm.items() if k not in ("norm_reward", "gamma")})
+        eval_seed = seed + 10_000
+
+        class _Reseed(BaseCallback):  # the same episodes at every evaluation
+            def _on_step(self) -> bool:
+                eval_env.seed(eval_seed)
+                return True
+
+        eval_env.seed(eval_seed)
+        callbacks.append(EvalCallback(eval_env, n_eval_episodes=n_eval, eval_freq=max(eval_freq // n_envs, 1),
+                                      log_path=str(out), best_model_save_path=str(out / "best"),
+                                      deterministic=True, verbose=verbose, callback_after_eval=_Reseed()))
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=total, callback=CallbackList(callbacks), progress_bar=progress,
+                reset_num_timesteps=resume is None, tb_log_name=f"{algo}_{env_id}")
+    wall = time.perf_counter() - t0
+
+    model_path = out / "model.zip"
+    model.save(str(model_path))
+    vn_path = None
+    if isinstance(model.get_env(), VecNormalize):
+        vn_path = out / "vecnormalize.pkl"
+        model.get_env().save(str(vn_path))
+    core = _core_of(model.get_env())
+    ctrl = float(core.control_period_s)
+    meta = {
+        "env_id": env_id, "car": CARS.get(env_id, core.setup.car.name), "algo": algo,
+        "n_timesteps": int(model.num_timesteps), "trained_timesteps_this_run": int(model.num_timesteps) - start_steps,
+        "seed": int(seed), "n_envs": n_envs, "hyperparams": _json_safe(hp),
+        "env_kwargs": _json_safe({k: v for k, v in ekw.items() if k != "suite"}),
+        "reward_weights": dict(zip(_weight_names(), core.weights.as_array().tolist(), strict=True)),
+        "control_period_s": ctrl, "observation_names": list(core.observation_names), "n_motors": int(core.n_motors),
+        "action": "SB3 acts on Box(-1, 1); the env's action is (a + 1) / 2 of peak wheel torque",
+        "normalize": norm is not None, "held_out_eval_drives": [d.scenario.name for d in windows],
+        "train_command": command or _default_command(env_id, algo, total, seed, n_envs, hyperparams, out),
+        "wall_time_s": round(wall, 1), "resumed_from": str(resume) if resume is not None else None,
+        "versions": {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__},
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    (out / "meta.json").write_text(json.dumps(meta, indent=1))
+    if (out / "evaluations.npz").exists():
+        plot_curve(out / "evaluations.npz", out / "curve.png", title=f"{algo.upper()} on {env_id}")
+    model.get_env().close()
+    return TrainResult(out, model_path, vn_path, meta)
+
+
+def _weight_names() -> list[str]:
+    from dataclasses import fields
+
+    from regen_env.reward import RewardWeights
+
+    return [f.name for f in fields(RewardWeights)]
+
+
+def _core_of(venv):
+    """The RegenCore under an SB3 VecEnv stack (VecNormalize / VecMonitor / SB3VecEnv / native vector env)."""
+    v = venv
+    while not hasattr(v, "vector_env"):
+        v = v.venv
+    return v.vector_env.unwrapped.core
+
+
+def _default_command(env_id, algo, total, seed, n_envs, hyperparams, out) -> str:
+    cmd = ["regen", "train", "--env", env_id, "--algo", algo, "--n-timesteps", str(total), "--seed", str(seed),
+           "--n-envs", str(n_envs), "--out", str(out)]
+    if hyperparams:
+        cmd += ["-params", *(f"{k}:{v}" for k, v in hyperparams.items())]
+    return shlex.join(cmd)
+
+
+def find_model_files(path: str | Path) -> tuple[Path, Path | None]:
+    """(model .zip, VecNormalize .pkl or None) of a run directory, a model .zip, or a checkpoint
+    (checkpoints/model_<N>_steps.zip beside model_vecnormalize_<N>_steps.pkl)."""
+    p = Path(path)
+    if p.is_dir():
+        model = p / "model.zip"
+        vn = p / "vecnormalize.pkl"
+    else:
+        model = p if p.suffix == ".zip" else p.with_suffix(".zip")
+        vn = model.with_name("vecnormalize.pkl")
+        stem = model.stem
+        if stem.endswith("_steps") and "_" in stem:
+            prefix, _, rest = stem.partition("_")
+            ck = model.with_name(f"{prefix}_vecnormalize_{rest}.pkl")
+            vn = ck if ck.exists() else vn
+    if not model.exists():
+        raise ValueError(f"model {str(path)!r}: no {model.name} there (expected a run directory with model.zip, "
+                         "or a model .zip file)")
+    return model, (vn if vn.exists() else None)
+
+
+def plot_curve(npz_path: str | Path, png_path: str | Path, title: str = "") -> Path:
+    """The evaluation callback's curve: mean episode return on the held-out windows (+- one std)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = np.load(npz_path)
+    t, r = d["timesteps"], d["results"]
+    mean, std = r.mean(axis=1), r.std(axis=1)
+    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    ax.plot(t, mean, marker="o", ms=3)
+    ax.fill_between(t, mean - std, mean + std, alpha=0.25)
+    ax.set_xlabel("timesteps")
+    ax.set_ylabel(f"episode return on {r.shape[1]} held-out windows")
+    ax.set_title(title or "evaluation on held-out drives")
+    ax.grid(alpha=0.3)
+    fig.savefig(png_path, dpi=90)
+    plt.close(fig)
+    return Path(png_path)
+
+
+def command_line() -> str:
+    """This process's command line as `regen ...` (for meta.json)."""
+    return shlex.join(["regen", *sys.argv[1:]])

@@ -1,0 +1,143 @@
+"""`regen train`: hyper-parameter files, a tiny run of each algorithm, resume, and trained models as policies."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from agents.baselines import make_policy
+from agents.train import ALGOS, HYPERPARAMS_DIR, algo_kwargs, find_model_files, load_hyperparams, parse_overrides
+from agents.train import train as train_run
+from regen_env.envs import RegenBrakingVectorEnv
+from regen_env.sb3 import from_symmetric, to_symmetric
+from regen_env.scenarios import HELD_OUT_CYCLES, training_pool
+
+TINY_PPO = {"n_steps": 32, "batch_size": 64, "n_epochs": 1}
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_every_yaml_has_both_envs_and_builds_its_arguments(algo):
+    table = yaml.safe_load((HYPERPARAMS_DIR / f"{algo}.yml").read_text())
+    assert {"RegenBraking-v0", "RegenBrakingBEV-v0"} <= set(table)
+    hp = load_hyperparams(algo, "RegenBraking-v0")
+    assert hp["policy"] == "MlpPolicy" and float(hp["n_timesteps"]) > 0 and hp["normalize"]
+    kw = algo_kwargs(algo, hp, n_actions=1)
+    assert isinstance(kw["policy_kwargs"], dict)  # rl-zoo3's "dict(...)" string, evaluated
+    assert not {"n_timesteps", "policy", "n_envs", "normalize"} & set(kw)
+    if algo == "ppo":  # "lin_3e-4": a schedule from 3e-4 at the start to 0 at the end
+        assert kw["learning_rate"](1.0) == pytest.approx(3e-4) and kw["learning_rate"](0.0) == pytest.approx(0.0)
+
+
+def test_params_overrides_as_rl_zoo3():
+    o = parse_overrides(["learning_rate:1e-4", "n_steps:256", "policy_kwargs:dict(net_arch=[32, 32])",
+                         "use_sde:true"])
+    assert o == {"learning_rate": 1e-4, "n_steps": 256, "policy_kwargs": "dict(net_arch=[32, 32])", "use_sde": True}
+    hp = load_hyperparams("ppo", "RegenBraking-v0", o)
+    assert hp["n_steps"] == 256 and algo_kwargs("ppo", hp, 1)["policy_kwargs"] == {"net_arch": [32, 32]}
+    with pytest.raises(ValueError, match="key:value"):
+        parse_overrides(["learning_rate=1e-4"])
+    with pytest.raises(ValueError, match="no entry"):
+        load_hyperparams("ppo", "CartPole-v1")
+    with pytest.raises(ValueError, match="algo"):
+        load_hyperparams("a2c", "RegenBraking-v0")
+    with pytest.raises(ValueError, match="policy_kwargs"):
+        algo_kwargs("ppo", {"policy_kwargs": "dict(net_arch=[64"}, 1)
+
+
+def test_training_pool_holds_out_whole_cycles():
+    sources = {d.scenario.meta.get("source", "") for d in training_pool(0)}
+    for name in HELD_OUT_CYCLES:
+        assert not any(name in s for s in sources), (name, sources)
+    assert any("wltc" in s for s in sources)
+
+
+def test_symmetric_action_map_is_affine_and_inverse():
+    low, high = np.zeros(2), np.array([1.0, 2.0])
+    a = np.array([[-1.0, 1.0], [0.0, 0.5], [-3.0, 3.0]])
+    b = from_symmetric(a, low, high)
+    np.testing.assert_allclose(b, [[0.0, 2.0], [0.5, 1.5], [0.0, 2.0]])  # clipped outside [-1, 1]
+    np.testing.assert_allclose(to_symmetric(b[:2], low, high), a[:2])
+
+
+@pytest.fixture(scope="module")
+def ppo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ppo")
+    res = train_run("RegenBraking-v0", "ppo", n_timesteps=256, seed=3, n_envs=4, hyperparams=TINY_PPO, out=out,
+                    eval_freq=128, n_eval_episodes=2, checkpoint_freq=128, progress=False)
+    return res
+
+
+def test_train_writes_model_normalisation_meta_logs_checkpoints_and_curve(ppo_run):
+    out = ppo_run.out_dir
+    for f in ("model.zip", "vecnormalize.pkl", "meta.json", "evaluations.npz", "curve.png"):
+        assert (out / f).is_file(), f
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
+        "model_128_steps.zip", "model_256_steps.zip", "model_vecnormalize_128_steps.pkl",
+        "model_vecnormalize_256_steps.pkl"]
+    assert list((out / "tb").rglob("events.out.tfevents.*"))
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["algo"] == "ppo" and meta["car"] == "saab-93-ehb" and meta["n_timesteps"] == 256
+    assert meta["n_envs"] == 4 and meta["seed"] == 3 and meta["normalize"]
+    assert all(name.split("[")[0] in HELD_OUT_CYCLES for name in meta["held_out_eval_drives"])
+    ev = np.load(out / "evaluations.npz")
+    assert ev["timesteps"].tolist() == [128, 256] and ev["results"].shape == (2, 2)
+    assert np.all(np.isfinite(ev["results"]))
+    assert (out / "model.zip").stat().st_size < 1_000_000
+
+
+def test_resume_continues_from_a_checkpoint_with_its_normalisation(ppo_run, tmp_path):
+    ck = ppo_run.out_dir / "checkpoints" / "model_128_steps.zip"
+    model_zip, vn = find_model_files(ck)
+    assert vn is not None and vn.name == "model_vecnormalize_128_steps.pkl"
+    res = train_run("RegenBraking-v0", "ppo", n_timesteps=128, seed=3, n_envs=4, hyperparams=TINY_PPO,
+                    out=tmp_path, eval_freq=0, checkpoint_freq=0, resume=ck, progress=False, tensorboard=False)
+    assert res.meta["n_timesteps"] == 256 and res.meta["trained_timesteps_this_run"] == 128
+    assert res.meta["resumed_from"] == str(ck)
+
+
+def test_trained_model_is_a_policy_with_its_normalisation_inside(ppo_run):
+    pol = make_policy(f"sb3:{ppo_run.out_dir}")
+    env = RegenBrakingVectorEnv(num_envs=3, seed=1)
+    pol.bind(env.control_spec, 3)
+    pol.reset()
+    obs, _ = env.reset(seed=2)
+    for _ in range(5):
+        a = pol.act(obs)
+        assert a.shape == (3, 1) and a.dtype == np.float64 and np.all((a >= 0) & (a <= 1))
+        # the same as the model on VecNormalize's observation, its [-1, 1] action mapped onto [0, 1]
+        raw, _ = pol.model.predict(pol.normalizer.normalize_obs(obs.astype(np.float32)), deterministic=True)
+        np.testing.assert_allclose(a, (np.clip(raw, -1, 1) + 1) / 2, atol=1e-6)
+        obs, *_ = env.step(a)
+    # normalisation is applied: raw observations differ from normalised ones by orders of magnitude
+    assert np.abs(pol.normalize(obs)).max() <= pol.normalizer.clip_obs
+    assert not np.allclose(pol.normalize(obs), obs)
+
+
+def test_trained_policy_refuses_another_env_and_bad_names(ppo_run, tmp_path):
+    pol = make_policy(f"sb3:{ppo_run.out_dir / 'model.zip'}")
+    two = RegenBrakingVectorEnv(num_envs=1, layout="fwd2")
+    with pytest.raises(ValueError, match="observations"):
+        pol.bind(two.control_spec, 1)
+    with pytest.raises(ValueError, match="no model.zip"):
+        make_policy(f"sb3:{tmp_path}")
+    with pytest.raises(ValueError, match="zoo model 'nope' is not shipped"):
+        make_policy("zoo:nope")
+    with pytest.raises(ValueError, match="is a file"):
+        train_run("RegenBraking-v0", "ppo", n_timesteps=8, out=ppo_run.out_dir / "meta.json", progress=False)
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "tqc"])
+def test_off_policy_algorithms_train_and_act(algo, tmp_path):
+    res = train_run("RegenBrakingBEV-v0", algo, n_timesteps=48, seed=0, n_envs=2,
+                    hyperparams={"learning_starts": 16, "batch_size": 16, "buffer_size": 1000}, out=tmp_path,
+                    eval_freq=0, checkpoint_freq=0, progress=False, tensorboard=False)
+    assert res.meta["algo"] == algo and res.meta["car"] == "bev-compact"
+    pol = make_policy(f"sb3:{tmp_path}")
+    assert pol.algo == algo
+    env = RegenBrakingVectorEnv(num_envs=2, car="bev-compact")
+    obs, _ = env.reset(seed=0)
+    a = pol.bind(env.control_spec, 2).act(obs)
+    assert a.shape == (2, 1) and np.all((a >= 0) & (a <= 1))
