@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	# torch first, pinned to the CPU build on this disk, so that stable-baselines3's torch range is already met
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e '.[test,can,rl]'
+	$(PY) -m pip install --quiet -e '.[test,can,rl,ray]'
 	touch $(STAMP)
 
 demo: install
@@ -28,6 +28,7 @@ test: install lint
 bench: install
 	$(PY) benchmarks/plant_throughput.py
 	$(PY) benchmarks/env_throughput.py
+	$(PY) benchmarks/train_throughput.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache

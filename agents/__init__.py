@@ -1,4 +1,5 @@
-"""Regen strategies (hand-coded baselines and stable-baselines3 policies) arrive with the environments."""
+"""Regen strategies: hand-coded baselines, trained stable-baselines3 models (agents.trained) and their training
+(agents.train, agents.pareto)."""
 
 from agents.baselines import (
     BASELINES,
@@ -13,6 +14,7 @@ from agents.baselines import (
     make_policy,
 )
 from agents.policy import ControlSpec, Policy
+from agents.trained import TrainedPolicy
 
 __all__ = [
     "BASELINES",
@@ -26,5 +28,6 @@ __all__ = [
     "RandomToggle",
     "SlipRampOut",
     "SpeedScheduledRegen",
+    "TrainedPolicy",
     "make_policy",
 ]

@@ -50,12 +50,13 @@ def demo_models(car: str) -> list[str]:
     return zoo_model_for(car)
 
 
-def held_out_metrics(policy: str, car: str, baseline: str = "proportional-0.4",
+def held_out_metrics(policy: str, car: str, control_period_s: float, baseline: str = "proportional-0.4",
                      suite: str = "held-out") -> dict[str, Any]:
-    """The policy's and the baseline's suite metrics on the held-out drives (regen_env.evaluate)."""
+    """The policy's and the baseline's suite metrics on the held-out drives (regen_env.evaluate), at the
+    policy's training control period."""
     from regen_env.evaluate import evaluate
 
-    ev = evaluate([policy, baseline], suite, car)
+    ev = evaluate([policy, baseline], suite, car, control_period_s)
     keep = ZOO_METRICS + OPTIONAL_METRICS
     rows = {r["policy"]: {k: r[k] for k in keep if k in r} for r in ev.summary}
     return {"suite": suite, "drives": ev.suite, "control_period_s": ev.control_period_s, "policy": rows[policy],
@@ -80,6 +81,6 @@ def publish(run_dir: str | Path, name: str, zoo_dir: Path = ZOO_DIR, evaluate: b
             shutil.copy2(run / f, dest / f)
     meta = json.loads(meta_path.read_text())
     if evaluate:
-        meta["metrics"] = held_out_metrics(f"sb3:{dest}", meta["car"])
+        meta["metrics"] = held_out_metrics(f"sb3:{dest}", meta["car"], float(meta["control_period_s"]))
     (dest / "meta.json").write_text(json.dumps(meta, indent=1))
     return dest

@@ -111,7 +111,10 @@ def run_sweep(configs: list[dict[str, Any]], backend: str = "local", address: st
         if address:
             ray.init(address=address)
         else:
-            ray.init(num_cpus=ray_cpus or max(workers, 1), include_dashboard=False)
+            # the workers import this checkout's packages, as the driver does
+            root = str(Path(__file__).resolve().parents[1])
+            ray.init(num_cpus=ray_cpus or max(workers, 1), include_dashboard=False,
+                     runtime_env={"env_vars": {"PYTHONPATH": root}})
         started = True
     try:
         storage_path = str(Path(storage or "out/ray").resolve())
@@ -174,11 +177,11 @@ class ParetoResult:
     json_path: Path | None = None
 
     def as_dict(self) -> dict[str, Any]:
-        from regen_env.metrics import json_safe
+        from regen_env.evaluate import json_safe_row
 
         d = {k: getattr(self, k) for k in ("car", "suite", "drives", "feel_metric", "energy_metric", "hypervolume",
                                            "reference", "trained", "targets")}
-        d["points"] = [{**{k: v for k, v in p.items() if k != "metrics"}, "metrics": json_safe(p["metrics"])}
+        d["points"] = [{**{k: v for k, v in p.items() if k != "metrics"}, "metrics": json_safe_row(p["metrics"])}
                        for p in self.points]
         d["plot"], d["json"] = str(self.plot_path), str(self.json_path)
         return json.loads(json.dumps(d, default=str))

@@ -1,0 +1,126 @@
+"""`regen pareto`: fronts, hypervolume, targets, suites from folders, the end-to-end benchmark and a Ray sweep."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.pareto import hypervolume, load_drives, nondominated, run_pareto, run_sweep, score, targets
+from regen_env.cli import main
+
+DATA = Path(__file__).parent / "data"
+
+
+def test_nondominated_lower_feel_higher_energy():
+    feel = [1.0, 2.0, 2.0, 3.0, 0.5, 3.0]
+    energy = [1.0, 2.0, 1.5, 1.9, 0.2, 2.0]
+    # (2, 1.5) is beaten by (2, 2); (3, 1.9) by (2, 2); (3, 2) ties on energy with (2, 2) at worse feel
+    assert nondominated(feel, energy).tolist() == [True, True, False, False, True, False]
+    assert nondominated([1.0, 1.0], [1.0, 1.0]).tolist() == [True, True]  # equal points dominate neither
+
+
+def test_hypervolume_of_a_staircase():
+    # front (1, 1), (2, 3) against ref (4, 0): [1, 2) x 1 + [2, 4) x 3 = 1 + 6
+    assert hypervolume([1.0, 2.0], [1.0, 3.0], 4.0, 0.0) == pytest.approx(7.0)
+    # a dominated point adds nothing; a point beyond the reference neither
+    assert hypervolume([1.0, 2.0, 3.0, 5.0], [1.0, 3.0, 2.0, 9.0], 4.0, 0.0) == pytest.approx(7.0)
+    assert hypervolume([], [], 4.0, 0.0) == 0.0
+    # one point: a rectangle
+    assert hypervolume([1.0], [2.0], 3.0, 0.5) == pytest.approx(2.0 * 1.5)
+
+
+def _row(name, feel, energy, valid=True, slip=0.01):
+    return {"policy": name, "pedal_map_deviation_mps2": feel, "recovered_share": energy, "valid": valid,
+            "peak_rear_slip": slip}
+
+
+def test_score_fronts_dominance_invalid_and_targets():
+    rows = [_row("no-regen", 0.3, 0.0), _row("proportional-0.4", 0.5, 20.0), _row("proportional-0.8", 0.8, 30.0),
+            _row("ppo-a", 0.45, 23.0), _row("ppo-b", 0.9, 25.0), _row("ppo-c", 0.2, 99.0, valid=False),
+            _row("zoo:x", 0.5, 21.0, slip=0.5)]
+    kinds = {"no-regen": "baseline", "proportional-0.4": "baseline", "proportional-0.8": "baseline",
+             "ppo-a": "trained", "ppo-b": "trained", "ppo-c": "trained", "zoo:x": "zoo"}
+    pts, hv, ref = score(rows, kinds, "pedal_map_deviation_mps2", "recovered_share")
+    by = {p["name"]: p for p in pts}
+    assert by["ppo-c"]["dominated"] is None and not by["ppo-c"]["on_front"]  # invalid: out of the ranking
+    assert by["ppo-a"]["dominated"] is False and by["proportional-0.4"]["dominated"] is True
+    assert by["ppo-b"]["dominated"] is True  # proportional-0.8 has better feel and more energy
+    # the learned front: ppo-b is on it (more energy than ppo-a) though a baseline dominates it; zoo:x is not
+    assert by["ppo-a"]["on_front"] and by["ppo-b"]["on_front"] and by["zoo:x"]["on_front"] is False
+    assert by["proportional-0.8"]["on_front"] and by["proportional-0.4"]["on_front"]  # the baselines front
+    assert ref == {"feel": pytest.approx(0.9 * 1.05), "energy": 0.0}
+    assert hv["baselines"] == pytest.approx(hypervolume([0.3, 0.5, 0.8], [0.0, 20.0, 30.0], 0.945, 0.0))
+    t = targets(pts)
+    assert t["ppo-a"]["dominated_by_baselines"] == [] and t["ppo-b"]["dominated_by_baselines"] == ["proportional-0.8"]
+    assert t["ppo-a"]["energy_vs_proportional-0.4"] == pytest.approx(0.15)
+    assert t["ppo-a"]["target_10pct_met"] and not t["ppo-b"]["target_10pct_met"]
+    assert not t["ppo-c"]["target_10pct_met"]  # invalid runs never meet a target
+    assert not t["zoo:x"]["safety_no_worse_than_proportional-0.4"] and not t["zoo:x"]["target_10pct_met"]
+
+
+def _trace_folder(tmp_path: Path) -> Path:
+    folder = tmp_path / "traces"
+    folder.mkdir()
+    t = np.arange(0.0, 41.0, 1.0)
+    v = np.concatenate([np.linspace(0, 15, 11), np.full(15, 15.0), np.linspace(15, 0, 15)])
+    rows = "\n".join(f"{a:g},{b:.3f}" for a, b in zip(t, v, strict=True))
+    (folder / "stop_and_go.csv").write_text("time_s,speed_mps\n" + rows + "\n")
+    return folder
+
+
+def test_suite_from_folders_of_traces_and_measured_logs(tmp_path):
+    drives, name = load_drives(str(_trace_folder(tmp_path)))
+    assert name.endswith("traces") and len(drives) == 1
+    assert drives[0].scenario.duration_s == pytest.approx(40.0) and drives[0].scenario.mode == "follow"
+    logs = tmp_path / "i3"
+    logs.mkdir()
+    shutil.copy(DATA / "bmw_i3_excerpt.csv", logs / "bmw_i3_excerpt.csv")
+    drives, _ = load_drives(str(logs), "bmw-i3")
+    assert len(drives) == 1 and drives[0].scenario.duration_s > 300
+    held, name = load_drives("held-out")
+    assert name == "held-out" and [d.scenario.name for d in held] == ["hwfet", "us06", "nedc", "tsdc"]
+    with pytest.raises(ValueError, match="neither a suite"):
+        load_drives(str(tmp_path / "missing"))
+
+
+def test_pareto_end_to_end_on_a_folder(tmp_path):
+    res = run_pareto(car="saab-93-ehb", suite=str(_trace_folder(tmp_path)), weights=[], gains=[0.2, 0.4],
+                     out=tmp_path / "out", zoo=False, progress=False)
+    names = [p["name"] for p in res.points]
+    assert names == ["no-regen", "proportional-0.2", "proportional-0.4", "coast", "speed-scheduled"]
+    assert res.plot_path.is_file() and res.plot_path.stat().st_size > 10_000
+    saved = json.loads(res.json_path.read_text())
+    assert saved["feel_metric"] == "pedal_map_deviation_mps2" and len(saved["points"]) == 5
+    front = [p for p in res.points if p["on_front"]]
+    assert front and all(not p["dominated"] for p in front)
+    by = {p["name"]: p for p in res.points}
+    assert by["proportional-0.4"]["energy"] > by["proportional-0.2"]["energy"] > by["no-regen"]["energy"] == 0.0
+    assert res.hypervolume["baselines"] > 0 and res.hypervolume["learned"] == 0.0
+
+
+def test_pareto_cli_misuse_is_one_line_and_exit_2(tmp_path, capsys):
+    assert main(["pareto", "--suite", str(tmp_path / "nope"), "--weights", "", "--out", str(tmp_path)]) == 2
+    assert "neither a suite" in capsys.readouterr().err
+    assert main(["pareto", "--car", "tesla", "--weights", ""]) == 2
+
+
+def test_ray_tune_two_trial_sweep_on_a_local_ray(tmp_path):
+    import ray  # the ray extra (pip install "regen-env[ray]"), installed by make install
+    ray.init(num_cpus=2, include_dashboard=False,
+             runtime_env={"env_vars": {"PYTHONPATH": str(Path(__file__).resolve().parents[1])}})
+    try:
+        configs = [{"weight": w, "env_id": "RegenBraking-v0", "algo": "ppo", "n_timesteps": 64, "seed": 0,
+                    "n_envs": 2, "hyperparams": {"n_steps": 32, "batch_size": 32, "n_epochs": 1},
+                    "out": str(tmp_path / f"w{w:g}")} for w in (0.5, 2.0)]
+        done = run_sweep(configs, backend="ray", storage=tmp_path / "ray")
+    finally:
+        ray.shutdown()
+    assert [d["weight"] for d in done] == [0.5, 2.0]
+    for d, w in zip(done, (0.5, 2.0), strict=True):
+        meta = json.loads((Path(d["run_dir"]) / "meta.json").read_text())
+        assert meta["n_timesteps"] == 64
+        assert meta["reward_weights"]["decel_error_per_mps2_sq_s"] == pytest.approx(2.0 * w)  # default 2 x w
