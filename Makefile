@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test lint bench clean
+.PHONY: install demo test lint bench mutants mutants-fast clean
 
 install: $(STAMP)
 
@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	# torch first, pinned to the CPU build on this disk, so that stable-baselines3's torch range is already met
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e '.[test,can,rl]'
+	$(PY) -m pip install --quiet -e '.[test,can,rl,ray]'
 	touch $(STAMP)
 
 demo: install
@@ -25,9 +25,17 @@ lint: install
 test: install lint
 	$(VENV)/bin/pytest -q
 
+# mutation testing (docs/testing.md): every mutant of mutants/*.toml, or only the CI subset (fast = true)
+mutants: install
+	$(PY) tools/mutants.py $(MUTANTS_ARGS)
+
+mutants-fast: install
+	$(PY) tools/mutants.py --fast $(MUTANTS_ARGS)
+
 bench: install
 	$(PY) benchmarks/plant_throughput.py
 	$(PY) benchmarks/env_throughput.py
+	$(PY) benchmarks/train_throughput.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache
