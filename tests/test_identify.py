@@ -117,3 +117,17 @@ def test_real_excerpt_runs_through_the_cli(tmp_path):
     assert len(j["baseline"]["per_drive"]) == 3 and j["skipped"][0]["file"].endswith("broken.csv")
     assert Path(j["extended_preset"]).exists()
     load_preset(j["extended_preset"])  # every command accepts the written preset
+
+
+def test_extended_preset_values_land_in_their_sections():
+    import tomllib
+
+    from vehicle.identify.report import _preset_text, _set_toml_value
+    from vehicle.params import params_from_dict
+
+    t = _preset_text("bev-compact")
+    t = _set_toml_value(t, "battery.max_charge_c_rate_per_h", 1.5)  # after a table in [battery]
+    t = _set_toml_value(t, "propulsion.auxiliary_power_w", 812.5)
+    p = params_from_dict(tomllib.loads(t))
+    assert p.battery.max_charge_c_rate_per_h == 1.5 and p.propulsion.auxiliary_power_w == 812.5
+    assert p.chassis.mass_kg == load_preset("bev-compact").chassis.mass_kg

@@ -26,6 +26,30 @@ def _fmt(v) -> str:
     return repr(float(v)) if isinstance(v, (float, int, np.floating)) else json.dumps(v)
 
 
+def _set_toml_value(text: str, key: str, value) -> str:
+    """Replace (or add) `name = value` in section [sec] of a preset's TOML text, line by line."""
+    sec, name = key.split(".", 1)
+    lines = text.split("\n")
+    cur, head, last = None, None, None
+    for i, ln in enumerate(lines):
+        m = re.match(r"^\[([A-Za-z0-9_]+)\]\s*$", ln)
+        if m:
+            cur = m.group(1)
+            if cur == sec:
+                head = last = i
+            continue
+        if cur == sec:
+            if re.match(rf"^{re.escape(name)}\s*=", ln):
+                lines[i] = f"{name} = {_fmt(value)}"
+                return "\n".join(lines)
+            if ln.strip():
+                last = i
+    if head is None:
+        raise ValueError(f"extended preset: the preset has no [{sec}] section for {key}")
+    lines.insert(last + 1, f"{name} = {_fmt(value)}")
+    return "\n".join(lines)
+
+
 def extended_preset_text(res: CalibrationResult, params: PlantParams, preset: str) -> str:
     """The preset's TOML with the selected plant parameters replaced (and a note on the other findings)."""
     text = _preset_text(preset)
@@ -40,13 +64,7 @@ def extended_preset_text(res: CalibrationResult, params: PlantParams, preset: st
                              "replay applies it (vehicle.identify.library)")
                 continue
             for key, v in vals.items():
-                sec, name = key.split(".", 1)
-                pat = re.compile(rf"(^\[{re.escape(sec)}\][^\[]*?^){re.escape(name)}\s*=\s*[^\n#]*", re.M | re.S)
-                new, n = pat.subn(lambda m, name=name, v=v: f"{m.group(1)}{name} = {_fmt(v)}", text, count=1)
-                if n == 0:
-                    head = re.compile(rf"^\[{re.escape(sec)}\]\s*$", re.M)
-                    new, n = head.subn(lambda m, name=name, v=v: f"{m.group(0)}\n{name} = {_fmt(v)}", text, count=1)
-                text = new
+                text = _set_toml_value(text, key, v)
                 notes.append(f"# {key} = {float(v):.6g} (calibrated: {e.name})")
     name_line = re.compile(r'^name\s*=\s*"([^"]*)"', re.M)
     text = name_line.sub(lambda m: f'name = "{m.group(1)}-calibrated"', text, count=1)
