@@ -34,6 +34,7 @@ TRUTH = {
     "regen_charge_power_limit": ("battery.max_charge_c_rate_per_h", 0.5, 0.6),
     "battery_current_sensor": ("current_gain", 1.07, 1.10),
 }
+DRIFT_W = 9000.0
 AMBIENT_C = (-5.0, 2.0, 10.0, 18.0, 27.0, 34.0)
 
 
@@ -44,8 +45,8 @@ def effect_of_seed(seed: int) -> str:
 
 
 def make_drives(seed: int, effect: str | None, n_drives: int = 6) -> tuple[list[MeasuredLog], dict]:
-    """n_drives measured logs and the truth {"effect", "value"}; effect None: no effect, "drift": a current
-    sensor offset drifting linearly over each drive (zero mean, outside the library)."""
+    """n_drives measured logs and the truth {"effect", "value"}; effect None: no effect, "drift": a power
+    drift in the battery current signal, linear over each drive with zero mean (outside the library)."""
     rng = np.random.default_rng([seed, 991])
     base = load_preset("bev-compact").replace(**{"sim.physics_dt_s": 0.005})
     truth: dict = {"effect": effect, "value": None}
@@ -102,8 +103,10 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 6) -> tuple[list[
         if current_gain:
             cur = cur * current_gain
         if effect == "drift":
-            cur = cur + 25.0 * (t / t[-1] - 0.5)
-            truth["value"] = 25.0
+            # a power drift of zero mean over each drive (+-4.5 kW from start to end): the drive's energy is
+            # unchanged, the residual drifts with time; no library effect can express it
+            cur = cur + DRIFT_W * (t / t[-1] - 0.5) / res.signal("meas_battery_voltage_v")[k][m]
+            truth["value"] = DRIFT_W
         cur = np.round((cur + rng.normal(0, 0.5, cur.shape)) / 0.1) * 0.1
         volt = np.round((res.signal("meas_battery_voltage_v")[k][m] + rng.normal(0, 0.2, cur.shape)) / 0.1) * 0.1
         speed = np.round(np.maximum(res.signal("speed_mps")[k][m] + rng.normal(0, 0.03, cur.shape), 0) * 360) / 360
