@@ -45,8 +45,8 @@ def effect_of_seed(seed: int) -> str:
 
 
 def make_drives(seed: int, effect: str | None, n_drives: int = 6) -> tuple[list[MeasuredLog], dict]:
-    """n_drives measured logs and the truth {"effect", "value"}; effect None: no effect, "drift": a power
-    drift in the battery current signal, linear over each drive with zero mean (outside the library)."""
+    """n_drives measured logs and the truth {"effect", "value"}; effect None: no effect, "drift": a slow
+    power disturbance in the battery current signal, one sine period over each drive (outside the library)."""
     rng = np.random.default_rng([seed, 991])
     base = load_preset("bev-compact").replace(**{"sim.physics_dt_s": 0.005})
     truth: dict = {"effect": effect, "value": None}
@@ -103,9 +103,10 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 6) -> tuple[list[
         if current_gain:
             cur = cur * current_gain
         if effect == "drift":
-            # a power drift of zero mean over each drive (+-4.5 kW from start to end): the drive's energy is
-            # unchanged, the residual drifts with time; no library effect can express it
-            cur = cur + DRIFT_W * (t / t[-1] - 0.5) / res.signal("meas_battery_voltage_v")[k][m]
+            # a slow power disturbance, one sine period over each drive (4.5 kW amplitude): zero mean, zero at
+            # both ends (so the scored windows keep the drive's energy), and no library effect can express it
+            phase = 2.0 * np.pi * (t - t[0]) / (t[-1] - t[0])
+            cur = cur + DRIFT_W / 2 * np.sin(phase) / res.signal("meas_battery_voltage_v")[k][m]
             truth["value"] = DRIFT_W
         cur = np.round((cur + rng.normal(0, 0.5, cur.shape)) / 0.1) * 0.1
         volt = np.round((res.signal("meas_battery_voltage_v")[k][m] + rng.normal(0, 0.2, cur.shape)) / 0.1) * 0.1
