@@ -560,18 +560,567 @@ def chain_on_measured(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_
                meas[i, M_TE], meas[i, M_WE], regen_req, dt, scratch)
 
 
+# ---------------------------------------------------------------------------------------------- plant stages
+# One physics step of one env, in the order _advance_env calls them. Each stage is inlined (inline="always"), so
+# the split costs nothing at run time; arrays of shape (4,) are per-corner scratch rows from the caller.
+@nb.njit(cache=True, inline="always")
+def _chain_period(i, kp, chn, c_net, meas, ext_req, regen_req, c_omega, c_poem, tscratch):
+    """Thesis 4.1, fig. 25: one period of the emulation chain on this env's sensors; its requests drive the EHB
+    (the thesis car) or, on a battery-electric car, the traction motor."""
+    (c_st, c_kp, c_mp, c_ms, c_ml, c_me, c_bp, c_bs, c_soc, c_ocv, c_mut, c_muv, c_regen, c_dt, c_steps) = chn
+    cs = c_st[i]
+    chain_on_measured(i, cs, c_kp[i], c_mp[i], c_ms, c_ml, c_me, c_bp[i], c_bs[i], c_soc, c_ocv, c_net,
+                      c_mut, c_muv, meas, c_omega, c_poem, c_regen, c_dt, tscratch)
+    if kp.prop_kind == PROP_MOTOR:  # a battery-electric car: the regen request goes to its motor
+        t_regen = 0.0
+        for mo in range(c_kp[i].n_motors):
+            t_regen += max(-cs.wheel_torque[mo], 0.0)
+        regen_req[i] = t_regen / kp.m_ratio
+        for c in range(4):
+            ext_req[i, c] = 0.0
+    else:  # the thesis car: the EHB emulates it
+        for c in range(4):
+            ext_req[i, c] = cs.p_req[c]
+
+
+@nb.njit(cache=True, inline="always")
+def _driver_commands(i, st, kp, t, v, cos_th, sin_th, mode, is_motor, srow, sdt, scn, sc_speed, sc_pedal,
+                     sc_throttle, pedal_x, pedal_y, torque_rpm, torque_nm):
+    """Thesis ch. 2 / 7 use-case driver, once per driver period: replays recorded pedals (mode 1) or follows the
+    target speed trace with preview and an integral term, braking through the inverse pedal map."""
+    if mode == 1:
+        st.cmd_pedal = sample(sc_pedal, srow, t, sdt, scn)
+        st.cmd_throttle = sample(sc_throttle, srow, t, sdt, scn)
+        return
+    m = kp.mass
+    g = kp.g
+    preview_s = kp.preview
+    v_now = sample(sc_speed, srow, t, sdt, scn)
+    v_ahead = sample(sc_speed, srow, t + preview_s, sdt, scn)
+    err = v_now - v
+    st.integ = min(max(st.integ + err * kp.drv_period_steps * kp.dt, -2.0), 2.0)
+    a_des = (v_ahead - v) / max(preview_s, 0.2) * kp.k_speed + kp.k_int * st.integ
+    f_res = kp.half_rho_cda * v * abs(v) + kp.c_roll * m * g * cos_th + m * g * sin_th
+    a_res = f_res / m
+    thr = 0.0
+    ped = 0.0
+    if v_ahead < 0.05 and v < 0.3:
+        ped = inverse_table(2.0e6, pedal_x, pedal_y)  # hold the car at rest
+        st.integ = 0.0
+    elif is_motor:
+        # one-pedal: the accelerator spans lift-off regen (0) to full drive (1); the brake pedal takes what the
+        # lift-off regen cannot
+        r_d = kp.radius[2 * kp.drive_axle]
+        f_need = (a_des + a_res) * m
+        f_drive = st.m_tdmax * kp.m_ratio * kp.m_eta / r_d
+        f_lift = st.m_tlift * kp.m_ratio / kp.m_eta / r_d
+        if f_need >= -f_lift:
+            if f_drive + f_lift > 1.0:
+                thr = min(max((f_need + f_lift) / (f_drive + f_lift), 0.0), 1.0)
+        elif f_need < -f_lift - kp.coast_band * m:
+            ped = inverse_table(-(f_need + f_lift) / m / kp.nominal_gain, pedal_x, pedal_y)
+    elif a_des + a_res > 0.0:
+        wgear = kp.gears[max(st.gear, 1) - 1] * kp.final_drive
+        w_e = max(st.w_engine, kp.w_idle)
+        t_avail = engine_full_torque(w_e, kp, torque_rpm, torque_nm) * wgear * kp.eta
+        f_need = (a_des + a_res) * m
+        if t_avail > 1.0:
+            thr = min(max(f_need * kp.radius[0] / t_avail, 0.0), 1.0)
+    elif a_des + a_res < -kp.coast_band:
+        p_need = -(a_des + a_res) / kp.nominal_gain
+        ped = inverse_table(p_need, pedal_x, pedal_y)
+    st.cmd_throttle = thr
+    st.cmd_pedal = min(ped, kp.pedal_max)
+
+
+@nb.njit(cache=True, inline="always")
+def _driver_pedals(i, st, kp, stp, mode, drv_buf):
+    """The driver's commands reach the pedals drv_delay driver periods later (reaction time), then move at the
+    pedals' rate limits; recorded pedals (mode 1) are applied as they are."""
+    kd = drv_buf.shape[2]
+    period = stp // kp.drv_period_steps
+    k = period % kd
+    drv_buf[i, 0, k] = st.cmd_throttle
+    drv_buf[i, 1, k] = st.cmd_pedal
+    delay = kp.drv_delay if mode == 0 else 0
+    kdel = (period - delay) % kd
+    if period < delay:
+        thr_t = 0.0
+        ped_t = st.pedal
+    else:
+        thr_t = drv_buf[i, 0, kdel]
+        ped_t = drv_buf[i, 1, kdel]
+    if mode == 1:
+        st.throttle = thr_t
+        st.pedal = ped_t
+    else:
+        rp = kp.pedal_rate_dt * kp.drv_period_steps
+        rt = kp.throttle_rate_dt * kp.drv_period_steps
+        st.pedal = min(max(ped_t, st.pedal - rp), st.pedal + rp)
+        st.throttle = min(max(thr_t, st.throttle - rt), st.throttle + rt)
+
+
+@nb.njit(cache=True, inline="always")
+def _gearbox(st, kp, is_motor, neutral):
+    """Shift by engine speed thresholds (the battery-electric drive has one fixed reduction: gear 1, 0 in
+    neutral)."""
+    ax = kp.drive_axle
+    if is_motor:
+        st.gear = 0 if neutral == 1 else 1
+    elif neutral == 1:
+        st.gear = 0
+    else:
+        gi = max(st.gear, 1)
+        w_wh = 0.5 * (st.omega[2 * ax] + st.omega[2 * ax + 1])
+        w_e_wh = w_wh * kp.gears[gi - 1] * kp.final_drive
+        if w_e_wh > kp.w_up and gi < kp.n_gears:
+            gi += 1
+        elif w_e_wh < kp.w_down and gi > 1:
+            gi -= 1
+        st.gear = gi
+
+
+@nb.njit(cache=True, inline="always")
+def _propulsion(i, st, kp, t, is_motor, neutral, srow, sdt, scn, sc_aux, regen_req, mp, ms, bs, ml, torque_rpm,
+                torque_nm):
+    """Propulsion torque at the driven axle (thesis 4.9): the engine through gearbox and clutch, or the
+    battery-electric drive's motor through its reduction. Returns (axle torque, motor torque, motor speed,
+    auxiliary load); the open differential splits the axle torque equally."""
+    ax = kp.drive_axle
+    td_axle = 0.0
+    w_e = 0.0
+    te = 0.0
+    t_m = 0.0
+    w_m = 0.0
+    aux = 0.0
+    if is_motor:
+        st.clutch = 1.0 if neutral == 0 else 0.0
+        w_drv = 0.5 * (st.omega[2 * ax] + st.omega[2 * ax + 1])
+        w_m = w_drv * kp.m_ratio
+        aux = kp.aux_w + sample(sc_aux, srow, t, sdt, scn)
+        ext = regen_req[i]
+        t_m = motor_command(st, kp, mp, ms, bs, ml, w_m, w_drv * kp.radius[2 * ax], st.throttle, ext, aux, neutral)
+        st.regen_req_now = ext
+        st.aux_now = aux
+        td_axle = t_m * kp.m_ratio * (kp.m_eta if t_m * w_m >= 0.0 else 1.0 / kp.m_eta)
+    elif st.gear > 0:
+        ratio = kp.gears[st.gear - 1] * kp.final_drive
+        w_e_wh = 0.5 * (st.omega[2 * ax] + st.omega[2 * ax + 1]) * ratio
+        if w_e_wh >= kp.w_idle:
+            st.clutch = 1.0
+            w_e = w_e_wh
+            te = st.throttle * engine_full_torque(w_e, kp, torque_rpm, torque_nm) \
+                - (1.0 - st.throttle) * engine_drag(w_e, kp)
+        elif st.throttle > 0.0:  # slipping clutch at launch
+            st.clutch = 0.5
+            w_e = kp.w_idle * 1.5
+            te = st.throttle * engine_full_torque(w_e, kp, torque_rpm, torque_nm)
+        else:
+            st.clutch = 0.0
+            w_e = kp.w_idle
+            te = 0.0
+        td_axle = te * ratio * (kp.eta if te >= 0.0 else 1.0 / kp.eta)
+    else:
+        st.clutch = 0.0
+        w_e = kp.w_idle
+        te = 0.0
+    st.w_engine = w_e
+    st.t_engine = te
+    return td_axle, t_m, w_m, aux
+
+
+@nb.njit(cache=True, inline="always")
+def _oem_hydraulics(st, kp, pedal_x, pedal_y):
+    """OEM brake hydraulics (thesis 5.3.2, fig. 74 pedal map): front pressure from pedal travel with its dead
+    travel, the rear proportioning valve's knee, and a first-order line lag per axle."""
+    pf_target = interp_table(st.pedal, pedal_x, pedal_y)
+    if pf_target <= kp.rear_knee:
+        pr_target = pf_target
+    else:
+        pr_target = kp.rear_knee + kp.rear_slope * (pf_target - kp.rear_knee)
+    st.p_oem[0] += (pf_target - st.p_oem[0]) * kp.alpha_oem
+    st.p_oem[1] += (pr_target - st.p_oem[1]) * kp.alpha_oem
+
+
+@nb.njit(cache=True, inline="always")
+def _ehb_actuator(i, st, kp, stp, t, ext_req, sc_ehb, srow, sdt, scn, ehb_buf):
+    """EHB unit (thesis 5.3, 6.4.1-6.4.2): dead time, saturation, rate-limited first-order apply and release,
+    and its regulation ripple (a triangle, larger when it regulates one corner than four)."""
+    ke = ehb_buf.shape[2]
+    kb = stp % ke
+    n_regulating = 0
+    for c in range(4):
+        req = ext_req[i, c]
+        if sc_ehb.shape[2] == 4:
+            req += sample(sc_ehb[:, :, c], srow, t, sdt, scn)
+        ehb_buf[i, c, kb] = req
+        st.ehb_req_now[c] = req
+    for c in range(4):
+        if stp >= kp.ehb_dead_steps:
+            r = ehb_buf[i, c, (stp - kp.ehb_dead_steps) % ke]
+        else:
+            r = 0.0
+        r = min(max(r, 0.0), kp.ehb_pmax)
+        p = st.p_reg[c]
+        if r > p:
+            p = min(p + min((r - p) * kp.alpha_apply, kp.rate_apply_dt), r)
+        else:
+            p = max(p - min((p - r) * kp.alpha_release, kp.rate_release_dt), r)
+        st.p_reg[c] = p
+        if r > 2.0e4:
+            n_regulating += 1
+    amp = kp.ripple_1
+    if n_regulating > 1:
+        amp = kp.ripple_1 + (kp.ripple_4 - kp.ripple_1) * (n_regulating - 1) / 3.0
+    for c in range(4):
+        p = st.p_reg[c]
+        rip = 0.0
+        if n_regulating > 0 and p > 2.0e4:
+            ph = (kp.ripple_f * t + kp.ripple_phase[c]) % 1.0
+            tri = 4.0 * ph - 1.0 if ph < 0.5 else 3.0 - 4.0 * ph  # triangle -1..1
+            rip = amp * min(p / kp.ripple_pfull, 1.0) * tri
+        st.p_ehb[c] = min(max(p + rip, 0.0), kp.ehb_pmax)
+
+
+@nb.njit(cache=True, inline="always")
+def _brake_capacity(st, kp, c):
+    """Thesis Eq 3.1: the torque each brake system at corner c can give now, gain * mu * pressure (OEM, EHB)."""
+    cap_oem = kp.oem_gain[c] * st.mu_oem[c] * st.p_oem[c // 2]
+    cap_ehb = kp.ehb_gain[c] * st.mu_ehb[c] * st.p_ehb[c]
+    return cap_oem, cap_ehb
+
+
+@nb.njit(cache=True, inline="always")
+def _wheel_loads(st, kp, cos_th, sin_th, fz_n):
+    """Static axle loads with longitudinal load transfer from the last step's acceleration, split equally
+    left/right."""
+    m = kp.mass
+    g = kp.g
+    fz_front_axle = m * g * cos_th * kp.front_frac - m * (st.a + g * sin_th) * kp.cg_height / kp.wheelbase
+    fz_total = m * g * cos_th
+    fz_front_axle = min(max(fz_front_axle, 0.0), fz_total)
+    fz_n[0] = 0.5 * fz_front_axle
+    fz_n[1] = fz_n[0]
+    fz_n[2] = 0.5 * (fz_total - fz_front_axle)
+    fz_n[3] = fz_n[2]
+
+
+@nb.njit(cache=True, inline="always")
+def _tyre(st, kp, c, v, fz_c):
+    """Longitudinal tyre force of corner c (Burckhardt's curve of the road's coefficients) at the slip
+    (omega r - v) / max(|v|, slip floor), clipped to +-1. Returns (slip, force, d force / d v): the
+    linearisation the implicit chassis step uses (0 where the slip is clipped)."""
+    den = max(abs(v), kp.slip_floor)
+    s = (st.omega[c] * kp.radius[c] - v) / den
+    clipped = False
+    if s > 1.0:
+        s = 1.0
+        clipped = True
+    elif s < -1.0:
+        s = -1.0
+        clipped = True
+    mu, dmu = burckhardt(s, kp.road[c, 0], kp.road[c, 1], kp.road[c, 2])
+    return s, fz_c * mu, 0.0 if clipped else fz_c * dmu / den
+
+
+@nb.njit(cache=True, inline="always")
+def _corner_setup(st, kp, v, td_axle, fz_n, cap_nm, drive_nm, fx_n, kslip, a_diag, brake_nm, spin, roll_nm,
+                  stuck):
+    """Per corner: brake capacity, drive torque, rolling-resistance moment, tyre force and its linearisation,
+    and whether a wheel at rest stays held by its brakes (stiction)."""
+    dt = kp.dt
+    for c in range(4):
+        stuck[c] = False
+        spin[c] = 0.0
+        brake_nm[c] = 0.0
+        cap_oem, cap_ehb = _brake_capacity(st, kp, c)
+        cap_nm[c] = cap_oem + cap_ehb
+        drive_nm[c] = 0.5 * td_axle if c // 2 == kp.drive_axle else 0.0
+        r = kp.radius[c]
+        # rolling resistance is a moment of the rolling wheel (none on a locked wheel)
+        roll_nm[c] = kp.c_roll * fz_n[c] * r * math.tanh(st.omega[c] * r / 0.05)
+        s, fx_c, k_c = _tyre(st, kp, c, v, fz_n[c])
+        fx_n[c] = fx_c
+        kslip[c] = k_c
+        st.slip[c] = s
+        a_diag[c] = kp.inertia[c] / dt + kslip[c] * r * r
+        w0 = st.omega[c]
+        if w0 > 1e-9:
+            spin[c] = 1.0
+        elif w0 < -1e-9:
+            spin[c] = -1.0
+        else:
+            net = drive_nm[c] - r * fx_n[c] - roll_nm[c]
+            if abs(net) <= cap_nm[c]:
+                stuck[c] = True
+            else:
+                spin[c] = 1.0 if net > 0.0 else -1.0
+
+
+@nb.njit(cache=True, inline="always")
+def _chassis_solve(st, kp, f_drag, f_grav, cap_nm, drive_nm, fx_n, kslip, a_diag, resid_nm, brake_nm, dw, spin,
+                   roll_nm, stuck):
+    """Linearly implicit Euler step of body speed and four wheel speeds, coupled through the linearised tyre
+    forces; brakes give +-capacity on a turning wheel and hold a wheel that would reverse (stiction), iterated
+    until the set of held wheels settles. Returns the speed change dv (m/s); dw holds the wheel speed changes."""
+    m = kp.mass
+    dt = kp.dt
+    dv = 0.0
+    for _it in range(4):
+        den_v = m / dt
+        rhs = fx_n[0] + fx_n[1] + fx_n[2] + fx_n[3] - f_drag - f_grav
+        for c in range(4):
+            r = kp.radius[c]
+            if stuck[c]:
+                dw[c] = -st.omega[c]
+                den_v += kslip[c]
+                rhs += kslip[c] * r * dw[c]
+            else:
+                brake_nm[c] = cap_nm[c] * spin[c]
+                resid_nm[c] = drive_nm[c] - brake_nm[c] - r * fx_n[c] - roll_nm[c]
+                den_v += kslip[c] * (kp.inertia[c] / dt) / a_diag[c]
+                rhs += kslip[c] * r * resid_nm[c] / a_diag[c]
+        dv = rhs / den_v
+        changed = False
+        for c in range(4):
+            r = kp.radius[c]
+            if stuck[c]:
+                fnew = fx_n[c] + kslip[c] * (r * dw[c] - dv)
+                treq = drive_nm[c] - r * fnew - roll_nm[c] - kp.inertia[c] * dw[c] / dt
+                if abs(treq) > cap_nm[c] * (1.0 + 1e-12):
+                    stuck[c] = False
+                    net = drive_nm[c] - r * fnew - roll_nm[c]
+                    spin[c] = 1.0 if net > 0.0 else -1.0
+                    changed = True
+                else:
+                    brake_nm[c] = treq
+            else:
+                dw[c] = (resid_nm[c] + kslip[c] * r * dv) / a_diag[c]
+                wn = st.omega[c] + dw[c]
+                if spin[c] * wn < 0.0 and cap_nm[c] > 0.0:
+                    stuck[c] = True
+                    changed = True
+        if not changed:
+            break
+    return dv
+
+
+@nb.njit(cache=True, inline="always")
+def _chassis_commit(st, kp, v, dv, fz_n, cap_nm, drive_nm, fx_n, kslip, brake_nm, dw, roll_nm):
+    """Apply the step: wheel states, tyre forces, each brake system's share of the brake torque, and the energy
+    accounts at the step's mid speeds. Brake heat (thesis Eq 3.2) goes to the pie sector under the caliper
+    (4.3.1.2). Returns (drive work this step (J), mean driven-wheel speed (rad/s), mid body speed (m/s))."""
+    dt = kp.dt
+    v_mid = v + 0.5 * dv
+    e_drive = 0.0
+    w_drv_mid = 0.0
+    e_tyre = 0.0
+    e_roll = 0.0
+    for c in range(4):
+        r = kp.radius[c]
+        fnew = fx_n[c] + kslip[c] * (r * dw[c] - dv)
+        w_mid = st.omega[c] + 0.5 * dw[c]
+        pb = brake_nm[c] * w_mid * dt
+        cap_oem, _ = _brake_capacity(st, kp, c)
+        share = cap_oem / cap_nm[c] if cap_nm[c] > 0.0 else 0.0
+        st.t_oem[c] = abs(brake_nm[c]) * share
+        st.t_ehb[c] = abs(brake_nm[c]) * (1.0 - share)
+        st.energy_j[E_BRAKE_OEM] += pb * share
+        st.energy_j[E_BRAKE_EHB] += pb * (1.0 - share)
+        k = int(st.angle[c] / (0.5 * math.pi)) % N_SECTORS
+        st.qacc[c, 0, k] += pb * share
+        st.qacc[c, 1, k] += pb * (1.0 - share)
+        st.tacc[c, k] += dt
+        e_drive += drive_nm[c] * w_mid * dt
+        if c // 2 == kp.drive_axle:
+            w_drv_mid += 0.5 * w_mid
+        e_roll += roll_nm[c] * w_mid * dt
+        e_tyre += fnew * (r * w_mid - v_mid) * dt
+        st.fx[c] = fnew
+        st.fz[c] = fz_n[c]
+        st.td[c] = drive_nm[c]
+        st.omega[c] += dw[c]
+        st.angle[c] = (st.angle[c] + w_mid * dt) % (2.0 * math.pi)
+    st.energy_j[E_DRIVE] += e_drive
+    st.energy_j[E_TYRE] += e_tyre
+    st.energy_j[E_ROLL] += e_roll
+    return e_drive, w_drv_mid, v_mid
+
+
+@nb.njit(cache=True, inline="always")
+def _electric_drive_power(st, kp, mp, bp, bs, me, soc_t, ocv_t, t_m, w_drv_mid, e_drive, aux):
+    """Battery-electric drive: motor electrical power at the step's mean speed (thesis 4.6.1), inverter (4.6.3),
+    battery (4.7), and their energy accounts."""
+    dt = kp.dt
+    w_m_mid = w_drv_mid * kp.m_ratio
+    motor_electrical_env(mp, t_m, w_m_mid, bs.open_circuit_voltage_v, me)
+    p_el = me.electrical_power_w
+    p_inv = inverter_battery_power_env(kp.inv_eta, p_el)
+    p_req = p_inv + aux
+    battery_step_env(bp, bs, soc_t, ocv_t, p_req, dt)
+    e_shaft = t_m * w_m_mid * dt
+    st.energy_j[E_SHAFT] += e_shaft
+    if e_drive < 0.0:
+        st.energy_j[E_WHEEL_REGEN] -= e_drive
+    if bs.delivered_power_w < 0.0:
+        st.energy_j[E_BATT_CHARGED] -= bs.delivered_power_w * dt
+    st.energy_j[E_DRIVETRAIN] += e_shaft - e_drive
+    st.energy_j[E_MOTOR_ELEC] += p_el * dt
+    st.energy_j[E_COPPER] += me.copper_loss_w * dt
+    st.energy_j[E_INVERTER] += (p_inv - p_el) * dt
+    st.energy_j[E_AUX] += aux * dt
+    st.energy_j[E_BATT_UNSERVED] += (p_req - bs.delivered_power_w) * dt
+    st.energy_j[E_BATT_TERMINAL] = bs.terminal_energy_j
+    st.energy_j[E_BATT_CHEM] = bs.chemical_energy_j
+    st.energy_j[E_BATT_LOSS] = bs.resistive_loss_j
+    st.t_motor = t_m
+    st.w_motor = w_m_mid
+    st.i2_acc += me.current_a * me.current_a * dt
+
+
+@nb.njit(cache=True, inline="always")
+def _thermal_period(st, kp, i, net_i, mu_t, mu_v, is_motor, mp, ms, tscratch):
+    """Slow parts, once per thermal period: the brake discs' and pads' heat networks (thesis 3.1.1, 4.3), the pad
+    friction at the new temperatures (6.3.1, 6.3.2) and the motor winding heat of the period's RMS current
+    (4.6.2)."""
+    period = kp.thermal_steps * kp.dt
+    thermal_update(st, kp, i, net_i, period, st.v, tscratch)
+    update_friction(st, kp, i, net_i, mu_t, mu_v)
+    if is_motor:
+        motor_thermal_env(mp, ms, math.sqrt(st.i2_acc / period), kp.ambient, period)
+        st.i2_acc = 0.0
+
+
+@nb.njit(cache=True, inline="always")
+def _sensors(i, st, kp, sin_th, bs, ms, sens_buf, meas):
+    """Sensors once per sensor period (thesis 5.5): true values into a ring buffer, read back with each channel's
+    delay (the torque wheels' radio link, 6.2.2), plus seeded noise and quantisation, into meas[i]."""
+    ux = 1 - kp.drive_axle  # undriven axle: its wheels give the vehicle speed
+    ks = sens_buf.shape[2]
+    cnt = st.sens_count
+    kw = cnt % ks
+    sens_buf[i, M_SPEED, kw] = 0.5 * (st.omega[2 * ux] * kp.radius[2 * ux]
+                                      + st.omega[2 * ux + 1] * kp.radius[2 * ux + 1])
+    sens_buf[i, M_ACCEL, kw] = st.a + kp.g * sin_th
+    sens_buf[i, M_PEDAL, kw] = st.pedal
+    sens_buf[i, M_THROTTLE, kw] = st.throttle
+    sens_buf[i, M_POEM, kw] = st.p_oem[0]
+    sens_buf[i, M_POEM + 1, kw] = st.p_oem[1]
+    for c in range(4):
+        sens_buf[i, M_EHB + c, kw] = st.p_ehb[c]
+        sens_buf[i, M_OMEGA + c, kw] = st.omega[c]
+        sens_buf[i, M_TW + c, kw] = st.fx[c] * kp.radius[c]
+    sens_buf[i, M_TE, kw] = st.t_engine
+    sens_buf[i, M_WE, kw] = st.w_engine
+    sens_buf[i, M_TM, kw] = st.t_motor
+    sens_buf[i, M_WM, kw] = st.w_motor
+    sens_buf[i, M_VB, kw] = bs.terminal_voltage_v
+    sens_buf[i, M_IB, kw] = bs.current_a
+    sens_buf[i, M_SOC, kw] = bs.soc_percent
+    sens_buf[i, M_TWIND, kw] = ms.winding_temperature_c
+    for ch in range(N_MEAS):
+        is_tw = ch >= M_TW and ch < M_TW + 4
+        delay = kp.tw_delay if is_tw else kp.sig_delay
+        d0 = int(delay)
+        fr = delay - d0
+        if cnt >= d0 + 1:
+            x0 = sens_buf[i, ch, (cnt - d0) % ks]
+            x1 = sens_buf[i, ch, (cnt - d0 - 1) % ks]
+            val = x0 * (1.0 - fr) + x1 * fr
+        else:
+            val = sens_buf[i, ch, 0]
+        sd = 0.0
+        q = 0.0
+        if is_tw:
+            sd = kp.tw_noise
+        elif ch == M_POEM or ch == M_POEM + 1 or (ch >= M_EHB and ch < M_EHB + 4):
+            sd = kp.p_noise
+            q = kp.p_quant
+        elif ch == M_ACCEL:
+            sd = kp.a_noise
+        elif ch >= M_OMEGA and ch < M_OMEGA + 4:
+            sd = kp.w_noise
+        elif ch == M_PEDAL:
+            q = kp.pedal_quant
+        if sd > 0.0:
+            val += sd * hash_normal(kp.seed, cnt, ch)
+        if q > 0.0:
+            val = q * math.floor(val / q + 0.5)
+        meas[i, ch] = val
+    st.sens_count = cnt + 1
+
+
+@nb.njit(cache=True, inline="always")
+def _log_row(i, st, grade, srow, sdt, scn, sc_speed, bs, ms, meas, net_i, lg):
+    """One row of the LOG_SIGNALS log (vehicle.signals)."""
+    lg[L_TIME] = st.t
+    lg[L_SPEED] = st.v
+    lg[L_ACCEL] = st.a
+    lg[L_DIST] = st.x
+    lg[L_ELEV] = st.z
+    lg[L_GRADE] = grade
+    lg[L_TARGET] = sample(sc_speed, srow, st.t, sdt, scn)
+    lg[L_THROTTLE] = st.throttle
+    lg[L_PEDAL] = st.pedal
+    lg[L_POEM] = st.p_oem[0]
+    lg[L_POEM + 1] = st.p_oem[1]
+    for c in range(4):
+        lg[L_EHB_REQ + c] = st.ehb_req_now[c]
+        lg[L_EHB_P + c] = st.p_ehb[c]
+        lg[L_OMEGA + c] = st.omega[c]
+        lg[L_SLIP + c] = st.slip[c]
+        lg[L_FX + c] = st.fx[c]
+        lg[L_FZ + c] = st.fz[c]
+        lg[L_TD + c] = st.td[c]
+        lg[L_TOEM + c] = st.t_oem[c]
+        lg[L_TEHB + c] = st.t_ehb[c]
+        lg[L_MU_OEM + c] = st.mu_oem[c]
+        lg[L_MU_EHB + c] = st.mu_ehb[c]
+        lg[L_TDISC + c] = mean_disc_temperature(st, c, net_i, i)
+        lg[L_TSURF + c] = contact_temperature(st, c, 0, net_i, i)
+        lg[L_TPAD_OEM + c] = st.temp[c, OEM_PAD]
+        lg[L_TPAD_EHB + c] = st.temp[c, EHB_PAD]
+    lg[L_TE] = st.t_engine
+    lg[L_WE] = st.w_engine
+    lg[L_GEAR] = st.gear * (1.0 if st.clutch > 0.0 else 0.0)
+    lg[L_TM] = st.t_motor
+    lg[L_WM] = st.w_motor
+    lg[L_TM_DRIVE_MAX] = st.m_tdmax
+    lg[L_TM_REGEN_MAX] = st.m_trmax
+    lg[L_REGEN_REQ] = st.regen_req_now
+    lg[L_VB] = bs.terminal_voltage_v
+    lg[L_IB] = bs.current_a
+    lg[L_PB] = bs.delivered_power_w
+    lg[L_SOC] = bs.soc_percent
+    lg[L_TWIND] = ms.winding_temperature_c
+    lg[L_AUX] = st.aux_now
+    for ch in range(N_MEAS):
+        lg[L_MEAS + ch] = meas[i, ch]
+
+
+@nb.njit(cache=True, inline="always")
+def mean_disc_temperature(st, c, net_i, i):
+    n_disc, mass = net_i[0], net_i[2]
+    num = 0.0
+    den = 0.0
+    for j in range(n_disc[c]):
+        num += mass[i, c, j] * st.temp[c, j]
+        den += mass[i, c, j]
+    return num / den
+
+
 # ---------------------------------------------------------------------------------------------- main loop
 @nb.njit(cache=True, inline="always")
 def _advance_env(i, st, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle, sc_ehb, sc_dt,
                  sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride, log_count,
                  net_i, tables, ev, chn, c_net, work, stuck):
-    """Advance env i by n_steps physics steps. work (WORK_SHAPE) and stuck (4,) bool: scratch space from the
-    caller (allocating it here, once per env and call, cost more than a physics step at one step per call)."""
+    """Advance env i by n_steps physics steps, stage by stage. work (WORK_SHAPE) and stuck (4,) bool: scratch
+    space from the caller (allocating it here, once per env and call, cost more than a physics step at one step
+    per call)."""
     (pedal_x, pedal_y, mu_t, mu_v, torque_rpm, torque_nm) = tables
-    # the emulation chain, when a host runs one (zero-length arrays otherwise): every c_steps physics steps it
-    # reads this env's sensors and its requests drive the EHB (or, on a battery-electric car, the motor)
-    (c_st, c_kp, c_mp, c_ms, c_ml, c_me, c_bp, c_bs, c_soc, c_ocv, c_mut, c_muv, c_regen, c_dt, c_steps) = chn
-    has_chain = c_st.shape[0] > 0
+    # the emulation chain, when a host runs one (zero-length arrays otherwise), every c_steps physics steps
+    has_chain = chn[0].shape[0] > 0
+    c_steps = chn[14]
     c_omega = work[11, :4]
     c_poem = work[12, :2]
     tscratch = work[13:16]
@@ -584,478 +1133,64 @@ def _advance_env(i, st, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_ped
     ml = mot_lim[i]
     me = mot_el[i]
     is_motor = kp.prop_kind == PROP_MOTOR
-    ax = kp.drive_axle
-    ux = 1 - ax  # undriven axle
     dt = kp.dt
     if is_motor:
         battery_limits_env(bp, bs, soc_t, ocv_t, dt)
-    ke = ehb_buf.shape[2]
-    kd = drv_buf.shape[2]
-    ks = sens_buf.shape[2]
     srow = sc_row[i]
     scn = sc_len[srow]
     sdt = sc_dt[srow]
     mode = sc_mode[srow]
     neutral = sc_neutral[srow]
-    L = kp.wheelbase
-    m = kp.mass
-    g = kp.g
     n_log = log.shape[1]
-    fz, cap, td, F, kk, aa, R, tb, dw, sgn, trr = (work[0, :4], work[1, :4], work[2, :4], work[3, :4], work[4, :4],
-                                                  work[5, :4], work[6, :4], work[7, :4], work[8, :4], work[9, :4],
-                                                  work[10, :4])
+    # per-corner scratch rows
+    (fz_n, cap_nm, drive_nm, fx_n, kslip, a_diag, resid_nm, brake_nm, dw, spin, roll_nm) = (
+        work[0, :4], work[1, :4], work[2, :4], work[3, :4], work[4, :4], work[5, :4], work[6, :4], work[7, :4],
+        work[8, :4], work[9, :4], work[10, :4])
     for _ in range(n_steps):
         t = st.t
         stp = st.step
         if has_chain and stp % c_steps == 0:
-            cs = c_st[i]
-            chain_on_measured(i, cs, c_kp[i], c_mp[i], c_ms, c_ml, c_me, c_bp[i], c_bs[i], c_soc, c_ocv, c_net,
-                              c_mut, c_muv, meas, c_omega, c_poem, c_regen, c_dt, tscratch)
-            if kp.prop_kind == PROP_MOTOR:  # a battery-electric car: the regen request goes to its motor
-                t_regen = 0.0
-                for mo in range(c_kp[i].n_motors):
-                    t_regen += max(-cs.wheel_torque[mo], 0.0)
-                ev[8][i] = t_regen / kp.m_ratio
-                for c in range(4):
-                    ext_req[i, c] = 0.0
-            else:  # the thesis car: the EHB emulates it
-                for c in range(4):
-                    ext_req[i, c] = cs.p_req[c]
-        # ---- road and scenario
+            _chain_period(i, kp, chn, c_net, meas, ext_req, regen_req, c_omega, c_poem, tscratch)
         grade = sample(sc_grade, srow, t, sdt, scn)
         cos_th = 1.0 / math.sqrt(1.0 + grade * grade)
         sin_th = grade * cos_th
         v = st.v
-        # ---- driver (thesis use-case driver: follows a target trace, or replays recorded pedals)
         if stp % kp.drv_period_steps == 0:
-            if mode == 1:
-                st.cmd_pedal = sample(sc_pedal, srow, t, sdt, scn)
-                st.cmd_throttle = sample(sc_throttle, srow, t, sdt, scn)
-            else:
-                tp = kp.preview
-                v_now = sample(sc_speed, srow, t, sdt, scn)
-                v_ahead = sample(sc_speed, srow, t + tp, sdt, scn)
-                err = v_now - v
-                st.integ = min(max(st.integ + err * kp.drv_period_steps * dt, -2.0), 2.0)
-                a_des = (v_ahead - v) / max(tp, 0.2) * kp.k_speed + kp.k_int * st.integ
-                f_res = kp.half_rho_cda * v * abs(v) + kp.c_roll * m * g * cos_th + m * g * sin_th
-                a_res = f_res / m
-                thr = 0.0
-                ped = 0.0
-                if v_ahead < 0.05 and v < 0.3:
-                    ped = inverse_table(2.0e6, pedal_x, pedal_y)  # hold the car at rest
-                    st.integ = 0.0
-                elif is_motor:
-                    # one-pedal: the accelerator spans lift-off regen (0) to full drive (1); the brake pedal
-                    # takes what the lift-off regen cannot
-                    r_d = kp.radius[2 * ax]
-                    f_need = (a_des + a_res) * m
-                    f_drive = st.m_tdmax * kp.m_ratio * kp.m_eta / r_d
-                    f_lift = st.m_tlift * kp.m_ratio / kp.m_eta / r_d
-                    if f_need >= -f_lift:
-                        if f_drive + f_lift > 1.0:
-                            thr = min(max((f_need + f_lift) / (f_drive + f_lift), 0.0), 1.0)
-                    elif f_need < -f_lift - kp.coast_band * m:
-                        ped = inverse_table(-(f_need + f_lift) / m / kp.nominal_gain, pedal_x, pedal_y)
-                elif a_des + a_res > 0.0:
-                    wgear = kp.gears[max(st.gear, 1) - 1] * kp.final_drive
-                    w_e = max(st.w_engine, kp.w_idle)
-                    t_avail = engine_full_torque(w_e, kp, torque_rpm, torque_nm) * wgear * kp.eta
-                    f_need = (a_des + a_res) * m
-                    if t_avail > 1.0:
-                        thr = min(max(f_need * kp.radius[0] / t_avail, 0.0), 1.0)
-                elif a_des + a_res < -kp.coast_band:
-                    p_need = -(a_des + a_res) / kp.nominal_gain
-                    ped = inverse_table(p_need, pedal_x, pedal_y)
-                st.cmd_throttle = thr
-                st.cmd_pedal = min(ped, kp.pedal_max)
-            # reaction delay: commands reach the pedals drv_delay driver periods later
-            k = (stp // kp.drv_period_steps) % kd
-            drv_buf[i, 0, k] = st.cmd_throttle
-            drv_buf[i, 1, k] = st.cmd_pedal
-            kdel = (stp // kp.drv_period_steps - (kp.drv_delay if mode == 0 else 0)) % kd
-            if stp // kp.drv_period_steps < (kp.drv_delay if mode == 0 else 0):
-                thr_t = 0.0
-                ped_t = st.pedal
-            else:
-                thr_t = drv_buf[i, 0, kdel]
-                ped_t = drv_buf[i, 1, kdel]
-            if mode == 1:
-                st.throttle = thr_t
-                st.pedal = ped_t
-            else:
-                rp = kp.pedal_rate_dt * kp.drv_period_steps
-                rt = kp.throttle_rate_dt * kp.drv_period_steps
-                st.pedal = min(max(ped_t, st.pedal - rp), st.pedal + rp)
-                st.throttle = min(max(thr_t, st.throttle - rt), st.throttle + rt)
-            # gearbox and clutch (the battery-electric drive has one fixed reduction: gear 1, 0 in neutral)
-            if is_motor:
-                st.gear = 0 if neutral == 1 else 1
-            elif neutral == 1:
-                st.gear = 0
-            else:
-                gi = max(st.gear, 1)
-                w_wh = 0.5 * (st.omega[2 * ax] + st.omega[2 * ax + 1])
-                w_e_wh = w_wh * kp.gears[gi - 1] * kp.final_drive
-                if w_e_wh > kp.w_up and gi < kp.n_gears:
-                    gi += 1
-                elif w_e_wh < kp.w_down and gi > 1:
-                    gi -= 1
-                st.gear = gi
-        # ---- propulsion torque at the driven axle (open differential: split equally)
-        td_axle = 0.0
-        w_e = 0.0
-        te = 0.0
-        t_m = 0.0
-        w_m = 0.0
-        aux = 0.0
-        if is_motor:
-            st.clutch = 1.0 if neutral == 0 else 0.0
-            w_drv = 0.5 * (st.omega[2 * ax] + st.omega[2 * ax + 1])
-            w_m = w_drv * kp.m_ratio
-            aux = kp.aux_w + sample(sc_aux, srow, t, sdt, scn)
-            ext = regen_req[i]
-            t_m = motor_command(st, kp, mp, ms, bs, ml, w_m, w_drv * kp.radius[2 * ax], st.throttle, ext, aux,
-                                neutral)
-            st.regen_req_now = ext
-            st.aux_now = aux
-            td_axle = t_m * kp.m_ratio * (kp.m_eta if t_m * w_m >= 0.0 else 1.0 / kp.m_eta)
-        elif st.gear > 0:
-            ratio = kp.gears[st.gear - 1] * kp.final_drive
-            w_e_wh = 0.5 * (st.omega[2 * ax] + st.omega[2 * ax + 1]) * ratio
-            if w_e_wh >= kp.w_idle:
-                st.clutch = 1.0
-                w_e = w_e_wh
-                te = st.throttle * engine_full_torque(w_e, kp, torque_rpm, torque_nm) \
-                    - (1.0 - st.throttle) * engine_drag(w_e, kp)
-            elif st.throttle > 0.0:  # slipping clutch at launch
-                st.clutch = 0.5
-                w_e = kp.w_idle * 1.5
-                te = st.throttle * engine_full_torque(w_e, kp, torque_rpm, torque_nm)
-            else:
-                st.clutch = 0.0
-                w_e = kp.w_idle
-                te = 0.0
-            td_axle = te * ratio * (kp.eta if te >= 0.0 else 1.0 / kp.eta)
-        else:
-            st.clutch = 0.0
-            w_e = kp.w_idle
-            te = 0.0
-        st.w_engine = w_e
-        st.t_engine = te
-        # ---- OEM hydraulics: pedal map with dead travel, rear knee, first-order line lag
-        pf_t = interp_table(st.pedal, pedal_x, pedal_y)
-        pr_t = pf_t if pf_t <= kp.rear_knee else kp.rear_knee + kp.rear_slope * (pf_t - kp.rear_knee)
-        st.p_oem[0] += (pf_t - st.p_oem[0]) * kp.alpha_oem
-        st.p_oem[1] += (pr_t - st.p_oem[1]) * kp.alpha_oem
-        # ---- EHB actuator: dead time, saturation, rate-limited first-order apply/release, regulation ripple
-        kb = stp % ke
-        n_reg = 0
-        for c in range(4):
-            req = ext_req[i, c]
-            if sc_ehb.shape[2] == 4:
-                req += sample(sc_ehb[:, :, c], srow, t, sdt, scn)
-            ehb_buf[i, c, kb] = req
-            st.ehb_req_now[c] = req
-        for c in range(4):
-            if stp >= kp.ehb_dead_steps:
-                r = ehb_buf[i, c, (stp - kp.ehb_dead_steps) % ke]
-            else:
-                r = 0.0
-            r = min(max(r, 0.0), kp.ehb_pmax)
-            p = st.p_reg[c]
-            if r > p:
-                p = min(p + min((r - p) * kp.alpha_apply, kp.rate_apply_dt), r)
-            else:
-                p = max(p - min((p - r) * kp.alpha_release, kp.rate_release_dt), r)
-            st.p_reg[c] = p
-            if r > 2.0e4:
-                n_reg += 1
-        amp = kp.ripple_1
-        if n_reg > 1:
-            amp = kp.ripple_1 + (kp.ripple_4 - kp.ripple_1) * (n_reg - 1) / 3.0
-        for c in range(4):
-            p = st.p_reg[c]
-            rip = 0.0
-            if n_reg > 0 and p > 2.0e4:
-                ph = (kp.ripple_f * t + kp.ripple_phase[c]) % 1.0
-                tri = 4.0 * ph - 1.0 if ph < 0.5 else 3.0 - 4.0 * ph  # triangle -1..1
-                rip = amp * min(p / kp.ripple_pfull, 1.0) * tri
-            st.p_ehb[c] = min(max(p + rip, 0.0), kp.ehb_pmax)
-        # ---- loads
-        fz_front_axle = m * g * cos_th * kp.front_frac - m * (st.a + g * sin_th) * kp.cg_height / L
-        fz_total = m * g * cos_th
-        fz_front_axle = min(max(fz_front_axle, 0.0), fz_total)
-        fz[0] = 0.5 * fz_front_axle
-        fz[1] = fz[0]
-        fz[2] = 0.5 * (fz_total - fz_front_axle)
-        fz[3] = fz[2]
-        # ---- wheels, tyres and chassis: linearly implicit Euler of the coupled system, brakes with stiction
+            _driver_commands(i, st, kp, t, v, cos_th, sin_th, mode, is_motor, srow, sdt, scn, sc_speed, sc_pedal,
+                             sc_throttle, pedal_x, pedal_y, torque_rpm, torque_nm)
+            _driver_pedals(i, st, kp, stp, mode, drv_buf)
+            _gearbox(st, kp, is_motor, neutral)
+        td_axle, t_m, w_m, aux = _propulsion(i, st, kp, t, is_motor, neutral, srow, sdt, scn, sc_aux, regen_req, mp,
+                                             ms, bs, ml, torque_rpm, torque_nm)
+        _oem_hydraulics(st, kp, pedal_x, pedal_y)
+        _ehb_actuator(i, st, kp, stp, t, ext_req, sc_ehb, srow, sdt, scn, ehb_buf)
+        _wheel_loads(st, kp, cos_th, sin_th, fz_n)
         f_drag = kp.half_rho_cda * v * abs(v)
-        f_grav = m * g * sin_th
-        for c in range(4):
-            stuck[c] = False
-            sgn[c] = 0.0
-            tb[c] = 0.0
-            axle = c // 2
-            cap_oem = kp.oem_gain[c] * st.mu_oem[c] * st.p_oem[axle]
-            cap_ehb = kp.ehb_gain[c] * st.mu_ehb[c] * st.p_ehb[c]
-            cap[c] = cap_oem + cap_ehb
-            td[c] = 0.5 * td_axle if c // 2 == ax else 0.0
-            r = kp.radius[c]
-            # rolling resistance is a moment of the rolling wheel (none on a locked wheel)
-            trr[c] = kp.c_roll * fz[c] * r * math.tanh(st.omega[c] * r / 0.05)
-            den = max(abs(v), kp.slip_floor)
-            s = (st.omega[c] * r - v) / den
-            clipped = False
-            if s > 1.0:
-                s = 1.0
-                clipped = True
-            elif s < -1.0:
-                s = -1.0
-                clipped = True
-            mu, dmu = burckhardt(s, kp.road[c, 0], kp.road[c, 1], kp.road[c, 2])
-            st.slip[c] = s
-            F[c] = fz[c] * mu
-            kk[c] = 0.0 if clipped else fz[c] * dmu / den
-            aa[c] = kp.inertia[c] / dt + kk[c] * r * r
-            w0 = st.omega[c]
-            if w0 > 1e-9:
-                sgn[c] = 1.0
-            elif w0 < -1e-9:
-                sgn[c] = -1.0
-            else:
-                net = td[c] - r * F[c] - trr[c]
-                if abs(net) <= cap[c]:
-                    stuck[c] = True
-                else:
-                    sgn[c] = 1.0 if net > 0.0 else -1.0
-        dv = 0.0
-        for _it in range(4):
-            den_v = m / dt
-            rhs = F[0] + F[1] + F[2] + F[3] - f_drag - f_grav
-            for c in range(4):
-                r = kp.radius[c]
-                if stuck[c]:
-                    dw[c] = -st.omega[c]
-                    den_v += kk[c]
-                    rhs += kk[c] * r * dw[c]
-                else:
-                    tb[c] = cap[c] * sgn[c]
-                    R[c] = td[c] - tb[c] - r * F[c] - trr[c]
-                    den_v += kk[c] * (kp.inertia[c] / dt) / aa[c]
-                    rhs += kk[c] * r * R[c] / aa[c]
-            dv = rhs / den_v
-            changed = False
-            for c in range(4):
-                r = kp.radius[c]
-                if stuck[c]:
-                    fnew = F[c] + kk[c] * (r * dw[c] - dv)
-                    treq = td[c] - r * fnew - trr[c] - kp.inertia[c] * dw[c] / dt
-                    if abs(treq) > cap[c] * (1.0 + 1e-12):
-                        stuck[c] = False
-                        net = td[c] - r * fnew - trr[c]
-                        sgn[c] = 1.0 if net > 0.0 else -1.0
-                        changed = True
-                    else:
-                        tb[c] = treq
-                else:
-                    dw[c] = (R[c] + kk[c] * r * dv) / aa[c]
-                    wn = st.omega[c] + dw[c]
-                    if sgn[c] * wn < 0.0 and cap[c] > 0.0:
-                        stuck[c] = True
-                        changed = True
-            if not changed:
-                break
-        v_mid = v + 0.5 * dv
-        e_drive = 0.0
-        w_drv_mid = 0.0
-        e_tyre = 0.0
-        e_roll = 0.0
-        for c in range(4):
-            r = kp.radius[c]
-            fnew = F[c] + kk[c] * (r * dw[c] - dv)
-            w_mid = st.omega[c] + 0.5 * dw[c]
-            pb = tb[c] * w_mid * dt
-            axle = c // 2
-            cap_oem = kp.oem_gain[c] * st.mu_oem[c] * st.p_oem[axle]
-            share = cap_oem / cap[c] if cap[c] > 0.0 else 0.0
-            st.t_oem[c] = abs(tb[c]) * share
-            st.t_ehb[c] = abs(tb[c]) * (1.0 - share)
-            st.energy_j[E_BRAKE_OEM] += pb * share
-            st.energy_j[E_BRAKE_EHB] += pb * (1.0 - share)
-            # pie model: heat goes to the sector under the caliper at this instant
-            k = int(st.angle[c] / (0.5 * math.pi)) % N_SECTORS
-            st.qacc[c, 0, k] += pb * share
-            st.qacc[c, 1, k] += pb * (1.0 - share)
-            st.tacc[c, k] += dt
-            e_drive += td[c] * w_mid * dt
-            if c // 2 == ax:
-                w_drv_mid += 0.5 * w_mid
-            e_roll += trr[c] * w_mid * dt
-            e_tyre += fnew * (r * w_mid - v_mid) * dt
-            st.fx[c] = fnew
-            st.fz[c] = fz[c]
-            st.td[c] = td[c]
-            st.omega[c] += dw[c]
-            st.angle[c] = (st.angle[c] + w_mid * dt) % (2.0 * math.pi)
-        st.energy_j[E_DRIVE] += e_drive
-        st.energy_j[E_TYRE] += e_tyre
+        f_grav = kp.mass * kp.g * sin_th
+        _corner_setup(st, kp, v, td_axle, fz_n, cap_nm, drive_nm, fx_n, kslip, a_diag, brake_nm, spin, roll_nm,
+                      stuck)
+        dv = _chassis_solve(st, kp, f_drag, f_grav, cap_nm, drive_nm, fx_n, kslip, a_diag, resid_nm, brake_nm, dw,
+                            spin, roll_nm, stuck)
+        e_drive, w_drv_mid, v_mid = _chassis_commit(st, kp, v, dv, fz_n, cap_nm, drive_nm, fx_n, kslip, brake_nm,
+                                                    dw, roll_nm)
         st.energy_j[E_DRAG] += f_drag * v_mid * dt
-        st.energy_j[E_ROLL] += e_roll
-        # ---- battery-electric drive: motor electrical power at the step's mean speed, inverter, battery
         if is_motor:
-            w_m_mid = w_drv_mid * kp.m_ratio
-            motor_electrical_env(mp, t_m, w_m_mid, bs.open_circuit_voltage_v, me)
-            p_el = me.electrical_power_w
-            p_inv = inverter_battery_power_env(kp.inv_eta, p_el)
-            p_req = p_inv + aux
-            battery_step_env(bp, bs, soc_t, ocv_t, p_req, dt)
-            e_shaft = t_m * w_m_mid * dt
-            st.energy_j[E_SHAFT] += e_shaft
-            if e_drive < 0.0:
-                st.energy_j[E_WHEEL_REGEN] -= e_drive
-            if bs.delivered_power_w < 0.0:
-                st.energy_j[E_BATT_CHARGED] -= bs.delivered_power_w * dt
-            st.energy_j[E_DRIVETRAIN] += e_shaft - e_drive
-            st.energy_j[E_MOTOR_ELEC] += p_el * dt
-            st.energy_j[E_COPPER] += me.copper_loss_w * dt
-            st.energy_j[E_INVERTER] += (p_inv - p_el) * dt
-            st.energy_j[E_AUX] += aux * dt
-            st.energy_j[E_BATT_UNSERVED] += (p_req - bs.delivered_power_w) * dt
-            st.energy_j[E_BATT_TERMINAL] = bs.terminal_energy_j
-            st.energy_j[E_BATT_CHEM] = bs.chemical_energy_j
-            st.energy_j[E_BATT_LOSS] = bs.resistive_loss_j
-            st.t_motor = t_m
-            st.w_motor = w_m_mid
-            st.i2_acc += me.current_a * me.current_a * dt
+            _electric_drive_power(st, kp, mp, bp, bs, me, soc_t, ocv_t, t_m, w_drv_mid, e_drive, aux)
         st.z += sin_th * v_mid * dt
         st.x += cos_th * v_mid * dt
         st.v = v + dv
         st.a = dv / dt
         st.t = t + dt
         st.step = stp + 1
-        # ---- slow parts: brake thermal networks and pad friction
         if st.step % kp.thermal_steps == 0:
-            thermal_update(st, kp, i, net_i, kp.thermal_steps * dt, st.v, tscratch)
-            update_friction(st, kp, i, net_i, mu_t, mu_v)
-            if is_motor:  # winding heat of the RMS current over the period (thesis 4.6.2)
-                period = kp.thermal_steps * dt
-                motor_thermal_env(mp, ms, math.sqrt(st.i2_acc / period), kp.ambient, period)
-                st.i2_acc = 0.0
-        # ---- sensors
+            _thermal_period(st, kp, i, net_i, mu_t, mu_v, is_motor, mp, ms, tscratch)
         if st.step % kp.sens_period_steps == 0:
-            cnt = st.sens_count
-            kw = cnt % ks
-            sens_buf[i, M_SPEED, kw] = 0.5 * (st.omega[2 * ux] * kp.radius[2 * ux]
-                                              + st.omega[2 * ux + 1] * kp.radius[2 * ux + 1])
-            sens_buf[i, M_ACCEL, kw] = st.a + g * sin_th
-            sens_buf[i, M_PEDAL, kw] = st.pedal
-            sens_buf[i, M_THROTTLE, kw] = st.throttle
-            sens_buf[i, M_POEM, kw] = st.p_oem[0]
-            sens_buf[i, M_POEM + 1, kw] = st.p_oem[1]
-            for c in range(4):
-                sens_buf[i, M_EHB + c, kw] = st.p_ehb[c]
-                sens_buf[i, M_OMEGA + c, kw] = st.omega[c]
-                sens_buf[i, M_TW + c, kw] = st.fx[c] * kp.radius[c]
-            sens_buf[i, M_TE, kw] = st.t_engine
-            sens_buf[i, M_WE, kw] = st.w_engine
-            sens_buf[i, M_TM, kw] = st.t_motor
-            sens_buf[i, M_WM, kw] = st.w_motor
-            sens_buf[i, M_VB, kw] = bs.terminal_voltage_v
-            sens_buf[i, M_IB, kw] = bs.current_a
-            sens_buf[i, M_SOC, kw] = bs.soc_percent
-            sens_buf[i, M_TWIND, kw] = ms.winding_temperature_c
-            for ch in range(N_MEAS):
-                is_tw = ch >= M_TW and ch < M_TW + 4
-                dl = kp.tw_delay if is_tw else kp.sig_delay
-                d0 = int(dl)
-                fr = dl - d0
-                if cnt >= d0 + 1:
-                    x0 = sens_buf[i, ch, (cnt - d0) % ks]
-                    x1 = sens_buf[i, ch, (cnt - d0 - 1) % ks]
-                    val = x0 * (1.0 - fr) + x1 * fr
-                else:
-                    val = sens_buf[i, ch, 0]
-                sd = 0.0
-                q = 0.0
-                if is_tw:
-                    sd = kp.tw_noise
-                elif ch == M_POEM or ch == M_POEM + 1 or (ch >= M_EHB and ch < M_EHB + 4):
-                    sd = kp.p_noise
-                    q = kp.p_quant
-                elif ch == M_ACCEL:
-                    sd = kp.a_noise
-                elif ch >= M_OMEGA and ch < M_OMEGA + 4:
-                    sd = kp.w_noise
-                elif ch == M_PEDAL:
-                    q = kp.pedal_quant
-                if sd > 0.0:
-                    val += sd * hash_normal(kp.seed, cnt, ch)
-                if q > 0.0:
-                    val = q * math.floor(val / q + 0.5)
-                meas[i, ch] = val
-            st.sens_count = cnt + 1
-        # ---- log
+            _sensors(i, st, kp, sin_th, bs, ms, sens_buf, meas)
         if log_stride > 0 and st.step % log_stride == 0:
             row = log_count[i]
             if row < n_log:
-                lg = log[i, row]
-                lg[L_TIME] = st.t
-                lg[L_SPEED] = st.v
-                lg[L_ACCEL] = st.a
-                lg[L_DIST] = st.x
-                lg[L_ELEV] = st.z
-                lg[L_GRADE] = grade
-                lg[L_TARGET] = sample(sc_speed, srow, st.t, sdt, scn)
-                lg[L_THROTTLE] = st.throttle
-                lg[L_PEDAL] = st.pedal
-                lg[L_POEM] = st.p_oem[0]
-                lg[L_POEM + 1] = st.p_oem[1]
-                for c in range(4):
-                    lg[L_EHB_REQ + c] = st.ehb_req_now[c]
-                    lg[L_EHB_P + c] = st.p_ehb[c]
-                    lg[L_OMEGA + c] = st.omega[c]
-                    lg[L_SLIP + c] = st.slip[c]
-                    lg[L_FX + c] = st.fx[c]
-                    lg[L_FZ + c] = st.fz[c]
-                    lg[L_TD + c] = st.td[c]
-                    lg[L_TOEM + c] = st.t_oem[c]
-                    lg[L_TEHB + c] = st.t_ehb[c]
-                    lg[L_MU_OEM + c] = st.mu_oem[c]
-                    lg[L_MU_EHB + c] = st.mu_ehb[c]
-                    lg[L_TDISC + c] = mean_disc_temperature(st, c, net_i, i)
-                    lg[L_TSURF + c] = contact_temperature(st, c, 0, net_i, i)
-                    lg[L_TPAD_OEM + c] = st.temp[c, OEM_PAD]
-                    lg[L_TPAD_EHB + c] = st.temp[c, EHB_PAD]
-                lg[L_TE] = st.t_engine
-                lg[L_WE] = st.w_engine
-                lg[L_GEAR] = st.gear * (1.0 if st.clutch > 0.0 else 0.0)
-                lg[L_TM] = st.t_motor
-                lg[L_WM] = st.w_motor
-                lg[L_TM_DRIVE_MAX] = st.m_tdmax
-                lg[L_TM_REGEN_MAX] = st.m_trmax
-                lg[L_REGEN_REQ] = st.regen_req_now
-                lg[L_VB] = bs.terminal_voltage_v
-                lg[L_IB] = bs.current_a
-                lg[L_PB] = bs.delivered_power_w
-                lg[L_SOC] = bs.soc_percent
-                lg[L_TWIND] = ms.winding_temperature_c
-                lg[L_AUX] = st.aux_now
-                for ch in range(N_MEAS):
-                    lg[L_MEAS + ch] = meas[i, ch]
+                _log_row(i, st, grade, srow, sdt, scn, sc_speed, bs, ms, meas, net_i, log[i, row])
                 log_count[i] = row + 1
-
-
-@nb.njit(cache=True, inline="always")
-def mean_disc_temperature(st, c, net_i, i):
-    n_disc, mass = net_i[0], net_i[2]
-    num = 0.0
-    den = 0.0
-    for j in range(n_disc[c]):
-        num += mass[i, c, j] * st.temp[c, j]
-        den += mass[i, c, j]
-    return num / den
 
 
 # Compiled without numba's reference counting (_nrt=False): with it, every one of the ~100 arrays the step body

@@ -315,6 +315,78 @@ class PropulsionParams(_Validated):
                                                  "speed", default=2.0)
 
 
+# ---------------------------------------------------- battery-electric drive (models in vehicle.driveline)
+@dataclass(frozen=True, kw_only=True)
+class MotorParams(_Validated):
+    """DC-equivalent traction machine with a three-node thermal network (thesis 3.2, 4.5, 4.6)."""
+
+    SECTION = "motor"
+    torque_constant_nm_per_a: Scalar = _f(0.01, 10.0, "k = k_t = k_e at full field (Eq 3.14, 3.15; N m/A = V s/rad)")
+    winding_resistance_ohm: Scalar = _f(1e-4, 5.0, "armature/winding resistance R of Eq 3.10")
+    rated_current_a: Scalar = _f(1.0, 5000.0, "maximum (peak-rated) current; sets E_peak and the torque cap")
+    power_limit_w: Scalar = _f(100.0, 1e6, "shaft power limit |T omega|")
+    max_speed_rad_s: Scalar = _f(10.0, 5000.0, "the envelope ends here: no torque above this speed")
+    winding_heat_capacity_j_per_k: Scalar = _f(1.0, 1e6, "copper and insulation")
+    rotor_heat_capacity_j_per_k: Scalar = _f(1.0, 1e6)
+    housing_heat_capacity_j_per_k: Scalar = _f(1.0, 1e6, "stator iron and housing")
+    winding_housing_conductance_w_per_k: Scalar = _f(0.01, 1e5, "through slot insulation and stator iron")
+    winding_rotor_conductance_w_per_k: Scalar = _f(0.0, 1e5, "across the air gap")
+    rotor_housing_conductance_w_per_k: Scalar = _f(0.0, 1e5, "through shaft and bearings")
+    coolant_conductance_w_per_k: Scalar = _f(0.0, 1e5, "housing to the water jacket")
+    ambient_conductance_w_per_k: Scalar = _f(0.0, 1e4, "housing outer surface convection h*A")
+    coolant_temperature_c: Scalar = _f(-40.0, 120.0)
+    winding_temperature_limit_c: Scalar = _f(40.0, 250.0, "derating starts at this winding temperature")
+    derating_band_k: Scalar = _f(0.1, 200.0, "allowed current falls linearly to zero over this band")
+
+    def _check(self) -> None:
+        sink = np.asarray(self.coolant_conductance_w_per_k) + np.asarray(self.ambient_conductance_w_per_k)
+        if np.any(sink <= 0.0):
+            raise ParameterError(f"motor.coolant_conductance_w_per_k = {self.coolant_conductance_w_per_k!r} and "
+                                 f"motor.ambient_conductance_w_per_k = {self.ambient_conductance_w_per_k!r}: "
+                                 "at least one must be above 0 so the housing can shed heat")
+
+
+@dataclass(frozen=True, kw_only=True)
+class PowerElectronicsParams(_Validated):
+    """Inverter as one constant efficiency in both directions (thesis 3.4, 4.6.3)."""
+
+    SECTION = "power_electronics"
+    efficiency: Scalar = _f(0.5, 1.0, "battery power = motor power / eta motoring, * eta regenerating")
+
+
+@dataclass(frozen=True, kw_only=True)
+class BatteryParams(_Validated):
+    """Li-ion pack: OCV(SOC), internal resistance, C-rate limits, SOC window, linear fade (thesis 3.3, 4.7)."""
+
+    SECTION = "battery"
+    capacity_ah: Scalar = _f(0.1, 1000.0, "initial (fresh) capacity Q_b,max,i")
+    cells_in_series: Scalar = _f(1.0, 1000.0, "pack OCV = cells_in_series * cell OCV; a whole number")
+    ocv_vs_soc_cell_v: tuple = _table("SOC (%) -> open-circuit voltage of one cell (V), from 0 to 100 %")
+    internal_resistance_ohm: Scalar = _f(1e-4, 10.0, "pack resistance: V = OCV - I R, discharge positive")
+    max_discharge_c_rate_per_h: Scalar = _f(0.0, 200.0, "discharge current limit = this * capacity")
+    max_charge_c_rate_per_h: Scalar = _f(0.0, 200.0, "charge current limit = this * capacity")
+    soc_min_percent: Scalar = _f(0.0, 100.0, "no discharge below this SOC")
+    soc_max_percent: Scalar = _f(0.0, 100.0, "no charge above this SOC")
+    initial_soc_percent: Scalar = _f(0.0, 100.0)
+    capacity_fade_per_cycle: Scalar = _f(0.0, 0.01, "fraction of the initial capacity lost per equivalent "
+                                                    "full cycle (throughput Ah / (2 Q_i))")
+
+    def _check(self) -> None:
+        cells = np.atleast_1d(np.asarray(self.cells_in_series))
+        if np.any(cells != np.round(cells)):
+            raise ParameterError(f"battery.cells_in_series = {self.cells_in_series!r}: expected a whole number")
+        table = np.asarray(self.ocv_vs_soc_cell_v)
+        if table[0, 0] != 0.0 or table[-1, 0] != 100.0:
+            raise ParameterError(f"battery.ocv_vs_soc_cell_v: the SOC column must run from 0 to 100 %, got "
+                                 f"{table[0, 0]} to {table[-1, 0]}")
+        if np.any(table[:, 1] <= 0.0) or np.any(table[:, 1] > 10.0) or np.any(np.diff(table[:, 1]) < 0.0):
+            raise ParameterError(f"battery.ocv_vs_soc_cell_v: cell voltages {table[:, 1].tolist()} must lie in "
+                                 "(0, 10] V and not fall with SOC")
+        if np.any(np.asarray(self.soc_min_percent) >= np.asarray(self.soc_max_percent)):
+            raise ParameterError(f"battery.soc_min_percent = {self.soc_min_percent!r}: must be below "
+                                 f"soc_max_percent = {self.soc_max_percent!r}")
+
+
 @dataclass(frozen=True, kw_only=True)
 class PlantParams:
     """The whole simulated car. `front_disc` and `rear_disc` are DiscParams.
@@ -345,9 +417,9 @@ class PlantParams:
     sim: SimParams
     sources: dict = field(default_factory=dict)
     propulsion: PropulsionParams | None = None
-    motor: Any = None  # vehicle.driveline.MotorParams
-    power_electronics: Any = None  # vehicle.driveline.PowerElectronicsParams
-    battery: Any = None  # vehicle.driveline.BatteryParams
+    motor: MotorParams | None = None
+    power_electronics: PowerElectronicsParams | None = None
+    battery: BatteryParams | None = None
 
     def __post_init__(self) -> None:
         kind = self.propulsion_kind
@@ -408,8 +480,6 @@ PROPULSION_KINDS = ("engine", "motor")
 
 def optional_sections() -> dict[str, type]:
     """Sections beyond SECTIONS: [propulsion] and the battery-electric drive of vehicle.driveline."""
-    from .driveline import BatteryParams, MotorParams, PowerElectronicsParams  # driveline imports this module
-
     return {"propulsion": PropulsionParams, "motor": MotorParams, "power_electronics": PowerElectronicsParams,
             "battery": BatteryParams}
 
