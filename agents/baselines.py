@@ -13,6 +13,11 @@ Thesis sections (Lai & Madas 2011):
     2.4 coast regen                                 -> CoastRegen
     7   the example use case: regen = 0.4 x OEM     -> ProportionalRegen(k=0.4)
 
+Adversarial strategies (NEGATIVE_CONTROLS; they probe the benchmark, and their losing is a test): ConstantRegen
+("constant-1.0": always full regen), RegenUnderThrottle (full regen whenever the throttle is pressed),
+RandomToggle, and the wrapper WithheldUnderThrottle ("+no-throttle": the inner strategy's regen withheld while
+the throttle is pressed).
+
 Strategies whose torque is split over the motors split it equally (each motor gets the same share, so a
 two-motor axle brakes left and right alike); a motor that cannot deliver its share is not topped up by the
 other. A NaN observation gives no regen for that env (NaN actions are never returned).
@@ -32,12 +37,15 @@ __all__ = [
     "BASELINES",
     "NEGATIVE_CONTROLS",
     "CoastRegen",
+    "ConstantRegen",
     "NoRegen",
     "PanicRampOut",
     "ProportionalRegen",
     "RandomToggle",
+    "RegenUnderThrottle",
     "SlipRampOut",
     "SpeedScheduledRegen",
+    "WithheldUnderThrottle",
     "make_policy",
 ]
 
@@ -434,6 +442,59 @@ class RandomToggle(_Strategy):
         return _finish(t_oem[:, None] * self._gain)
 
 
+class ConstantRegen(_Strategy):
+    """An adversary: the same regen request all the time, whatever the driver does ("constant-1.0").
+
+    Description:
+        Requests `level` x peak wheel torque from every motor at every step: under throttle, while coasting,
+        while braking and at rest. It probes the energy account: regen that the driver makes up with the
+        throttle must cost (or at best save nothing), and a car pulled off the drive trace must be invalid,
+        never cheaper. The benchmark is broken if it ranks this above the strategies that regen only while
+        braking.
+
+    Arguments:
+        level: the request, a fraction of each motor's peak wheel torque (in [0, 1]).
+    """
+
+    def __init__(self, level: float = 1.0) -> None:
+        super().__init__()
+        self.level = _number("level", level, ge=0.0, le=1.0)
+        self.name = f"constant-{self.level:g}" if self.level != 1.0 else "constant-1.0"
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        return np.full((self.n_envs, self._n_motors), self.level, dtype=np.float64)
+
+
+class RegenUnderThrottle(_Strategy):
+    """An adversary: full regen exactly while the driver propels the car ("regen-under-throttle").
+
+    Description:
+        Requests `level` x peak wheel torque from every motor while the throttle is above
+        `throttle_threshold`, nothing otherwise (NaN throttle: nothing). On the BEV the request nets against the
+        drive torque of the same motor; on the thesis car the emulated motor's drive torque (hybrid_share x the
+        engine's) falls by it and the EHB brakes the car by it. Either way the driver must push harder to
+        stay on the trace, so the strategy can only lose energy or the trace.
+
+    Arguments:
+        level: the request while the throttle is pressed (in [0, 1]).
+        throttle_threshold: throttle (0..1) above which the driver propels (> 0).
+    """
+
+    name = "regen-under-throttle"
+
+    def __init__(self, level: float = 1.0, throttle_threshold: float = 0.02) -> None:
+        super().__init__()
+        self.level = _number("level", level, ge=0.0, le=1.0)
+        self.throttle_threshold = _number("throttle_threshold", throttle_threshold, gt=0.0, le=1.0)
+
+    def _signals(self, spec: ControlSpec) -> list[str]:
+        return ["throttle"]
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        on = self._column(obs, "throttle") > self.throttle_threshold  # NaN compares False: no regen
+        return np.repeat((on * self.level)[:, None], self._n_motors, axis=1)
+
+
 # ---------------------------------------------------------------------------------------------------------
 # wrappers
 
@@ -460,6 +521,33 @@ class _Wrapper(_Strategy):
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name!r} around {self.inner!r}>"
+
+
+class WithheldUnderThrottle(_Wrapper):
+    """The inner strategy with its regen withheld while the throttle is pressed ("+no-throttle").
+
+    Description:
+        Passes the inner action through while the throttle is at or below `throttle_threshold` and requests
+        nothing above it (NaN throttle: nothing). "constant-1.0+no-throttle" is full regen off the throttle
+        only: the adversarial tests check that "constant-1.0" never beats it on energy or reward.
+
+    Arguments:
+        policy: the inner strategy.
+        throttle_threshold: throttle (0..1) above which regen is withheld (> 0).
+    """
+
+    suffix = "+no-throttle"
+
+    def __init__(self, policy: Policy, throttle_threshold: float = 0.02) -> None:
+        super().__init__(policy)
+        self.throttle_threshold = _number("throttle_threshold", throttle_threshold, gt=0.0, le=1.0)
+
+    def _signals(self, spec: ControlSpec) -> list[str]:
+        return ["throttle"]
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        off = self._column(obs, "throttle") <= self.throttle_threshold  # NaN compares False: withheld
+        return _finish(np.asarray(self.inner.act(obs), dtype=np.float64) * off[:, None])
 
 
 class SlipRampOut(_Wrapper):
@@ -598,16 +686,24 @@ BASELINES: dict[str, Callable[[], Policy]] = {
 
 NEGATIVE_CONTROLS: dict[str, Callable[[], Policy]] = {
     "random-toggle": RandomToggle,
+    "constant-1.0": ConstantRegen,
+    "regen-under-throttle": RegenUnderThrottle,
 }
 """Strategies built to score badly (tests of the metrics); make_policy knows them, evaluations of the
 baselines leave them out."""
 
-_WRAPPERS: dict[str, Callable[[Policy], Policy]] = {"slip": SlipRampOut, "panic": PanicRampOut}
-_PROPORTIONAL = re.compile(r"proportional-(.+)")
+_WRAPPERS: dict[str, Callable[[Policy], Policy]] = {"slip": SlipRampOut, "panic": PanicRampOut,
+                                                    "no-throttle": WithheldUnderThrottle}
+# name patterns with one number: (pattern, class, what the number must be)
+_PARAMETRISED = ((re.compile(r"proportional-(.+)"), ProportionalRegen,
+                  "the gain of 'proportional-<k>' must be a finite number >= 0"),
+                 (re.compile(r"constant-(.+)"), ConstantRegen,
+                  "the level of 'constant-<level>' must be a number in [0, 1]"))
 
 
 def _known_names() -> str:
-    return (f"{sorted(BASELINES) + sorted(NEGATIVE_CONTROLS)}, 'proportional-<k>', each optionally followed by "
+    return (f"{sorted(BASELINES) + sorted(NEGATIVE_CONTROLS)}, 'proportional-<k>', 'constant-<level>', each "
+            "optionally followed by "
             f"{['+' + w for w in _WRAPPERS]} suffixes")
 
 
@@ -615,8 +711,9 @@ def make_policy(name: str) -> Policy:
     """Build a strategy from its name (unbound).
 
     Description:
-        Knows the names of BASELINES and NEGATIVE_CONTROLS, "proportional-<k>" for any k >= 0, and the
-        wrapper suffixes "+slip" (SlipRampOut) and "+panic" (PanicRampOut), applied left to right, so
+        Knows the names of BASELINES and NEGATIVE_CONTROLS, "proportional-<k>" for any k >= 0,
+        "constant-<level>" for any level in [0, 1], and the wrapper suffixes "+slip" (SlipRampOut), "+panic"
+        (PanicRampOut) and "+no-throttle" (WithheldUnderThrottle), applied left to right, so
         "proportional-0.3+slip+panic" is PanicRampOut(SlipRampOut(ProportionalRegen(0.3))). A policy's name
         given back to make_policy builds the same strategy (with default wrapper settings).
 
@@ -632,14 +729,16 @@ def make_policy(name: str) -> Policy:
         policy = BASELINES[base]()
     elif base in NEGATIVE_CONTROLS:
         policy = NEGATIVE_CONTROLS[base]()
-    elif (m := _PROPORTIONAL.fullmatch(base)) is not None:
-        try:
-            policy = ProportionalRegen(float(m.group(1)))
-        except ValueError as e:
-            raise ValueError(f"name = {name!r}: the gain of 'proportional-<k>' must be a finite number >= 0 "
-                             f"({e})") from None
     else:
-        raise ValueError(f"name = {name!r}: unknown strategy {base!r}; known: {_known_names()}")
+        for pattern, cls, what in _PARAMETRISED:
+            if (m := pattern.fullmatch(base)) is not None:
+                try:
+                    policy = cls(float(m.group(1)))
+                except ValueError as e:
+                    raise ValueError(f"name = {name!r}: {what} ({e})") from None
+                break
+        else:
+            raise ValueError(f"name = {name!r}: unknown strategy {base!r}; known: {_known_names()}")
     if len(set(suffixes)) != len(suffixes):
         raise ValueError(f"name = {name!r}: a wrapper suffix is repeated; known: {_known_names()}")
     for s in suffixes:

@@ -4,8 +4,52 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 from pathlib import Path
+
+
+def _out_dir(path: str) -> Path:
+    """--out as a writable folder, created if need be, checked before any work; ValueError naming it otherwise."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {path}: is a file, expected a folder to write the results into")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".regen-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise ValueError(f"--out {path}: cannot write there ({e.strerror or e}); expected a writable folder") from None
+    return out
+
+
+def _check_simulate_args(a: argparse.Namespace, params, scenario) -> None:
+    """Refuse --n, --duration and --log-period values the run cannot honour, before it starts: one line each."""
+    if a.n < 1:
+        raise ValueError(f"--n {a.n}: expected a batch size of at least 1")
+    if a.duration is not None and not (math.isfinite(a.duration) and a.duration > 0):
+        raise ValueError(f"--duration {a.duration}: expected a number of seconds > 0")
+    if not (math.isfinite(a.log_period) and a.log_period > 0):
+        raise ValueError(f"--log-period {a.log_period}: expected a number of seconds > 0")
+    import numpy as np
+
+    from vehicle.plant import Plant
+    from vehicle.signals import LOG_NAMES
+
+    one = Plant(params, n_envs=1)
+    one.reset(scenario, road=a.road)
+    per_env = sum(v.nbytes for v in vars(one).values() if isinstance(v, np.ndarray) and v.shape[:1] == (1,))
+    total_s = a.duration if a.duration is not None else scenario.duration_s
+    rows = int(round(total_s / one.dt_s)) // max(1, int(round(a.log_period / one.dt_s)))
+    per_env += rows * len(LOG_NAMES) * 8
+    need = per_env * a.n
+    have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    if need > 0.8 * have:
+        raise ValueError(f"--n {a.n}: the run needs about {need / 2**30:.1f} GiB ({per_env / 1e6:.2f} MB per env, "
+                         f"its state and signal log), more than 80 % of this machine's {have / 2**30:.1f} GiB; "
+                         "expected a smaller --n, a shorter --duration or a longer --log-period")
 
 
 def _cmd_simulate(a: argparse.Namespace) -> int:
@@ -16,8 +60,8 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
 
     params = load_preset(a.preset)
     scenario = scenario_by_name(a.cycle)
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
+    _check_simulate_args(a, params, scenario)
+    out = _out_dir(a.out)
     res = simulate(params, scenario, n_envs=a.n, road=a.road, log_period_s=a.log_period, seed=a.seed,
                    duration_s=a.duration, progress=not a.quiet)
     stem = out / f"{params.name}_{scenario.name}".replace(":", "_").replace("/", "_")
@@ -81,7 +125,8 @@ def _cmd_replay(a: argparse.Namespace) -> int:
 def _cmd_evaluate(a: argparse.Namespace) -> int:
     from .evaluate import json_safe_row
 
-    ev = _evaluate(a.policies.split(","), a.suite, a.car, a.control_period, progress=not (a.json or a.quiet))
+    ev = _evaluate(a.policies.split(","), a.suite, a.car, a.control_period, progress=not (a.json or a.quiet),
+                   out=a.out)
     paths = ev.write(a.out)
     if a.json:
         print(json.dumps([json_safe_row(r) for r in ev.summary]))
@@ -92,10 +137,19 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     return 0
 
 
-def _evaluate(policies: list[str], suite: str, car: str, control_period: float, progress: bool):
+def _evaluate(policies: list[str], suite: str, car: str, control_period: float, progress: bool, out: str):
+    """The arguments checked (strategy names, then --out) before the rollout, then the evaluation."""
+    from agents.baselines import make_policy
+
     from .evaluate import evaluate
 
-    return evaluate([p.strip() for p in policies if p.strip()], suite, car, control_period, progress=progress)
+    names = [p.strip() for p in policies if p.strip()]
+    if not names:
+        raise ValueError(f"--policies {','.join(policies)!r}: no strategy named; expected comma-separated names "
+                         "such as no-regen,proportional-0.4")
+    pols = [make_policy(n) for n in names]
+    _out_dir(out)
+    return evaluate(pols, suite, car, control_period, progress=progress)
 
 
 def _cmd_demo(a: argparse.Namespace) -> int:
@@ -140,6 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=_cmd_replay)
     from agents.baselines import BASELINES
 
+    from .core import DEFAULT_CONTROL_PERIOD_S
     from .scenarios import SUITES
 
     for name, helptext in (("evaluate", "strategies over a scenario suite: metrics table, CSV, JSON, scatter plot"),
@@ -148,10 +203,12 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "evaluate":
             e.add_argument("--policies", default=",".join(BASELINES),
                            help="comma-separated strategy names: " + ", ".join(BASELINES)
-                                + ", proportional-<k>, random-toggle, each optionally with +slip and +panic")
+                                + ", proportional-<k>, and the adversaries constant-1.0, regen-under-throttle, "
+                                "random-toggle, each optionally with +slip, +panic and +no-throttle")
             e.add_argument("--suite", default="standard", choices=SUITES)
             e.add_argument("--car", default="saab-93-ehb", help="saab-93-ehb (EHB emulation) or bev-compact")
-        e.add_argument("--control-period", type=float, default=0.02, help="strategy period (s), >= 0.001")
+        e.add_argument("--control-period", type=float, default=DEFAULT_CONTROL_PERIOD_S,
+                       help=f"strategy period (s), whole 1 ms steps (default {DEFAULT_CONTROL_PERIOD_S}, as training)")
         e.add_argument("--out", default=f"out/{name}")
         e.add_argument("--json", action="store_true", help="print one JSON list of objects, one per policy")
         e.add_argument("--quiet", action="store_true", help="no progress bar")

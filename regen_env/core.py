@@ -22,8 +22,17 @@ from vehicle.params import PlantParams, load_preset, per_env
 from vehicle.plant import PARALLEL_MIN_ENV_STEPS, Plant
 
 from .observation import ObservationBuilder, build_observation, observe_env
-from .reward import TERMS, RewardWeights, reward_env
+from .reward import TERMS, RewardWeights, consumed_energy_all_j, jerk_lag, reward_env, trace_band_rows
 from .scenarios import Drive, EpisodeSampler, Randomisation, training_pool
+
+DEFAULT_CONTROL_PERIOD_S = 0.05
+"""The control period of the environments, `regen evaluate` and training unless told otherwise (20 Hz: five
+chain periods; the strategies' ramps, the step-in window and the jerk window are whole multiples of it)."""
+
+EMULATED_DRIVELINE = "emulated-ev"
+"""The thesis car's default emulated driveline: the emulated car is booked as a battery-electric car (every
+propulsion joule from its battery through the emulated motor and inverter, hybrid_share = 1), on a battery sized
+so that its limits do not bind on the evaluation drives (docs/environments.md, "The energy account")."""
 
 
 @dataclass(frozen=True)
@@ -42,8 +51,9 @@ class CarSetup:
 
 def car_setup(car: str | PlantParams = "saab-93-ehb", driveline: str | DrivelineParams | None = None,
               chain: ChainParams | None = None, layout: str | None = None) -> CarSetup:
-    """The thesis car with the default emulated driveline, or a battery-electric car whose chain models its
-    own motor, inverter and battery (regen through its motor). layout: a thesis 4.8 drivetrain layout
+    """The thesis car with the emulated driveline (default EMULATED_DRIVELINE, booked as an electric car:
+    hybrid_share = 1), or a battery-electric car whose chain models its own motor, inverter and battery (regen
+    through its motor). layout: a thesis 4.8 drivetrain layout
     (fwd1, fwd2, rwd1, rwd2) for the emulated driveline, instead of chain's."""
     params = load_preset(car) if isinstance(car, str) else car
     if layout is not None:
@@ -64,8 +74,9 @@ def car_setup(car: str | PlantParams = "saab-93-ehb", driveline: str | Driveline
         return CarSetup(params, dl, ch, measured_driveline=True)
     if not params.has_ehb:
         raise ValueError(f"car {params.name!r} has neither an EHB to emulate regen nor a traction motor")
-    dl = driveline if isinstance(driveline, DrivelineParams) else load_driveline_preset(driveline or "default")
-    return CarSetup(params, dl, chain or ChainParams(), measured_driveline=False)
+    dl = driveline if isinstance(driveline, DrivelineParams) else load_driveline_preset(
+        driveline or EMULATED_DRIVELINE)
+    return CarSetup(params, dl, chain or ChainParams(hybrid_share=1.0), measured_driveline=False)
 
 
 @nb.njit(cache=True, inline="always")
@@ -73,9 +84,9 @@ def _post_env(i, obs_args, rew_args, state, sc_row, sc_len, sc_dt, ep_steps, max
     """After a control period, env i: observation, reward terms, episode end."""
     (meas, cs, mot_th, bat, radius, floor, prev_pedal, inv_dt, measured, net, low, high, out) = obs_args
     observe_env(i, meas, cs, mot_th, bat, radius, floor, prev_pedal, inv_dt, measured, net, low, high, out)
-    (kp, bev, w, period, sc_grade, pedal_x, pedal_y, prev_e, prev_a, terms, reward) = rew_args
+    (kp, bev, w, period, sc_grade, pedal_x, pedal_y, prev_e, prev_a, band, terms, out_band, reward) = rew_args
     reward_env(i, state, kp, cs, bev, w, period, sc_row, sc_grade, sc_dt, sc_len, pedal_x, pedal_y, prev_e, prev_a,
-               terms, reward)
+               band, ep_steps[i], terms, out_band, reward)
     ep_steps[i] += 1
     st = state[i]
     row = sc_row[i]
@@ -95,12 +106,12 @@ def _post_range(lo, hi, obs_args, rew_args, state, sc_row, sc_len, sc_dt, ep_ste
 def _post_parallel(obs_args, rew_args, state, sc_row, sc_len, sc_dt, ep_steps, max_steps, terminated, truncated):
     # a parfor cannot capture nested tuples: unpack here, repack per range
     (meas, cs, mot_th, bat, radius, floor, prev_pedal, inv_dt, measured, net, low, high, out) = obs_args
-    (kp, bev, w, period, sc_grade, pedal_x, pedal_y, prev_e, prev_a, terms, reward) = rew_args
+    (kp, bev, w, period, sc_grade, pedal_x, pedal_y, prev_e, prev_a, band, terms, out_band, reward) = rew_args
     n = state.shape[0]
     n_ranges = min(n, 64)  # a constant: nb.get_num_threads() here would make the function uncacheable
     for r in nb.prange(n_ranges):
         oa = (meas, cs, mot_th, bat, radius, floor, prev_pedal, inv_dt, measured, net, low, high, out)
-        ra = (kp, bev, w, period, sc_grade, pedal_x, pedal_y, prev_e, prev_a, terms, reward)
+        ra = (kp, bev, w, period, sc_grade, pedal_x, pedal_y, prev_e, prev_a, band, terms, out_band, reward)
         _post_range(r * n // n_ranges, (r + 1) * n // n_ranges, oa, ra, state, sc_row, sc_len, sc_dt, ep_steps,
                     max_steps, terminated, truncated)
 
@@ -175,7 +186,7 @@ class RegenCore:
         seed: seeds the plant's sensor noise and the episode draws.
     """
 
-    def __init__(self, setup: CarSetup, n_envs: int = 1, control_period_s: float = 0.1,
+    def __init__(self, setup: CarSetup, n_envs: int = 1, control_period_s: float = DEFAULT_CONTROL_PERIOD_S,
                  pool: Sequence[Drive] | None = None, randomisation: Randomisation | None = None,
                  reward_weights: RewardWeights | None = None, max_episode_steps: int = 0,
                  seed: int | None = None) -> None:
@@ -217,7 +228,10 @@ class RegenCore:
         self.truncated = np.zeros(n, dtype=np.bool_)
         self.ep_steps = np.zeros(n, dtype=np.int64)
         self._prev_e = np.zeros(n)
-        self._prev_a = np.zeros(n)
+        self._prev_a = np.zeros((n, jerk_lag(self.control_period_s)))
+        self.trace_band_mps = np.zeros((n, 2))  # the drive trace's tolerance band after the last step
+        p = self.plant
+        self._band = trace_band_rows(p.sc_speed, p.sc_dt, p.sc_len, p.sc_mode == 1)
         self._all = np.arange(n, dtype=np.int64)
         self.preset_mass_kg = per_env(car.chassis.mass_kg, n).copy()
         self.draws: list = [None] * n
@@ -244,7 +258,7 @@ class RegenCore:
         chn = self.chain.kernel_args(self.regen_wheel_nm, chain_steps)
         pa = p.kernel_args(self.steps_per_action, log, log_stride, chain=chn)
         rew = (p.kp, self.setup.is_bev, self.weights.as_array(), self.control_period_s, p.sc_grade, p._tables[0],
-               p._tables[1], self._prev_e, self._prev_a, self.terms, self.reward)
+               p._tables[1], self._prev_e, self._prev_a, self._band, self.terms, self.trace_band_mps, self.reward)
         args = (self.action, self.peak_wheel_torque_nm, self.regen_wheel_nm, pa, self.obs.args(p.meas), rew,
                 self.ep_steps, self.max_episode_steps, self.terminated, self.truncated)
         # threads pay off once a call holds enough physics (N envs x steps); one typed call is then cheap
@@ -317,14 +331,17 @@ class RegenCore:
 
     # ------------------------------------------------------------------ state for hosts
     def energy_j(self) -> dict[str, np.ndarray]:
-        """Per env since its episode start (J): energy into the traction battery while charging, net energy
-        into it, and the braking energy at the wheels (friction heat plus regen: what regen could recover)."""
+        """Per env since its episode start (J): energy into the traction battery while charging
+        (`battery_charged`), the energy account's consumption (`consumed`, regen_env.reward.consumed_energy_j:
+        what the reward's energy term and the metrics' consumption count) and the braking energy at the wheels
+        (`braking`: friction heat plus regen)."""
         e = self.plant.state["energy_j"]
+        consumed = np.empty(self.n)
+        consumed_energy_all_j(self.plant.state, self.chain.state, self.setup.is_bev, consumed)
         if self.setup.is_bev:
-            charged, net_in = e[:, K.E_BATT_CHARGED].copy(), -e[:, K.E_BATT_TERMINAL]
+            charged = e[:, K.E_BATT_CHARGED].copy()
             braking = e[:, K.E_BRAKE_OEM] + e[:, K.E_BRAKE_EHB] + e[:, K.E_WHEEL_REGEN]
         else:
-            acc = self.chain.state["acc_j"]
-            charged, net_in = acc[:, K.A_BATTERY_IN].copy(), acc[:, K.A_BATTERY_IN] - acc[:, K.A_BATTERY_OUT]
+            charged = self.chain.state["acc_j"][:, K.A_BATTERY_IN].copy()
             braking = e[:, K.E_BRAKE_OEM] + e[:, K.E_BRAKE_EHB]  # the EHB's heat is the emulated regen
-        return {"battery_charged": charged, "battery_net_in": net_in, "braking": braking}
+        return {"battery_charged": charged, "consumed": consumed, "braking": braking}

@@ -11,11 +11,11 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .core import RegenCore, car_setup
+from .core import DEFAULT_CONTROL_PERIOD_S, RegenCore, car_setup
 from .reward import TERMS, RewardWeights
 from .scenarios import Drive, Randomisation, evaluation_suite, training_pool
 
-DEFAULT_MAX_EPISODE_STEPS = 1200  # 120 s at the default 0.1 s control period
+DEFAULT_MAX_EPISODE_STEPS = 2400  # 120 s at the default control period (core.DEFAULT_CONTROL_PERIOD_S)
 
 _DOC = """
     ## Description
@@ -39,10 +39,16 @@ _DOC = """
     the chain's four disc temperatures. Values are clipped into the bounds.
 
     ## Rewards
-    Per control period: energy - pedal_feel - safety (regen_env.reward.RewardWeights): net energy into
-    the traction battery per kJ; squared deviation of the deceleration from the reference pedal map while
-    braking plus squared jerk, integrated over the period; rear braking slip beyond a threshold, integrated.
-    `info["reward_energy" | "reward_pedal_feel" | "reward_safety"]` carry the terms.
+    Per control period: energy - pedal_feel - safety - trace (regen_env.reward.RewardWeights), each an
+    integral over the period, so the return does not depend on the control period: minus the energy the
+    emulated car's account consumes, per kJ (battery out - in, unserved draws, on the thesis car every
+    propulsion joule through the emulated motor: regen under throttle nets against the drive and saves
+    nothing); squared deviation of the deceleration from the reference pedal map while braking plus squared
+    jerk over 0.1 s; rear braking slip beyond a threshold; 100 per second outside the drive-trace tolerance
+    (WLTP: +-2 km/h, +-1 s), which outweighs any energy saved by not following the drive.
+    `info["reward_energy" | "reward_pedal_feel" | "reward_safety" | "reward_trace"]` carry the terms; their
+    episode sums are the metrics energy_kwh, decel_error_sq_s + jerk_sq_s, rear_slip_excess_s and
+    trace_violation_s times the weights (RewardWeights.episode_return).
 
     ## Starting State
     The drive's start (its speed) on a drawn road, with payload, ambient temperature, brake temperatures
@@ -50,10 +56,10 @@ _DOC = """
 
     ## Episode End
     Terminated when the drive's trace ends with the car at rest; truncated when it ends with the car moving
-    or after `max_episode_steps` control periods (registered: 1200).
+    or after `max_episode_steps` control periods (registered: 2400, 120 s at the default period).
 
     ## Arguments
-    `gym.make("{env_id}", control_period_s=0.1, suite="train", randomisation=None, reward_weights=None,
+    `gym.make("{env_id}", control_period_s=0.05, suite="train", randomisation=None, reward_weights=None,
     render_mode=None, layout=None, seed=None)`: control period, a multiple of the 1 ms physics step; suite: a name of
     regen_env.scenarios.evaluation_suite or a list of Drive; randomisation: Randomisation or None (default
     ranges); reward_weights: RewardWeights or a dict of its fields; render_mode: "rgb_array" (dashboard image
@@ -115,7 +121,8 @@ class RegenBrakingEnv(_Common, gym.Env):
         car="the thesis's test car", env_id="RegenBraking-v0", vec_cls="RegenBrakingVectorEnv",
         regen="the emulation chain turns it into EHB pressure so the calipers give the torque a motor would")
 
-    def __init__(self, car: str = "saab-93-ehb", control_period_s: float = 0.1, suite: str | Sequence[Drive] = "train",
+    def __init__(self, car: str = "saab-93-ehb", control_period_s: float = DEFAULT_CONTROL_PERIOD_S,
+                 suite: str | Sequence[Drive] = "train",
                  randomisation: Randomisation | None = None, reward_weights: RewardWeights | dict | None = None,
                  render_mode: str | None = None, layout: str | None = None, seed: int | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -149,8 +156,7 @@ class RegenBrakingEnv(_Common, gym.Env):
         c.step(action)
         if self.history is not None:
             self.history.record(0)
-        e, f, s = c.terms[0].tolist()
-        info = {"reward_energy": e, "reward_pedal_feel": f, "reward_safety": s}
+        info = {f"reward_{k}": v for k, v in zip(TERMS, c.terms[0].tolist(), strict=True)}
         return c.obs.out[0].copy(), c.reward.item(), c.terminated.item(), c.truncated.item(), info
 
     def render(self):
@@ -198,7 +204,8 @@ class RegenBrakingVectorEnv(_Common, VectorEnv):
 
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP, "render_fps": 10}
 
-    def __init__(self, num_envs: int = 1, car: str = "saab-93-ehb", control_period_s: float = 0.1,
+    def __init__(self, num_envs: int = 1, car: str = "saab-93-ehb",
+                 control_period_s: float = DEFAULT_CONTROL_PERIOD_S,
                  suite: str | Sequence[Drive] = "train", randomisation: Randomisation | None = None,
                  reward_weights: RewardWeights | dict | None = None,
                  max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS, render_mode: str | None = None,

@@ -1,7 +1,9 @@
 """Rollouts of strategies over a scenario suite, batched, and their metrics: `regen evaluate` and `regen demo`.
 
 All policies and drives run as the envs of one RegenCore (policy p drives envs p*D .. p*D+D-1); each env's
-plant signals are logged at the control period and become one regen_env.metrics.Trace.
+plant signals are logged at the control period and become one regen_env.metrics.Trace. A policy that leaves
+the drive-trace tolerance on some drive beyond MetricSettings.trace_budget_s is invalid: it gets no rank and is
+drawn grey.
 """
 
 from __future__ import annotations
@@ -20,15 +22,18 @@ from agents.policy import Policy
 from vehicle.params import per_env
 from vehicle.signals import LOG_INDEX
 
-from .core import CarSetup, RegenCore, car_setup
+from .core import DEFAULT_CONTROL_PERIOD_S, CarSetup, RegenCore, car_setup
 from .metrics import METRIC_BETTER, METRIC_UNITS, MetricSettings, Trace, episode_metrics, json_safe, suite_metrics
 from .reward import RewardWeights, reference_decel_trace
 from .scenarios import Drive, Randomisation, evaluation_suite
 
 DEMO_POLICIES = tuple(BASELINES)
-TABLE_COLUMNS = ("regen_energy_kwh", "recovered_share", "consumption_kwh_per_100km", "pedal_predictability",
-                 "pedal_map_deviation_mps2", "jerk_rms", "jerk_peak", "peak_rear_slip", "abs_interventions",
-                 "rear_share_excess")
+TABLE_COLUMNS = ("rank", "valid", "trace_violation_s", "consumption_kwh_per_100km", "recovered_share",
+                 "braking_reference_kwh", "pedal_predictability", "pedal_map_deviation_mps2", "jerk_rms",
+                 "jerk_peak", "peak_rear_slip", "episode_return")
+# the evaluation's own columns beside the metrics'
+COLUMN_UNITS = {**METRIC_UNITS, "episode_return": "-", "rank": ""}
+COLUMN_BETTER = {**METRIC_BETTER, "episode_return": "higher"}  # the reward: -energy - feel - safety - trace
 
 
 @dataclass
@@ -43,14 +48,16 @@ class Evaluation:
     traces: dict[str, list[Trace]] = field(default_factory=dict)
 
     def table(self, columns: Sequence[str] = TABLE_COLUMNS) -> str:
-        """A fixed-width text table of the summary."""
+        """A fixed-width text table of the summary, valid policies first by rank."""
         head = ["policy", *columns]
-        units = ["", *(METRIC_UNITS.get(c, "") for c in columns)]
-        rows = [[r["policy"], *(_fmt(r[c]) for c in columns)] for r in self.summary]
+        units = ["", *(COLUMN_UNITS.get(c, "") for c in columns)]
+        order = sorted(self.summary, key=lambda r: (r["rank"] is None, r["rank"] or 0))
+        rows = [[r["policy"], *(_fmt(r[c]) for c in columns)] for r in order]
         widths = [max(len(str(x)) for x in col) for col in zip(head, units, *rows, strict=True)]
         line = lambda cells: "  ".join(str(c).rjust(w) if k else str(c).ljust(w)  # noqa: E731
                                        for k, (c, w) in enumerate(zip(cells, widths, strict=True)))
-        better = ["", *("(" + ("↑" if METRIC_BETTER.get(c) == "higher" else "↓") + ")" for c in columns)]
+        better = ["", *("" if c == "rank" else "(" + ("↑" if COLUMN_BETTER[c] == "higher" else "↓") + ")"
+                        for c in columns)]
         return "\n".join([line(head), line(units), line(better), *(line(r) for r in rows)])
 
     def write(self, out_dir: str | Path) -> dict[str, Path]:
@@ -73,6 +80,10 @@ class Evaluation:
 
 
 def _fmt(x) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, bool):
+        return "yes" if x else "NO"
     if isinstance(x, str):
         return x
     if isinstance(x, float) and not math.isfinite(x):
@@ -81,8 +92,9 @@ def _fmt(x) -> str:
 
 
 def json_safe_row(row: dict) -> dict:
-    vals = {k: v for k, v in row.items() if not isinstance(v, str)}
-    return {**{k: v for k, v in row.items() if isinstance(v, str)}, **json_safe(vals)}
+    """A summary or per-drive row for strict JSON: nan and inf as None; strings, flags and ranks as they are."""
+    plain = {k: v for k, v in row.items() if isinstance(v, str | bool) or v is None or k == "rank"}
+    return {**plain, **json_safe({k: v for k, v in row.items() if k not in plain})}
 
 
 def _suite(suite: str | Sequence[Drive]) -> tuple[list[Drive], str]:
@@ -93,8 +105,8 @@ def _suite(suite: str | Sequence[Drive]) -> tuple[list[Drive], str]:
 
 def rollout(policies: Sequence[str | Policy], suite: str | Sequence[Drive] = "standard",
             car: str | CarSetup = "saab-93-ehb",
-            control_period_s: float = 0.02, reward_weights: RewardWeights | None = None, seed: int = 0,
-            progress: bool = False) -> tuple[dict[str, list[Trace]], dict[str, np.ndarray]]:
+            control_period_s: float = DEFAULT_CONTROL_PERIOD_S, reward_weights: RewardWeights | None = None,
+            seed: int = 0, progress: bool = False) -> tuple[dict[str, list[Trace]], dict[str, np.ndarray]]:
     """Run every policy on every drive (each drive once, on its first road, no randomisation).
 
     Returns ({policy name: [Trace per drive]}, {policy name: episode return per drive}).
@@ -102,6 +114,8 @@ def rollout(policies: Sequence[str | Policy], suite: str | Sequence[Drive] = "st
     drives, _ = _suite(suite)
     pols = [make_policy(p) if isinstance(p, str) else p for p in policies]
     names = [p.name for p in pols]
+    if not pols:
+        raise ValueError("policies: none given; expected at least one strategy name (e.g. no-regen)")
     if len(set(names)) != len(names):
         raise ValueError(f"policies {names}: each policy must appear once")
     n_d = len(drives)
@@ -147,12 +161,14 @@ def rollout(policies: Sequence[str | Policy], suite: str | Sequence[Drive] = "st
 
 
 class _Recorder:
-    """Cumulative energies and SOC after every control period (the plant log holds the rest)."""
+    """Cumulative energies, SOC and the trace band after every control period (the plant log holds the rest)."""
 
     def __init__(self, core: RegenCore, n_steps: int) -> None:
         self.core = core
-        self.e = np.zeros((4, core.n, n_steps + 1))  # charged, net drawn, braking energy, soc
+        self.e = np.zeros((6, core.n, n_steps + 1))  # charged, consumed, braking energy, soc, band low, high
         self.e[3, :, 0] = self._soc()
+        for j, v0 in enumerate((-1e3, 1e3)):  # the start row: at the drive's own initial speed
+            self.e[4 + j, :, 0] = v0
         car = core.setup.car
         n = core.n
         self.radius = core.plant.kp["radius"]
@@ -174,9 +190,10 @@ class _Recorder:
     def record(self, k: int) -> None:
         e = self.core.energy_j()
         self.e[0, :, k + 1] = e["battery_charged"]
-        self.e[1, :, k + 1] = -e["battery_net_in"]
+        self.e[1, :, k + 1] = e["consumed"]
         self.e[2, :, k + 1] = e["braking"]
         self.e[3, :, k + 1] = self._soc()
+        self.e[4:6, :, k + 1] = self.core.trace_band_mps.T
 
     def trace(self, i: int, n_rows: int, log: np.ndarray) -> Trace:
         """Env i's first n_rows control periods, after a row for its start."""
@@ -198,37 +215,65 @@ class _Recorder:
         pedal, thr, v, grade = (first("pedal_travel_m"), first("throttle"), first("speed_mps", v0), first("grade"))
         ref = reference_decel_trace(pedal, thr, v, grade, c.weights.reference_gain, c.plant.kp[i],
                                     c.plant._tables[0], c.plant._tables[1])
+        demand = trace_braking_demand_w(c.plant.pool[c.plant.sc_row[i]], c.plant.kp[i], c.plant._tables,
+                                        np.arange(n_rows + 1) * c.control_period_s)
         arrays = dict(speed_mps=v, accel_mps2=first("accel_mps2"), pedal_travel_m=pedal, reference_decel_mps2=ref,
                       slip_rl=first("slip_rl"), slip_rr=first("slip_rr"),
                       brake_force_front_n=force[:, 0] + force[:, 1], brake_force_rear_n=force[:, 2] + force[:, 3],
                       regen_wheel_torque_nm=np.concatenate([[0.0], regen]), distance_m=first("distance_m"),
-                      battery_charged_j=self.e[0, i, : n_rows + 1], battery_net_j=self.e[1, i, : n_rows + 1],
-                      braking_energy_j=self.e[2, i, : n_rows + 1], soc_percent=self.e[3, i, : n_rows + 1])
+                      battery_charged_j=self.e[0, i, : n_rows + 1], energy_consumed_j=self.e[1, i, : n_rows + 1],
+                      braking_energy_j=self.e[2, i, : n_rows + 1], soc_percent=self.e[3, i, : n_rows + 1],
+                      trace_low_mps=self.e[4, i, : n_rows + 1], trace_high_mps=self.e[5, i, : n_rows + 1],
+                      braking_demand_w=demand)
         return Trace.from_arrays(c.control_period_s, arrays, self.meta[i])
 
 
+def trace_braking_demand_w(scenario, kp, tables: tuple, times_s: np.ndarray) -> np.ndarray:
+    """Braking power (W, >= 0) the drive's target trace demands at the wheels at `times_s`: -(m_eff dv/dt +
+    m x road load) v where that is positive, m_eff = m + sum J_wheel / r^2, the road load (rolling resistance,
+    drag, grade) from regen_env.reward.reference_decel with no pedal (kp: the env's plant kernel record)."""
+    v = np.asarray(scenario.target_speed_mps, dtype=np.float64)
+    grade = np.asarray(scenario.grade, dtype=np.float64)
+    zeros = np.zeros_like(v)
+    road = reference_decel_trace(zeros, zeros + 1.0, v, grade, 0.0, kp, tables[0], tables[1])
+    m_eff = float(kp["mass"] + np.sum(kp["inertia"] / kp["radius"] ** 2))
+    force = m_eff * np.gradient(v, scenario.dt_s) + float(kp["mass"]) * road
+    return np.interp(times_s, scenario.time_s, np.maximum(-force, 0.0) * v)
+
+
 def evaluate(policies: Sequence[str | Policy] = DEMO_POLICIES, suite: str | Sequence[Drive] = "standard",
-             car: str | CarSetup = "saab-93-ehb", control_period_s: float = 0.02,
-             settings: MetricSettings | None = None,
+             car: str | CarSetup = "saab-93-ehb", control_period_s: float = DEFAULT_CONTROL_PERIOD_S,
+             settings: MetricSettings | None = None, reward_weights: RewardWeights | None = None,
              progress: bool = False, seed: int = 0) -> Evaluation:
-    """Roll the policies out over the suite and compute their metrics (suite-pooled and per drive)."""
+    """Roll the policies out over the suite and compute their metrics (suite-pooled and per drive).
+
+    Each summary row: the policy, its metrics (regen_env.metrics.suite_metrics), `valid` (bool: within the
+    drive-trace budget on every drive), `episode_return` (the reward summed over all drives, higher is
+    better) and `rank` (1 = highest return among the valid policies; None for an invalid one).
+    """
     drives, _ = _suite(suite)
     settings = settings or MetricSettings()
-    traces, returns = rollout(policies, drives, car, control_period_s, seed=seed, progress=progress)
+    traces, returns = rollout(policies, drives, car, control_period_s, reward_weights, seed=seed, progress=progress)
     ev = Evaluation(car=car if isinstance(car, str) else car.car.name, suite=[d.scenario.name for d in drives],
                     control_period_s=control_period_s, traces=traces)
     for name, tr in traces.items():
-        ev.summary.append({"policy": name, **suite_metrics(tr, settings),
+        m = suite_metrics(tr, settings)
+        ev.summary.append({"policy": name, "rank": None, **m, "valid": bool(m["valid"]),
                            "episode_return": float(returns[name].sum())})
-        for d, t in zip(drives, tr, strict=True):
-            ev.per_drive.append({"policy": name, "drive": d.scenario.name, "road": d.roads[0],
-                                 **episode_metrics(t, settings)})
+        for d, t, ret in zip(drives, tr, returns[name], strict=True):
+            m = episode_metrics(t, settings)
+            ev.per_drive.append({"policy": name, "drive": d.scenario.name, "road": d.roads[0], **m,
+                                 "valid": bool(m["valid"]), "episode_return": float(ret)})
+    valid = sorted((r for r in ev.summary if r["valid"]), key=lambda r: -r["episode_return"])
+    for k, r in enumerate(valid):
+        r["rank"] = k + 1
     return ev
 
 
 def plot_scatter(ev: Evaluation, path: str | Path) -> Path:
     """Energy against pedal feel: recovered share over predictability and over jerk RMS, one point per policy
-    (marker area grows with the peak rear slip)."""
+    (marker area grows with the peak rear slip); invalid policies (outside the drive-trace budget) grey, hollow
+    and labelled so, not part of the comparison."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -238,12 +283,15 @@ def plot_scatter(ev: Evaluation, path: str | Path) -> Path:
     for ax, x_key in zip(axes, ("pedal_predictability", "jerk_rms"), strict=True):
         for k, r in enumerate(ev.summary):
             size = 40 + 2000 * float(r["peak_rear_slip"])
-            ax.scatter(r[x_key], r["recovered_share"], s=size, color=f"C{k % 10}", alpha=0.8,
-                       label=r["policy"], edgecolor="k")
-            ax.annotate(r["policy"], (r[x_key], r["recovered_share"]), textcoords="offset points",
-                        xytext=(6, 6 - 12 * (k % 2)), fontsize=8)  # alternate sides: close points stay legible
+            label = r["policy"] if r["valid"] else f"{r['policy']} (invalid: off the trace)"
+            style = dict(color=f"C{k % 10}", alpha=0.8, edgecolor="k") if r["valid"] else \
+                dict(facecolor="none", edgecolor="0.6", alpha=0.6)
+            ax.scatter(r[x_key], r["recovered_share"], s=size, label=label, **style)
+            ax.annotate(label, (r[x_key], r["recovered_share"]), textcoords="offset points",
+                        xytext=(6, 6 - 12 * (k % 2)), fontsize=8,  # alternate sides: close points stay legible
+                        color="k" if r["valid"] else "0.6")
         ax.set_xlabel(f"{x_key} ({METRIC_UNITS.get(x_key, '')}, lower is better)")
-        ax.set_ylabel("braking energy recovered (%)")
+        ax.set_ylabel("recovered share of the drive's braking demand (%)")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, loc="best")
     fig.suptitle(f"{ev.car}: energy against pedal feel over {len(ev.suite)} drive(s); marker size = peak rear slip")

@@ -13,7 +13,7 @@ Public API:
 * `METRIC_UNITS`, `METRIC_BETTER`, `CONTEXT_METRICS` for tables and plots; `json_safe` for strict JSON.
 
 Non-finite values. `consumption_kwh_per_100km` and `step_in_gain_mps2_per_m` are nan where undefined
-(no distance; no usable brake application) and `range_km` is inf when the battery was not net discharged.
+(no distance; no usable brake application) and `range_km` is inf when the car consumed no energy.
 Python's `json.dumps` writes these as the non-standard tokens NaN / Infinity (which `json.loads` reads back);
 for strict JSON (browsers, jq, pyarrow) pass the dict through `json_safe`, which maps them to None.
 Everything else is always a finite number.
@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vehicle.driveline import consumption_kwh_per_100km, electric_range_m
+from .reward import TRACE_TIME_TOLERANCE_S, jerk_lag
 
 J_PER_KWH = 3.6e6
 
@@ -36,7 +36,8 @@ J_PER_KWH = 3.6e6
 TRACE_ARRAYS = (
     "speed_mps", "accel_mps2", "pedal_travel_m", "reference_decel_mps2", "slip_rl", "slip_rr",
     "brake_force_front_n", "brake_force_rear_n", "regen_wheel_torque_nm",
-    "distance_m", "battery_charged_j", "braking_energy_j", "battery_net_j", "soc_percent",
+    "distance_m", "battery_charged_j", "braking_energy_j", "energy_consumed_j", "soc_percent",
+    "trace_low_mps", "trace_high_mps", "braking_demand_w",
 )
 # scalar vehicle/battery data of a Trace
 TRACE_META = (
@@ -57,8 +58,13 @@ class Trace:
         brake_force_front_n, brake_force_rear_n: axle braking force (>= 0), friction and regen together.
         regen_wheel_torque_nm: regen braking torque (>= 0) at the wheels, all motors.
         Cumulative since episode start (0 at start): distance_m, battery_charged_j (energy into the battery),
-        braking_energy_j (energy taken by all brakes and regen at the wheels), battery_net_j (net energy
-        drawn, discharge > 0); soc_percent: battery SOC in %.
+        braking_energy_j (energy taken by all brakes and regen at the wheels), energy_consumed_j (the energy
+        account, regen_env.reward.consumed_energy_j: net terminal energy drawn plus unserved draws and
+        booked propulsion, > 0 consumed); soc_percent: battery SOC in %.
+        trace_low_mps, trace_high_mps: the drive trace's tolerance band at each sample (regen_env.reward
+        .trace_band; +-1e3 where the drive has no trace to follow). braking_demand_w: braking power (>= 0)
+        the drive trace demands at the wheels at each sample (regen_env.evaluate.trace_braking_demand_w),
+        the same for every strategy on a drive.
 
     Scalars: front_static_load_fraction (static front axle load / weight), cg_height_m, wheelbase_m,
     gravity_mps2, soc_max_percent, soc_min_percent (usable SOC window), battery_max_voltage_v and
@@ -80,8 +86,11 @@ class Trace:
     distance_m: np.ndarray
     battery_charged_j: np.ndarray
     braking_energy_j: np.ndarray
-    battery_net_j: np.ndarray
+    energy_consumed_j: np.ndarray
     soc_percent: np.ndarray
+    trace_low_mps: np.ndarray
+    trace_high_mps: np.ndarray
+    braking_demand_w: np.ndarray
     front_static_load_fraction: float
     cg_height_m: float
     wheelbase_m: float
@@ -181,6 +190,8 @@ class MetricSettings:
         abs_slip_threshold: rear braking slip magnitude counted as an ABS intervention (thesis 2.2).
         step_in_window_s: window after a brake application over which the step-in gain is taken (thesis 7).
         ideal_share_min_decel_mps2: brake-share samples need at least this deceleration.
+        trace_budget_s: a drive with more time than this outside the drive-trace tolerance is invalid
+            (`valid` 0): its energy figures come from a different drive and it is not ranked.
     """
 
     braking_pedal_min_m: float = 0.012
@@ -196,10 +207,11 @@ class MetricSettings:
     abs_slip_threshold: float = 0.15
     step_in_window_s: float = 0.5
     ideal_share_min_decel_mps2: float = 1.0
+    trace_budget_s: float = 10.0
 
     def __post_init__(self) -> None:
         nonneg = {"min_speed_mps", "transition_window_s", "stop_window_s", "rest_speed_mps",
-                  "ideal_share_min_decel_mps2"}
+                  "ideal_share_min_decel_mps2", "trace_budget_s"}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if f.name == "pedal_bins":
@@ -217,12 +229,17 @@ class MetricSettings:
 
 # ------------------------------------------------------------------------------------------------- keys
 METRIC_UNITS: dict[str, str] = {
-    "regen_energy_kwh": "kWh",
-    "available_braking_energy_kwh": "kWh",
-    "recovered_share": "%",
+    "valid": "-",
+    "trace_violation_s": "s",
+    "energy_kwh": "kWh",
     "consumption_kwh_per_100km": "kWh/100 km",
     "range_km": "km",
     "distance_km": "km",
+    "regen_energy_kwh": "kWh",
+    "recovered_energy_kwh": "kWh",
+    "braking_reference_kwh": "kWh",
+    "recovered_share": "%",
+    "available_braking_energy_kwh": "kWh",
     "pedal_predictability": "m/s^2",
     "pedal_map_deviation_mps2": "m/s^2",
     "jerk_rms": "m/s^3",
@@ -234,14 +251,22 @@ METRIC_UNITS: dict[str, str] = {
     "abs_interventions": "-",
     "rear_share_excess": "-",
     "rear_share_excess_max": "-",
+    "decel_error_sq_s": "(m/s^2)^2 s",
+    "jerk_sq_s": "(m/s^3)^2 s",
+    "rear_slip_excess_s": "s",
 }
 METRIC_BETTER: dict[str, str] = {
-    "regen_energy_kwh": "higher",
-    "available_braking_energy_kwh": "lower",  # context: set by the cycle and driver
-    "recovered_share": "higher",
+    "valid": "higher",
+    "trace_violation_s": "lower",
+    "energy_kwh": "lower",
     "consumption_kwh_per_100km": "lower",
     "range_km": "higher",
     "distance_km": "higher",  # context
+    "regen_energy_kwh": "higher",  # context: braking that the drive did not ask for charges too
+    "recovered_energy_kwh": "higher",
+    "braking_reference_kwh": "higher",  # context: set by the drive
+    "recovered_share": "higher",
+    "available_braking_energy_kwh": "lower",  # context: set by the cycle, the driver and the strategy
     "pedal_predictability": "lower",
     "pedal_map_deviation_mps2": "lower",
     "jerk_rms": "lower",
@@ -253,9 +278,13 @@ METRIC_BETTER: dict[str, str] = {
     "abs_interventions": "lower",
     "rear_share_excess": "lower",
     "rear_share_excess_max": "lower",
+    "decel_error_sq_s": "lower",
+    "jerk_sq_s": "lower",
+    "rear_slip_excess_s": "lower",
 }
 # keys that describe the scenario more than the controller: tabulate them, do not rank on them
-CONTEXT_METRICS = frozenset({"available_braking_energy_kwh", "distance_km", "n_brake_applications"})
+CONTEXT_METRICS = frozenset({"available_braking_energy_kwh", "distance_km", "n_brake_applications",
+                             "braking_reference_kwh", "regen_energy_kwh"})
 
 
 def json_safe(metrics: Mapping[str, float]) -> dict[str, float | None]:
@@ -273,14 +302,23 @@ def suite_metrics(traces: Sequence[Trace], settings: MetricSettings = MetricSett
     """Metrics pooled over episodes (energies and counts summed, shares sum/sum, spreads and RMS over all samples
     of all episodes, maxima max). Keys, in METRIC_UNITS order:
 
-    Energy (thesis 4.10):
-        regen_energy_kwh: energy into the battery (battery_charged_j, end - start) [kWh].
-        available_braking_energy_kwh: energy taken by all brakes and regen at the wheels [kWh].
-        recovered_share: 100 * regen / available [%]; 0 when nothing was available.
-        consumption_kwh_per_100km: vehicle.driveline.consumption_kwh_per_100km over the total distance and the
-            summed SOC drops [kWh/100 km]; < 0 when the battery gained charge, nan for zero distance.
-        range_km: vehicle.driveline.electric_range_m likewise [km]; inf when not net discharged.
+    Drive trace (UN GTR 15 tolerance, regen_env.reward.TRACE_SPEED_TOLERANCE_MPS / TRACE_TIME_TOLERANCE_S):
+        valid: 1 when every episode spent at most trace_budget_s outside the band, else 0.
+        trace_violation_s: time outside [trace_low_mps, trace_high_mps], samples after the first [s].
+    Energy (one account, regen_env.reward.consumed_energy_j; thesis 4.10 for range):
+        energy_kwh: energy consumed (energy_consumed_j, end - start) [kWh]; < 0 only for a net charge.
+        consumption_kwh_per_100km: 100 * energy_kwh / distance_km; nan for zero distance.
+        range_km: usable battery energy (soc_max - soc_min) % of battery_max_voltage_v x battery_capacity_ah
+            (thesis 4.10's V_b,max Q_b,max) over the consumption per km; inf when nothing was consumed.
         distance_km: total distance [km].
+        regen_energy_kwh: energy into the battery while charging (battery_charged_j, end - start) [kWh].
+        recovered_energy_kwh: the charge that the drive's braking demand accounts for: per sample the charging
+            power, at most the highest braking_demand_w within +-TRACE_TIME_TOLERANCE_S, integrated [kWh];
+            braking that the drive did not ask for (coast regen made up by the throttle) does not count.
+        braking_reference_kwh: braking energy the drive trace demands at the wheels (braking_demand_w
+            integrated), the same for every strategy on a drive [kWh].
+        recovered_share: 100 * recovered_energy / braking_reference [%]; 0 when the drive demands no braking.
+        available_braking_energy_kwh: energy the run's own brakes and regen took at the wheels [kWh].
     Pedal feel (thesis 2.1, 2.3, 7), over pedal-feel samples: pedal >= braking_pedal_min_m, speed >=
     min_speed_mps and |d pedal/dt| < steady_pedal_rate_mps:
         pedal_predictability: pooled within-bin standard deviation of deceleration (-accel) over pedal-travel
@@ -304,6 +342,13 @@ def suite_metrics(traces: Sequence[Trace], settings: MetricSettings = MetricSett
             clip((1 - front_static_load_fraction) - cg_height_m / wheelbase_m * decel / g, 0, 1), over samples
             with decel >= ideal_share_min_decel_mps2 and some brake force; > 0 is rear over-braked; 0 if none.
         rear_share_excess_max: max of that excess over the same samples; 0 if none.
+    The reward's terms (regen_env.reward; each term's episode sum is its weight times one of these), over the
+    samples after the first, k = 1..T-1, each weighted by dt_s:
+        decel_error_sq_s: sum of (-accel - reference_decel)^2 dt where pedal > braking_pedal_min_m
+            [(m/s^2)^2 s].
+        jerk_sq_s: sum of ((accel_k - accel_k-L) / (L dt))^2 dt, L = regen_env.reward.jerk_lag(dt), accel
+            before the first sample 0 [(m/s^3)^2 s].
+        rear_slip_excess_s: sum of max(s - slip_threshold, 0) dt [s].
     """
     traces = list(traces)
     if not traces:
@@ -322,23 +367,24 @@ def suite_metrics(traces: Sequence[Trace], settings: MetricSettings = MetricSett
         return float(sum(p[key] for p in parts))
 
     out: dict[str, float] = {}
+    # drive trace
+    out["trace_violation_s"] = total("violation_s")
+    out["valid"] = float(all(p["violation_s"] <= settings.trace_budget_s for p in parts))
     # energy
-    regen_j, avail_j, dist_m = total("regen_j"), total("avail_j"), total("dist_m")
-    out["regen_energy_kwh"] = regen_j / J_PER_KWH
-    out["available_braking_energy_kwh"] = avail_j / J_PER_KWH
-    out["recovered_share"] = 100.0 * regen_j / avail_j if avail_j > 0.0 else 0.0
-    # SOC drops in the first trace's battery units (capacity-weighted; exact sum when all batteries agree)
+    used_j, dist_m = total("used_j"), total("dist_m")
+    out["energy_kwh"] = used_j / J_PER_KWH
+    out["consumption_kwh_per_100km"] = 100.0 * used_j / (dist_m / 1e3) / J_PER_KWH if dist_m > 0.0 else math.nan
     t0 = traces[0]
-    vq0 = t0.battery_max_voltage_v * t0.battery_capacity_ah
-    window0 = t0.soc_max_percent - t0.soc_min_percent
-    drop_energy = sum(p["soc_drop"] * (t.battery_max_voltage_v * t.battery_capacity_ah / vq0)
-                      for p, t in zip(parts, traces, strict=True))
-    drop_window = sum(p["soc_drop"] * (window0 / (t.soc_max_percent - t.soc_min_percent))
-                      for p, t in zip(parts, traces, strict=True))
-    out["consumption_kwh_per_100km"] = float(consumption_kwh_per_100km(
-        dist_m, drop_energy, 0.0, t0.battery_max_voltage_v, t0.battery_capacity_ah))
-    out["range_km"] = float(electric_range_m(dist_m, drop_window, 0.0, t0.soc_max_percent, t0.soc_min_percent)) / 1e3
+    usable_j = (t0.soc_max_percent - t0.soc_min_percent) / 100.0 * t0.battery_max_voltage_v \
+        * t0.battery_capacity_ah * 3600.0
+    out["range_km"] = usable_j / used_j * dist_m / 1e3 if used_j > 0.0 else math.inf
     out["distance_km"] = dist_m / 1e3
+    recovered_j, reference_j = total("recovered_j"), total("reference_j")
+    out["regen_energy_kwh"] = total("regen_j") / J_PER_KWH
+    out["recovered_energy_kwh"] = recovered_j / J_PER_KWH
+    out["braking_reference_kwh"] = reference_j / J_PER_KWH
+    out["recovered_share"] = 100.0 * recovered_j / reference_j if reference_j > 0.0 else 0.0
+    out["available_braking_energy_kwh"] = total("avail_j") / J_PER_KWH
     # pedal feel
     decel, pedal_bin, dev = cat("feel_decel"), cat("feel_bin"), cat("feel_dev")
     out["pedal_predictability"] = _pooled_within_std(decel, pedal_bin, settings.pedal_bins)
@@ -356,6 +402,9 @@ def suite_metrics(traces: Sequence[Trace], settings: MetricSettings = MetricSett
     excess = cat("share_excess")
     out["rear_share_excess"] = float(np.mean(excess)) if excess.size else 0.0
     out["rear_share_excess_max"] = float(np.max(excess)) if excess.size else 0.0
+    # the reward's terms
+    for key in ("decel_error_sq_s", "jerk_sq_s", "rear_slip_excess_s"):
+        out[key] = total(key)
     return {k: float(out[k]) for k in METRIC_UNITS}
 
 
@@ -396,8 +445,28 @@ def _episode_parts(t: Trace, s: MetricSettings) -> dict:
         "regen_j": t.battery_charged_j[-1] - t.battery_charged_j[0],
         "avail_j": t.braking_energy_j[-1] - t.braking_energy_j[0],
         "dist_m": t.distance_m[-1] - t.distance_m[0],
-        "soc_drop": t.soc_percent[0] - t.soc_percent[-1],
+        "used_j": t.energy_consumed_j[-1] - t.energy_consumed_j[0],
     }
+    v = t.speed_mps[1:]
+    parts["violation_s"] = float(np.count_nonzero((v < t.trace_low_mps[1:]) | (v > t.trace_high_mps[1:]))) * dt
+    # recovered energy: charging power up to the drive's braking demand (its highest within the time tolerance)
+    demand = t.braking_demand_w
+    k = _samples(TRACE_TIME_TOLERANCE_S, dt)
+    pad = np.concatenate([np.zeros(k), demand, np.zeros(k)])
+    cap = np.lib.stride_tricks.sliding_window_view(pad, 2 * k + 1).max(axis=1)
+    charge_w = np.diff(t.battery_charged_j) / dt
+    parts["recovered_j"] = float(np.sum(np.minimum(np.maximum(charge_w, 0.0), cap[1:]))) * dt
+    parts["reference_j"] = float(np.sum(demand[1:])) * dt
+    # the reward's terms
+    a = t.accel_mps2[1:]
+    braking = pedal[1:] > s.braking_pedal_min_m
+    err = -a[braking] - t.reference_decel_mps2[1:][braking]
+    parts["decel_error_sq_s"] = float(np.sum(err * err)) * dt
+    lag = jerk_lag(dt)
+    jerk = (a - np.concatenate([np.zeros(lag), a])[: a.size]) / (lag * dt)
+    parts["jerk_sq_s"] = float(np.sum(jerk * jerk)) * dt
+    slip_excess = np.maximum(np.maximum(np.maximum(-t.slip_rl[1:], -t.slip_rr[1:]), 0.0) - s.slip_threshold, 0.0)
+    parts["rear_slip_excess_s"] = float(np.sum(slip_excess)) * dt
 
     # pedal-feel samples (thesis 2.1, 7)
     feel = ((pedal >= s.braking_pedal_min_m) & (t.speed_mps >= s.min_speed_mps)

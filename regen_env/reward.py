@@ -1,6 +1,10 @@
-"""Reward per control period: energy term - pedal-feel term - safety term, and the reference pedal map.
+"""Reward per control period, the emulated car's energy account, the drive-trace tolerance and the pedal map.
 
-Each term is an integral over the period, so an episode's return does not depend on the control period.
+Every term is an integral over the control period of a rate (per second), so an episode's return does not
+depend on the control period, and each term's episode sum is a metric that regen_env.metrics reports from the
+same signals: energy: -energy_per_kj x the account's consumed energy (`energy_kwh`); pedal feel:
+decel_error_per_mps2_sq_s x `decel_error_sq_s` + jerk_per_mps3_sq_s x `jerk_sq_s`; safety: slip_per_s x
+`rear_slip_excess_s`; trace: trace_per_s x `trace_violation_s`.
 """
 
 from __future__ import annotations
@@ -13,7 +17,15 @@ import numpy as np
 
 from vehicle import kernels as K
 
-TERMS = ("energy", "pedal_feel", "safety")
+TERMS = ("energy", "pedal_feel", "safety", "trace")
+
+# drive-trace tolerance of type approval (UN GTR 15 / WLTP, 2.6.8.3.1.2): the speed must stay within 2 km/h of
+# the highest (above) and lowest (below) point of the trace within +-1 s
+TRACE_SPEED_TOLERANCE_MPS = 2.0 / 3.6
+TRACE_TIME_TOLERANCE_S = 1.0
+# jerk is the change of acceleration over this window (or the control period, if longer), so its scale does
+# not grow as the control period shrinks (a step in acceleration would otherwise cost 1/period)
+JERK_WINDOW_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -21,10 +33,13 @@ class RewardWeights:
     """Weights and thresholds of the reward (thesis 2.1-2.3: energy against pedal feel and stability).
 
     Arguments:
-        energy_per_kj: reward per kJ of net energy into the traction battery (charge minus discharge).
+        energy_per_kj: cost per kJ the emulated car's energy account consumes (regen_env.reward
+            .consumed_energy_j: battery out - in, unserved draws, booked propulsion); a net charge earns it.
         decel_error_per_mps2_sq_s: cost per (m/s^2)^2 s of deceleration off the reference pedal map while braking.
-        jerk_per_mps3_sq_s: cost per (m/s^3)^2 s of jerk (change of acceleration over the control period).
+        jerk_per_mps3_sq_s: cost per (m/s^3)^2 s of jerk (change of acceleration over JERK_WINDOW_S).
         slip_per_s: cost per second and unit of rear braking slip beyond slip_threshold.
+        trace_per_s: cost per second outside the drive-trace tolerance (TRACE_SPEED_TOLERANCE_MPS,
+            TRACE_TIME_TOLERANCE_S); the default, 100, outweighs the ~60 kJ/s the car could save by not driving.
         slip_threshold: rear braking slip above which the safety term counts (thesis 2.2).
         braking_pedal_min_m: pedal travel above which the driver brakes (past the OEM dead travel).
         reference_gain: the reference map is this times the car's own OEM pedal-to-deceleration map.
@@ -37,6 +52,7 @@ class RewardWeights:
     slip_threshold: float = 0.10  # the metrics' time-above-threshold uses the same
     braking_pedal_min_m: float = 0.012
     reference_gain: float = 1.0
+    trace_per_s: float = 100.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -58,6 +74,41 @@ class RewardWeights:
         if bad:
             raise ValueError(f"reward weights: unknown name(s) {bad}; expected some of {sorted(known)}")
         return cls(**values)
+
+    def episode_return(self, m: dict) -> float:
+        """The return these weights give an episode with the metrics `m` (regen_env.metrics keys): the sum of
+        its step rewards, term by term."""
+        return (-self.energy_per_kj * m["energy_kwh"] * 3600.0
+                - self.decel_error_per_mps2_sq_s * m["decel_error_sq_s"] - self.jerk_per_mps3_sq_s * m["jerk_sq_s"]
+                - self.slip_per_s * m["rear_slip_excess_s"] - self.trace_per_s * m["trace_violation_s"])
+
+
+def jerk_lag(control_period_s: float) -> int:
+    """Control periods over which jerk is taken: JERK_WINDOW_S (or one period, if longer) in whole periods."""
+    return max(1, int(round(JERK_WINDOW_S / control_period_s)))
+
+
+def trace_band(speed_mps: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(lowest, highest) allowed speed at each sample of a target trace sampled every dt_s: the lowest
+    (highest) point of the trace within +-TRACE_TIME_TOLERANCE_S, minus (plus) TRACE_SPEED_TOLERANCE_MPS."""
+    v = np.asarray(speed_mps, dtype=np.float64)
+    k = max(int(round(TRACE_TIME_TOLERANCE_S / dt_s)), 0)
+    pad = np.concatenate([np.full(k, v[0]), v, np.full(k, v[-1])])
+    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * k + 1)
+    return win.min(axis=1) - TRACE_SPEED_TOLERANCE_MPS, win.max(axis=1) + TRACE_SPEED_TOLERANCE_MPS
+
+
+def trace_band_rows(speed: np.ndarray, dt: np.ndarray, length: np.ndarray, replay: np.ndarray) -> np.ndarray:
+    """(2, rows, K) band of every scenario row of a plant's tables (vehicle.plant.Plant.sc_speed etc.);
+    replayed drives (no trace to follow) get a band no speed leaves."""
+    band = np.empty((2,) + speed.shape)
+    band[0], band[1] = -1e3, 1e3
+    for r in range(speed.shape[0]):
+        n = int(length[r])
+        if not replay[r]:
+            band[0, r, :n], band[1, r, :n] = trace_band(speed[r, :n], float(dt[r]))
+            band[:, r, n:] = band[:, r, n - 1:n]
+    return band
 
 
 @nb.njit(cache=True, inline="always")
@@ -83,33 +134,59 @@ def reference_decel_trace(pedal_m, throttle, v, grade, gain, kp, pedal_x, pedal_
 
 
 @nb.njit(cache=True, inline="always")
-def net_battery_energy_j(st, cs, bev):
-    """Net energy into the traction battery since reset: the plant's battery (BEV) or the emulated one."""
+def consumed_energy_j(st, cs, bev):
+    """The emulated car's energy account since reset (J at the battery terminals; > 0 consumed).
+
+    BEV (the plant's own battery): terminal energy drawn (discharge - charge) + what the battery could not
+    deliver at its limits. Thesis car (the emulated battery, every propulsion joule through the emulated motor
+    and inverter): battery out - battery in + unserved draws + propulsion the emulated motor did not give,
+    booked at chain.booked_propulsion_efficiency. The net terminal energy is the SOC-balance term (SAE J1711's
+    net energy change, the integral of V I at the terminals), so a run that ends with more charge is
+    credited exactly what it stored, and a run whose battery hit a limit still pays for what it used."""
     if bev:
-        return -st.energy_j[K.E_BATT_TERMINAL]
-    return cs.acc_j[K.A_BATTERY_IN] - cs.acc_j[K.A_BATTERY_OUT]
+        return st.energy_j[K.E_BATT_TERMINAL] + st.energy_j[K.E_BATT_UNSERVED]
+    a = cs.acc_j
+    return a[K.A_BATTERY_OUT] - a[K.A_BATTERY_IN] + a[K.A_BATTERY_UNSERVED] + a[K.A_PROP_BOOKED]
+
+
+@nb.njit(cache=True)
+def consumed_energy_all_j(state, cs, bev, out):
+    """consumed_energy_j of every env into out (N,)."""
+    for i in range(state.shape[0]):
+        out[i] = consumed_energy_j(state[i], cs[i], bev)
 
 
 @nb.njit(cache=True, inline="always")
 def reward_env(i, state, kp, cs, bev, w, period_s, sc_row, sc_grade, sc_dt, sc_len, pedal_x, pedal_y, prev_e,
-               prev_a, terms, reward):
-    """Env i: terms[i] = (energy, pedal_feel >= 0, safety >= 0), reward[i] = energy - pedal_feel - safety."""
+               prev_a, band, step, terms, out_band, reward):
+    """Env i after its control period `step` (0 the first): terms[i] = (energy, pedal_feel >= 0, safety >= 0,
+    trace >= 0), reward[i] = energy - pedal_feel - safety - trace; out_band[i] = the trace band now.
+    prev_a[i] holds the last jerk_lag accelerations (a ring)."""
     st = state[i]
-    e = net_battery_energy_j(st, cs[i], bev)
-    r_energy = w[0] * (e - prev_e[i]) / 1000.0
+    e = consumed_energy_j(st, cs[i], bev)
+    r_energy = -w[0] * (e - prev_e[i]) / 1000.0
     prev_e[i] = e
     a = st.a
-    jerk = (a - prev_a[i]) / period_s
-    prev_a[i] = a
+    lag = prev_a.shape[1]
+    slot = step % lag
+    window = max(lag * period_s, period_s)
+    jerk = (a - prev_a[i, slot]) / window
+    prev_a[i, slot] = a
     feel = w[2] * jerk * jerk * period_s
+    row = sc_row[i]
     if st.pedal > w[5]:
-        row = sc_row[i]
         grade = K.sample(sc_grade, row, st.t, sc_dt[row], sc_len[row])
         err = -a - reference_decel(st.pedal, st.throttle, st.v, grade, w[6], kp[i], pedal_x, pedal_y)
         feel += w[1] * err * err * period_s
     s_rear = max(-st.slip[2], -st.slip[3], 0.0)
     safety = w[3] * max(s_rear - w[4], 0.0) * period_s
+    lo = K.sample(band[0], row, st.t, sc_dt[row], sc_len[row])
+    hi = K.sample(band[1], row, st.t, sc_dt[row], sc_len[row])
+    out_band[i, 0] = lo
+    out_band[i, 1] = hi
+    trace = w[7] * period_s if (st.v < lo or st.v > hi) else 0.0
     terms[i, 0] = r_energy
     terms[i, 1] = feel
     terms[i, 2] = safety
-    reward[i] = r_energy - feel - safety
+    terms[i, 3] = trace
+    reward[i] = r_energy - feel - safety - trace

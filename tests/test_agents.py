@@ -11,14 +11,17 @@ from agents import (
     BASELINES,
     NEGATIVE_CONTROLS,
     CoastRegen,
+    ConstantRegen,
     ControlSpec,
     NoRegen,
     PanicRampOut,
     Policy,
     ProportionalRegen,
     RandomToggle,
+    RegenUnderThrottle,
     SlipRampOut,
     SpeedScheduledRegen,
+    WithheldUnderThrottle,
     make_policy,
 )
 
@@ -65,7 +68,8 @@ def make_obs(spec: ControlSpec, n: int = 1, avail=PEAK_NM, **signals) -> np.ndar
 
 def all_policies() -> list:
     return [factory() for factory in BASELINES.values()] + [
-        RandomToggle(), SlipRampOut(CoastRegen()), PanicRampOut(SpeedScheduledRegen()),
+        RandomToggle(), SlipRampOut(CoastRegen()), PanicRampOut(SpeedScheduledRegen()), ConstantRegen(),
+        RegenUnderThrottle(), WithheldUnderThrottle(ConstantRegen(0.7)),
         PanicRampOut(SlipRampOut(ProportionalRegen())), make_policy("proportional-0.3+panic")]
 
 
@@ -441,6 +445,38 @@ def test_bad_arguments_are_refused_naming_the_argument(make, arg, value):
 def test_a_wrapper_refuses_something_that_is_not_a_policy():
     with pytest.raises(TypeError, match="policy"):
         SlipRampOut(lambda obs: obs)
+
+
+# ---------------------------------------------------------------------------------------------- adversaries
+
+
+@pytest.mark.parametrize("n_motors", [1, 2])
+def test_adversaries_regen_always_only_under_throttle_or_only_off_it(n_motors):
+    spec = make_spec(n_motors)
+    throttle = np.array([0.0, 0.01, 0.5, 1.0, np.nan])
+    obs = make_obs(spec, 5, throttle=throttle, oem_brake_torque_nm=0.0)
+    full = ConstantRegen().bind(spec, 5).act(obs)
+    assert full.shape == (5, n_motors) and np.all(full == 1.0)
+    assert np.all(ConstantRegen(0.25).bind(spec, 5).act(obs) == 0.25)
+    under = RegenUnderThrottle().bind(spec, 5).act(obs)
+    np.testing.assert_array_equal(under[:, 0], [0.0, 0.0, 1.0, 1.0, 0.0])  # NaN throttle: no regen
+    held = WithheldUnderThrottle(ConstantRegen()).bind(spec, 5).act(obs)
+    np.testing.assert_array_equal(held[:, 0], [1.0, 1.0, 0.0, 0.0, 0.0])  # NaN throttle: withheld
+    assert np.all(held[:, -1] == held[:, 0]) and np.all(under[:, -1] == under[:, 0])
+
+
+def test_adversaries_are_make_policy_names_and_refuse_bad_levels():
+    assert isinstance(make_policy("constant-1.0"), ConstantRegen) and make_policy("constant-1.0").level == 1.0
+    assert make_policy("constant-1").name == "constant-1.0"  # one name per strategy
+    assert make_policy("constant-0.5").level == 0.5 and make_policy("constant-0.5").name == "constant-0.5"
+    assert isinstance(make_policy("regen-under-throttle"), RegenUnderThrottle)
+    p = make_policy("constant-1.0+no-throttle")
+    assert isinstance(p, WithheldUnderThrottle) and p.name == "constant-1.0+no-throttle"
+    assert isinstance(p.inner, ConstantRegen)
+    assert {"constant-1.0", "regen-under-throttle", "random-toggle"} <= set(NEGATIVE_CONTROLS)
+    for bad in ("constant-1.5", "constant--0.1", "constant-x"):
+        with pytest.raises(ValueError, match="level"):
+            make_policy(bad)
 
 
 # ---------------------------------------------------------------------------------------------- registry

@@ -44,8 +44,9 @@ def test_observation_is_named_bounded_and_finite_over_an_episode(env_id):
     seen = [obs]
     for _ in range(300):
         obs, r, term, trunc, info = env.step(env.action_space.sample())
-        assert np.isfinite(r) and set(info) >= {"reward_energy", "reward_pedal_feel", "reward_safety"}
-        assert r == pytest.approx(info["reward_energy"] - info["reward_pedal_feel"] - info["reward_safety"])
+        assert np.isfinite(r) and set(info) >= {"reward_energy", "reward_pedal_feel", "reward_safety", "reward_trace"}
+        assert r == pytest.approx(info["reward_energy"] - info["reward_pedal_feel"] - info["reward_safety"]
+                                  - info["reward_trace"])
         seen.append(obs)
         if term or trunc:
             break
@@ -141,26 +142,33 @@ def test_randomisation_draws_within_its_ranges():
 
 
 @pytest.mark.parametrize("env_id", IDS)
-def test_reward_energy_terms_sum_to_the_vehicle_bookkeeping(env_id):
-    """Sum of the energy term (kJ) over an episode = the battery's net energy gain in the plant or chain."""
+def test_reward_energy_terms_sum_to_what_the_battery_state_holds(env_id):
+    """Minus the energy term (kJ) over an episode = the energy the battery gave at its terminals, read from its
+    state independently of the accounts the reward books: coulomb counting (SOC change x capacity x the mean
+    OCV, the chemical energy) minus the resistive loss I^2 R, plus what the emulated motor did not give."""
     env = gym.make(env_id, control_period_s=0.05, reward_weights={"energy_per_kj": 1.0})
     env.reset(seed=7)
     core = env.unwrapped.core
+    bs = core.plant.battery if core.setup.is_bev else core.chain.battery_state
+    soc0 = float(bs["soc_percent"][0])
+    loss0 = float(bs["resistive_loss_j"][0])
     total = 0.0
     for _ in range(600):
         _, _, term, trunc, info = env.step(np.array([0.5], np.float32))
         total += info["reward_energy"]
         if term or trunc:
             break
-    if core.setup.is_bev:
-        expected = -core.plant.state["energy_j"][0, K.E_BATT_TERMINAL]
-        assert core.energy_j()["battery_charged"][0] > 0
-    else:
-        acc = core.chain.state["acc_j"][0]
-        expected = acc[K.A_BATTERY_IN] - acc[K.A_BATTERY_OUT]
-    assert abs(expected) > 1e3  # a real amount of energy moved
-    assert total * 1000.0 == pytest.approx(expected, rel=1e-9)
-    assert core.energy_j()["battery_net_in"][0] == pytest.approx(expected, rel=1e-12)
+    soc1 = float(bs["soc_percent"][0])
+    bat = core.setup.car.battery if core.setup.is_bev else core.setup.driveline.battery
+    table = np.asarray(bat.ocv_vs_soc_cell_v)
+    soc_grid = np.linspace(soc1, soc0, 201)
+    mean_ocv = float(np.mean(np.interp(soc_grid, table[:, 0], table[:, 1]))) * float(bat.cells_in_series)
+    chemical_j = (soc0 - soc1) / 100.0 * float(np.asarray(bs["capacity_ah"])[0]) * 3600.0 * mean_ocv
+    terminal_j = chemical_j - (float(bs["resistive_loss_j"][0]) - loss0)
+    booked_j = 0.0 if core.setup.is_bev else float(core.chain.state["acc_j"][0, K.A_PROP_BOOKED])
+    assert abs(terminal_j) > 1e4  # a real amount of energy moved
+    assert -total * 1000.0 == pytest.approx(terminal_j + booked_j, rel=5e-3)
+    assert core.energy_j()["consumed"][0] == pytest.approx(-total * 1000.0, rel=1e-9)
 
 
 def test_reward_weights_scale_their_terms_and_bad_weights_are_refused():
@@ -168,10 +176,10 @@ def test_reward_weights_scale_their_terms_and_bad_weights_are_refused():
     for w in ({}, {"energy_per_kj": 2.0, "decel_error_per_mps2_sq_s": 0.0, "jerk_per_mps3_sq_s": 0.0}):
         env = gym.make("RegenBraking-v0", control_period_s=0.1, reward_weights=w)
         env.reset(seed=1)
-        terms = np.zeros(3)
+        terms = np.zeros(4)
         for _ in range(200):
             info = env.step(np.array([0.5], np.float32))[4]
-            terms += [info["reward_energy"], info["reward_pedal_feel"], info["reward_safety"]]
+            terms += [info["reward_energy"], info["reward_pedal_feel"], info["reward_safety"], info["reward_trace"]]
         rows.append(terms)
     assert rows[1][0] == pytest.approx(2.0 * rows[0][0], rel=1e-9)
     assert rows[0][1] > 0 and rows[1][1] == 0.0

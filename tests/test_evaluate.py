@@ -98,9 +98,11 @@ def test_regen_evaluate_json_prints_one_object_per_policy(tmp_path, capsys):
     rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert [r["policy"] for r in rows] == ["no-regen", "proportional-0.4"]
     for key in ("regen_energy_kwh", "recovered_share", "consumption_kwh_per_100km", "pedal_predictability",
-                "jerk_rms", "peak_rear_slip"):
+                "jerk_rms", "peak_rear_slip", "braking_reference_kwh", "trace_violation_s", "episode_return"):
         assert all(key in r for r in rows)
         assert all(r[key] is None or math.isfinite(r[key]) for r in rows)
+    assert all(isinstance(r["valid"], bool) for r in rows)
+    assert rows[0]["braking_reference_kwh"] == rows[1]["braking_reference_kwh"] > 0.0  # the drives', fixed
     assert rows[1]["regen_energy_kwh"] > rows[0]["regen_energy_kwh"] == 0.0
     assert (tmp_path / "energy_vs_pedal_feel.png").exists()
 

@@ -20,7 +20,7 @@ from regen_env.metrics import (
     json_safe,
     suite_metrics,
 )
-from vehicle.driveline import consumption_kwh_per_100km, electric_range_m
+from regen_env.reward import RewardWeights
 
 DT = 0.01
 MASS = 1500.0
@@ -29,17 +29,20 @@ META = dict(front_static_load_fraction=0.6, cg_height_m=0.55, wheelbase_m=2.7, g
 
 
 def make(n: int, dt: float = DT, meta: dict | None = None, **arrays) -> Trace:
-    """A trace of n samples: a car cruising at 15 m/s, no pedal, no slip, SOC 80 %, overridden by arrays."""
+    """A trace of n samples: a car cruising at 15 m/s, no pedal, no slip, SOC 80 %, no trace to follow (a band
+    of +-1 km/s), overridden by arrays."""
     base = {k: np.zeros(n) for k in TRACE_ARRAYS}
     base["speed_mps"] = np.full(n, 15.0)
     base["soc_percent"] = np.full(n, 80.0)
+    base["trace_low_mps"], base["trace_high_mps"] = np.full(n, -1e3), np.full(n, 1e3)
     base.update({k: np.asarray(v, dtype=float) * np.ones(n) for k, v in arrays.items()})
     return Trace.from_arrays(dt, base, {**META, **(meta or {})})
 
 
 def stop_trace(v0=20.0, a=4.0, pedal=0.05, regen_fraction=0.4, efficiency=0.8, rest_s=1.0, dt=DT) -> Trace:
     """Constant-deceleration stop at constant pedal; regen takes regen_fraction of the braking force and charges
-    the battery with the given efficiency; the cumulative energies are the analytic ones."""
+    the battery with the given efficiency; the cumulative energies are the analytic ones, and the drive demands
+    the braking power MASS a v."""
     t_stop = v0 / a
     t = np.arange(round((t_stop + rest_s) / dt)) * dt
     v = np.maximum(v0 - a * t, 0.0)
@@ -50,7 +53,7 @@ def stop_trace(v0=20.0, a=4.0, pedal=0.05, regen_fraction=0.4, efficiency=0.8, r
                 brake_force_rear_n=np.where(moving, 0.4 * MASS * a, 0.0),
                 regen_wheel_torque_nm=np.where(moving, regen_fraction * MASS * a * 0.3, 0.0),
                 distance_m=(v0**2 - v**2) / (2 * a), braking_energy_j=e_brake,
-                battery_charged_j=regen_fraction * efficiency * e_brake)
+                battery_charged_j=regen_fraction * efficiency * e_brake, braking_demand_w=MASS * a * v)
 
 
 # ------------------------------------------------------------------------------------------ energy, feel
@@ -61,7 +64,13 @@ def test_constant_decel_stop_is_predictable_with_analytic_energy_share():
     assert m["pedal_map_deviation_mps2"] == 0.0
     assert m["available_braking_energy_kwh"] == pytest.approx(0.5 * MASS * 20.0**2 / 3.6e6, rel=1e-12)
     assert m["regen_energy_kwh"] == pytest.approx(0.32 * 0.5 * MASS * 20.0**2 / 3.6e6, rel=1e-12)
-    assert m["recovered_share"] == pytest.approx(32.0, rel=1e-12)
+    # every joule charged lies under the demand: all of it counts; the reference is the demand's Riemann sum
+    assert m["recovered_energy_kwh"] == pytest.approx(m["regen_energy_kwh"], rel=1e-12)
+    v = tr.speed_mps
+    reference_j = MASS * 4.0 * np.sum(v[1:]) * DT
+    assert m["braking_reference_kwh"] == pytest.approx(reference_j / 3.6e6, rel=1e-12)
+    assert reference_j == pytest.approx(0.5 * MASS * 20.0**2, rel=2e-3)  # ~ the kinetic energy
+    assert m["recovered_share"] == pytest.approx(100 * 0.32 * 0.5 * MASS * 20.0**2 / reference_j, rel=1e-12)
     assert m["distance_km"] == pytest.approx(20.0**2 / 8.0 / 1e3, rel=1e-12)
     assert m["n_brake_applications"] == 0.0  # the pedal was already down at the start
 
@@ -165,6 +174,18 @@ def test_step_in_gain_is_median_over_applications():
     assert m["step_in_gain_mps2_per_m"] == pytest.approx(50.0, rel=1e-12)
 
 
+def test_step_in_gain_on_a_ramped_pedal_divides_by_the_pedal_at_the_window_end():
+    """Pedal ramping at 0.1 m/s through the 12 mm threshold, deceleration 50 m/s^2 per m of pedal: the gain over
+    the 0.5 s window is the deceleration gained over the pedal at the window's end, 50 (0.0625 - 0.0125) /
+    0.0625 = 40 (not 50, the map's slope, nor 200, over the pedal at the start)."""
+    n = 400
+    t = np.arange(n) * DT
+    pedal = np.maximum(0.1 * (t - 0.995), 0.0)  # 11.5 mm at 1.11 s, 12.5 mm at 1.12 s: the application
+    m = episode_metrics(make(n, pedal_travel_m=pedal, accel_mps2=-50.0 * pedal, speed_mps=20.0))
+    assert m["n_brake_applications"] == 1.0
+    assert m["step_in_gain_mps2_per_m"] == pytest.approx(40.0, rel=1e-9)
+
+
 def test_step_in_gain_nan_without_application():
     m = episode_metrics(make(200))
     assert math.isnan(m["step_in_gain_mps2_per_m"]) and m["n_brake_applications"] == 0.0
@@ -226,23 +247,82 @@ def test_no_regen_and_nothing_available():
     m = episode_metrics(tr)
     assert m["regen_energy_kwh"] == 0.0 and m["recovered_share"] == 0.0
     assert m["available_braking_energy_kwh"] == pytest.approx(0.5 * MASS * 20.0**2 / 3.6e6)
+    assert m["braking_reference_kwh"] > 0.0
     m = episode_metrics(make(100))
     assert m["available_braking_energy_kwh"] == 0.0 and m["recovered_share"] == 0.0
+    assert m["braking_reference_kwh"] == 0.0
 
 
-def test_economy_matches_driveline_formulas():
+def test_recovered_energy_counts_only_charge_the_drive_demands():
+    """Charge while the drive demands no braking (coast regen made up by the throttle) and charge beyond the
+    demand (braking harder than the drive asks) do not raise the recovered energy or share."""
+    n = 1000  # 10 s at 0.01 s; the drive demands 20 kW from 4 s to 6 s
+    t = np.arange(n) * DT
+    demand = np.where((t >= 4.0) & (t < 6.0), 20e3, 0.0)
+    honest = np.cumsum(np.r_[0.0, np.where((t[1:] >= 4.0) & (t[1:] < 6.0), 15e3, 0.0)]) * DT
+    base = episode_metrics(make(n, braking_demand_w=demand, battery_charged_j=honest))
+    assert base["recovered_energy_kwh"] == pytest.approx(15e3 * 2.0 / 3.6e6, rel=1e-9)
+    assert base["recovered_share"] == pytest.approx(75.0, rel=1e-9)
+    # + 10 kW of coast regen from 0 to 2 s (more than 1 s before the demand) and + 30 kW within the demand
+    extra = np.r_[0.0, np.where(t[1:] < 2.0, 10e3, 0.0) + np.where((t[1:] >= 4.0) & (t[1:] < 6.0), 30e3, 0.0)]
+    greedy = episode_metrics(make(n, braking_demand_w=demand, battery_charged_j=honest + np.cumsum(extra) * DT))
+    assert greedy["regen_energy_kwh"] > 3 * base["regen_energy_kwh"]  # it charged more ...
+    assert greedy["recovered_energy_kwh"] == pytest.approx(20e3 * 2.0 / 3.6e6, rel=1e-9)  # ... capped at demand
+    assert greedy["recovered_share"] == pytest.approx(100.0, rel=1e-9)
+    assert greedy["braking_reference_kwh"] == base["braking_reference_kwh"]  # the reference is the drive's
+    # within the +-1 s time tolerance charge counts against the demand nearby (a car 0.5 s behind the trace)
+    late = np.cumsum(np.r_[0.0, np.where((t[1:] >= 4.5) & (t[1:] < 6.5), 15e3, 0.0)]) * DT
+    assert episode_metrics(make(n, braking_demand_w=demand, battery_charged_j=late))["recovered_share"] == \
+        pytest.approx(75.0, rel=1e-9)
+
+
+def test_trace_violation_time_and_validity_budget():
+    n = 2000  # 20 s at 0.01 s on a band of 10 +- 0.556 m/s
+    lo, hi = np.full(n, 10.0 - 2 / 3.6), np.full(n, 10.0 + 2 / 3.6)
+    v = np.full(n, 10.0)
+    v[100:400] = 9.0  # 3 s below
+    v[1000:1150] = 11.0  # 1.5 s above
+    v[0] = 20.0  # the start row is not counted (the reward counts after each step)
+    tr = make(n, speed_mps=v, trace_low_mps=lo, trace_high_mps=hi)
+    m = episode_metrics(tr)
+    assert m["trace_violation_s"] == pytest.approx(4.5, rel=1e-12)
+    assert m["valid"] == 1.0
+    assert episode_metrics(tr, MetricSettings(trace_budget_s=4.0))["valid"] == 0.0
+    ms = suite_metrics([tr, make(n)], MetricSettings(trace_budget_s=4.0))  # invalid if any episode is
+    assert ms["valid"] == 0.0 and ms["trace_violation_s"] == pytest.approx(4.5, rel=1e-12)
+
+
+def test_reward_term_totals_are_hand_sums():
+    """decel_error_sq_s, jerk_sq_s and rear_slip_excess_s of a scripted trace, each w x^2 dt by hand."""
+    n, dt = 400, 0.02  # jerk over 0.1 s: lag 5 samples
+    a = np.zeros(n)
+    a[100:] = -2.0  # one step of -2 m/s^2 at sample 100
+    pedal = np.where(np.arange(n) >= 100, 0.03, 0.0)
+    ref = np.full(n, 1.5)  # the map asks 1.5 m/s^2, the car gives 2: error 0.5 while braking (300 samples)
+    slip = np.where((np.arange(n) >= 200) & (np.arange(n) < 250), -0.25, 0.0)  # 0.15 beyond 0.10 for 1 s
+    m = episode_metrics(make(n, dt, accel_mps2=a, pedal_travel_m=pedal, reference_decel_mps2=ref, slip_rr=slip))
+    assert m["decel_error_sq_s"] == pytest.approx(300 * 0.5**2 * dt, rel=1e-12)
+    # the step is seen by the 5 samples whose 0.1 s window spans it: jerk 2 / 0.1 = 20 m/s^3 each
+    assert m["jerk_sq_s"] == pytest.approx(5 * 20.0**2 * dt, rel=1e-12)
+    assert m["rear_slip_excess_s"] == pytest.approx(50 * 0.15 * dt, rel=1e-12)
+    w = RewardWeights()
+    m.update(energy_kwh=0.5, trace_violation_s=2.0)
+    assert w.episode_return(m) == pytest.approx(-1800.0 - 2.0 * 300 * 0.25 * dt - 0.05 * 5 * 400 * dt
+                                                - 100.0 * 50 * 0.15 * dt - 200.0, rel=1e-12)
+
+
+def test_economy_is_the_energy_account_over_distance():
     n = 500
-    d, soc = np.linspace(0.0, 5000.0, n), np.linspace(80.0, 77.5, n)
-    m = episode_metrics(make(n, distance_m=d, soc_percent=soc))
-    assert m["consumption_kwh_per_100km"] == pytest.approx(
-        float(consumption_kwh_per_100km(5000.0, 80.0, 77.5, 400.0, 10.0)), rel=1e-12)
-    assert m["consumption_kwh_per_100km"] == pytest.approx(2.5 * 400.0 * 10.0 / 5000.0, rel=1e-12)  # 20
-    assert m["range_km"] == pytest.approx(float(electric_range_m(5000.0, 80.0, 77.5, 90.0, 10.0)) / 1e3, rel=1e-12)
-    assert m["range_km"] == pytest.approx(5.0 / 2.5 * 80.0, rel=1e-12)  # 160 km
+    d, used = np.linspace(0.0, 5000.0, n), np.linspace(0.0, 3.6e6, n)  # 1 kWh over 5 km
+    m = episode_metrics(make(n, distance_m=d, energy_consumed_j=used, soc_percent=np.linspace(80.0, 10.0, n)))
+    assert m["energy_kwh"] == pytest.approx(1.0, rel=1e-12)
+    assert m["consumption_kwh_per_100km"] == pytest.approx(20.0, rel=1e-12)  # whatever the SOC did
+    # usable energy (90 - 10) % of 400 V x 10 Ah = 3.2 kWh at 20 kWh/100 km: 16 km
+    assert m["range_km"] == pytest.approx(16.0, rel=1e-12)
 
 
 def test_economy_edge_cases_and_json():
-    m = episode_metrics(make(100, soc_percent=np.linspace(80.0, 81.0, 100), distance_m=np.linspace(0, 100, 100)))
+    m = episode_metrics(make(100, energy_consumed_j=np.linspace(0.0, -1e4, 100), distance_m=np.linspace(0, 100, 100)))
     assert m["range_km"] == math.inf and m["consumption_kwh_per_100km"] < 0.0
     m = episode_metrics(make(100))  # at rest, no distance
     assert math.isnan(m["consumption_kwh_per_100km"])
@@ -258,22 +338,23 @@ def test_suite_pools_energies_counts_and_economy():
     a = stop_trace(v0=20.0, regen_fraction=0.4)
     b = stop_trace(v0=12.0, a=3.0, regen_fraction=0.2, efficiency=0.9)
     n = 400
-    c = make(n, distance_m=np.linspace(0, 3000.0, n), soc_percent=np.linspace(70.0, 69.0, n),
+    c = make(n, distance_m=np.linspace(0, 3000.0, n), energy_consumed_j=np.linspace(0.0, 2e6, n),
              slip_rl=np.where(np.arange(n) % 100 < 10, -0.2, 0.0))
     ma, mb, mc = (episode_metrics(x) for x in (a, b, c))
     ms = suite_metrics([a, b, c])
     for k in ("regen_energy_kwh", "available_braking_energy_kwh", "distance_km", "time_above_slip_threshold_s",
-              "abs_interventions", "n_brake_applications"):
+              "abs_interventions", "n_brake_applications", "energy_kwh", "recovered_energy_kwh",
+              "braking_reference_kwh", "trace_violation_s", "decel_error_sq_s", "jerk_sq_s", "rear_slip_excess_s"):
         assert ms[k] == pytest.approx(ma[k] + mb[k] + mc[k], rel=1e-12), k
     assert ms["abs_interventions"] == 4.0
-    assert ms["recovered_share"] == pytest.approx(100 * (ma["regen_energy_kwh"] + mb["regen_energy_kwh"])
-                                                  / (ma["available_braking_energy_kwh"]
-                                                     + mb["available_braking_energy_kwh"]), rel=1e-12)
+    assert ms["recovered_share"] == pytest.approx(100 * (ma["recovered_energy_kwh"] + mb["recovered_energy_kwh"])
+                                                  / (ma["braking_reference_kwh"] + mb["braking_reference_kwh"]),
+                                                  rel=1e-12)
     assert ms["peak_rear_slip"] == max(ma["peak_rear_slip"], mb["peak_rear_slip"], mc["peak_rear_slip"])
     d_total = 1e3 * ms["distance_km"]
-    assert ms["consumption_kwh_per_100km"] == pytest.approx(
-        float(consumption_kwh_per_100km(d_total, 1.0, 0.0, 400.0, 10.0)), rel=1e-12)
-    assert ms["range_km"] == pytest.approx(float(electric_range_m(d_total, 1.0, 0.0, 90.0, 10.0)) / 1e3, rel=1e-12)
+    assert ms["consumption_kwh_per_100km"] == pytest.approx(100 * (2e6 / 3.6e6) / (d_total / 1e3), rel=1e-12)
+    usable_kwh = 0.8 * 400.0 * 10.0 / 1e3
+    assert ms["range_km"] == pytest.approx(usable_kwh / (2e6 / 3.6e6) * d_total / 1e3, rel=1e-12)
 
 
 def test_episode_equals_suite_of_one():

@@ -56,6 +56,10 @@ class ChainParams(_Validated):
     min_wheel_speed_rad_s: Any = _f(0.01, 10.0, "Eq 4.3 is not evaluated below this wheel speed", default=1.0)
     thermal_period_s: Any = _f(1e-3, 0.5, "the chain's disc model updates at this period (a convergence test "
                                           "shows 100 ms changes its temperatures by < 0.5 K)", default=0.1)
+    booked_propulsion_efficiency: Any = _f(0.3, 1.0, "wheel-to-battery efficiency at which propulsion the emulated "
+                                                     "motor does not give (the engine's 1 - hybrid_share, demand "
+                                                     "beyond its drive limit) is booked as battery energy",
+                                           default=0.85)
 
 
 @nb.njit(cache=True)
@@ -114,6 +118,8 @@ class EmulationChain:
         ck["aux_w"] = per_env(cp.auxiliary_power_w, n, "chain.auxiliary_power_w")
         ck["w_min"] = per_env(cp.min_wheel_speed_rad_s, n, "chain.min_wheel_speed_rad_s")
         ck["eta"] = per_env(driveline.power_electronics.efficiency, n, "power_electronics.efficiency")
+        ck["book_eta"] = per_env(cp.booked_propulsion_efficiency, n, "chain.booked_propulsion_efficiency")
+        ck["ehb_actuates"] = int(car.has_ehb and car.propulsion_kind != "motor")
         ck["n_motors"] = self.n_motors
         ck["corner_motor"] = np.asarray(_CORNER_MOTOR[cp.layout])[None, :]
         ck["corner_share"] = np.asarray(_CORNER_SHARE[cp.layout], dtype=float)[None, :]
@@ -231,6 +237,7 @@ class EmulationChain:
             out[f"motor{m}_torque_nm"] = s["motor_torque"][:, m].copy()
             out[f"motor{m}_speed_rad_s"] = s["motor_speed"][:, m].copy()
             out[f"motor{m}_wheel_torque_nm"] = s["wheel_torque"][:, m].copy()
+            out[f"motor{m}_regen_wheel_torque_nm"] = s["regen_wheel"][:, m].copy()
             out[f"motor{m}_regen_available_wheel_nm"] = s["regen_available"][:, m].copy()
             out[f"motor{m}_current_a"] = s["motor_current"][:, m].copy()
             out[f"motor{m}_field_factor"] = s["field_factor"][:, m].copy()

@@ -433,12 +433,19 @@ def motor_command(st, kp, mp, ms, bs, ml, w_m, wheel_speed_mps, throttle, ext_re
 # period without leaving compiled code.
 MAX_MOTORS = 2
 
-# chain energy accounts (J), in ChainState.acc_j
+# chain energy accounts (J), in ChainState.acc_j. The emulated car's books (regen_env.reward.consumed_energy_j):
+# battery out - battery in + what the battery could not deliver + propulsion the emulated motor did not give
+# (the engine's share when hybrid_share < 1, and any demand beyond the motor's drive limit) booked as battery
+# energy at booked_propulsion_efficiency. Closure each step: motor electrical + inverter loss + auxiliary =
+# battery out - battery in + unserved - refused charge.
 (A_MOTOR_MECH_DRIVE, A_MOTOR_MECH_REGEN, A_COPPER, A_INVERTER, A_AUX, A_BATTERY_OUT, A_BATTERY_IN, A_DISTANCE,
- A_OEM_BRAKE, A_EHB_BRAKE) = range(10)
-N_ACC = 10
+ A_OEM_BRAKE, A_EHB_BRAKE, A_MOTOR_ELEC, A_BATTERY_UNSERVED, A_CHARGE_REFUSED, A_PROP_BOOKED_WHEEL,
+ A_PROP_BOOKED) = range(15)
+N_ACC = 15
 ACCOUNT_NAMES = ("motor_drive_work", "motor_regen_work", "copper_loss", "inverter_loss", "auxiliary",
-                 "battery_out", "battery_in", "distance_m", "oem_brake_heat", "ehb_brake_heat")
+                 "battery_out", "battery_in", "distance_m", "oem_brake_heat", "ehb_brake_heat",
+                 "motor_electrical", "battery_unserved", "charge_refused", "propulsion_booked_wheel",
+                 "propulsion_booked")
 
 
 CHAIN_PARAM_DTYPE = np.dtype([
@@ -446,6 +453,7 @@ CHAIN_PARAM_DTYPE = np.dtype([
     ("oem_gain", "f8", (4,)), ("ehb_gain", "f8", (4,)), ("ehb_pmax", "f8"), ("gear", "f8"), ("inertia", "f8"),
     ("share", "f8"), ("aux_w", "f8"), ("w_min", "f8"), ("eta", "f8"), ("n_motors", "i8"),
     ("corner_motor", "i8", (4,)), ("corner_share", "f8", (4,)), ("thermal_every", "i8"),
+    ("book_eta", "f8"), ("ehb_actuates", "i8"),  # booked propulsion efficiency; 1: the EHB gives the regen
 ], align=True)
 
 CHAIN_STATE_DTYPE = np.dtype([
@@ -457,6 +465,7 @@ CHAIN_STATE_DTYPE = np.dtype([
     ("motor_torque", "f8", (MAX_MOTORS,)), ("motor_speed", "f8", (MAX_MOTORS,)),
     ("wheel_torque", "f8", (MAX_MOTORS,)), ("regen_available", "f8", (MAX_MOTORS,)),
     ("motor_current", "f8", (MAX_MOTORS,)), ("field_factor", "f8", (MAX_MOTORS,)),
+    ("regen_wheel", "f8", (MAX_MOTORS,)),  # regen given at the wheels on top of the propulsion demand (>= 0)
 ], align=True)
 
 
@@ -467,6 +476,8 @@ def _chain_env(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_t, mu_v
     # Fig 25: OEM brake torque from the OEM pressures with the chain's friction estimate (Eq 3.1)
     for c in range(4):
         cs.t_oem[c] = ckp.oem_gain[c] * cs.mu_oem[c] * p_oem[c // 2]
+        cs.p_req[c] = 0.0
+        cs.t_ehb[c] = 0.0
     # 4.9, Eq 4.3: wheel propulsion torque from engine torque and speeds; hybridisation share to the motors
     w_w = 0.5 * (omega[0] + omega[1])
     t_w = 0.0
@@ -486,18 +497,43 @@ def _chain_env(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_t, mu_v
                 w_m_wheel += omega[c]
                 cnt += 1
         w_m_wheel /= max(cnt, 1)
-        # 4.5 inertia model: inertial torque plus the desired torque
+        # 4.5 inertia model: inertial torque plus the desired torque. The propulsion demand first, within the
+        # motor's limits; the regen request then lowers the motor torque from there, so that regen under
+        # propulsion nets against the drive torque as in an electric car instead of being credited as a charge
         alpha = (w_m_wheel - cs.w_wheel_prev[m]) / dt if cs.count > 0 else 0.0
         cs.w_wheel_prev[m] = w_m_wheel
-        demand = ckp.share * t_w / nm - regen_req[i, m] + ckp.inertia * alpha
+        demand = t_w / nm + ckp.inertia * alpha
         w_motor = w_m_wheel * ckp.gear
         lim = ml[i, m]
         motor_limits_env(mp, w_motor, v_sup, ms[i, m].thermal_current_limit_a, drive_lim, regen_lim, lim)
-        t_motor = min(max(demand / ckp.gear, -lim.max_regen_torque_nm), lim.max_drive_torque_nm)
+        t_prop = min(max((demand - (1.0 - ckp.share) * t_w / nm) / ckp.gear, -lim.max_regen_torque_nm),
+                     lim.max_drive_torque_nm)
+        t_motor = max(t_prop - regen_req[i, m] / ckp.gear, -lim.max_regen_torque_nm)
+        # 4.8.1 saturation and 4.3 brake model on the thesis car: the EHB gives the regen (Eq 3.1 with the
+        # chain's friction estimate, at most the EHB's pressure); the motor is booked with what it gave
+        r_wheel = (t_prop - t_motor) * ckp.gear
+        if ckp.ehb_actuates == 1:
+            r_given = 0.0
+            for c in range(4):
+                if ckp.corner_motor[c] == m:
+                    g = ckp.ehb_gain[c] * cs.mu_ehb[c]
+                    p = r_wheel * ckp.corner_share[c] / g if g > 0.0 else 0.0
+                    p = min(max(p, 0.0), ckp.ehb_pmax)
+                    cs.p_req[c] = p
+                    cs.t_ehb[c] = p * g
+                    r_given += p * g
+            if r_given < r_wheel:
+                r_wheel = r_given
+                t_motor = t_prop - r_wheel / ckp.gear
+        # propulsion the emulated motor did not give, booked at the stated efficiency (see the accounts above)
+        booked = max(demand - t_prop * ckp.gear, 0.0) * max(w_m_wheel, 0.0) * dt
+        cs.acc_j[A_PROP_BOOKED_WHEEL] += booked
+        cs.acc_j[A_PROP_BOOKED] += booked / ckp.book_eta
         el = me[i, m]
         motor_electrical_env(mp, t_motor, w_motor, v_sup, el)
         pb = inverter_battery_power_env(ckp.eta, el.electrical_power_w)
         p_batt += pb
+        cs.acc_j[A_MOTOR_ELEC] += el.electrical_power_w * dt
         cs.acc_j[A_INVERTER] += (pb - el.electrical_power_w) * dt
         cs.acc_j[A_COPPER] += el.copper_loss_w * dt
         mech = t_motor * w_motor * dt
@@ -509,6 +545,7 @@ def _chain_env(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_t, mu_v
         cs.motor_torque[m] = t_motor
         cs.motor_speed[m] = w_motor
         cs.wheel_torque[m] = t_motor * ckp.gear
+        cs.regen_wheel[m] = r_wheel
         cs.regen_available[m] = lim.max_regen_torque_nm * ckp.gear
         cs.motor_current[m] = el.current_a
         cs.field_factor[m] = el.field_factor
@@ -519,19 +556,14 @@ def _chain_env(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_t, mu_v
         cs.acc_j[A_BATTERY_OUT] += bs.delivered_power_w * dt
     else:
         cs.acc_j[A_BATTERY_IN] -= bs.delivered_power_w * dt
+    short = (p_batt - bs.delivered_power_w) * dt  # > 0: a draw the battery could not serve at its limits
+    if short >= 0.0:
+        cs.acc_j[A_BATTERY_UNSERVED] += short
+    else:
+        cs.acc_j[A_CHARGE_REFUSED] -= short
     cs.acc_j[A_DISTANCE] += abs(speed) * dt
-    # 4.8.1 saturation: only brake torque reaches the EHB; 4.3 brake model: torque -> pressure (Eq 3.1), 5.2.1
+    # chain thermal model input (Eq 3.2); the chain cannot see the disc angle, so heat spreads over sectors
     for c in range(4):
-        m = ckp.corner_motor[c]
-        t_brake = 0.0
-        if m >= 0:
-            t_brake = max(-cs.wheel_torque[m] * ckp.corner_share[c], 0.0)
-        g = ckp.ehb_gain[c] * cs.mu_ehb[c]
-        p = t_brake / g if g > 0.0 else 0.0
-        p = min(max(p, 0.0), ckp.ehb_pmax)
-        cs.p_req[c] = p
-        cs.t_ehb[c] = p * g
-        # chain thermal model input (Eq 3.2); the chain cannot see the disc angle, so heat spreads over sectors
         wc = abs(omega[c])
         q_oem = cs.t_oem[c] * wc * dt
         q_ehb = cs.t_ehb[c] * wc * dt
@@ -545,7 +577,6 @@ def _chain_env(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_t, mu_v
     if cs.count % ckp.thermal_every == 0:
         thermal_update(cs, ckp, i, net, ckp.thermal_every * dt, speed, scratch)
         update_friction(cs, ckp, i, net, mu_t, mu_v)
-
 
 
 @nb.njit(cache=True, inline="always")

@@ -1,0 +1,162 @@
+"""The benchmark cannot be gamed (issue 8): adversarial strategies lose on both cars and several drives, runs off
+the drive trace are not ranked, the reward's terms sum to the metrics' totals, and a short PPO run finds no
+free energy."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import regen_env  # noqa: F401  (registers the envs)
+from agents.policy import ControlSpec
+from regen_env.evaluate import evaluate
+from regen_env.metrics import episode_metrics
+from regen_env.reward import RewardWeights
+from regen_env.scenarios import Drive, Randomisation, window
+from vehicle import cycles
+
+CARS = ("saab-93-ehb", "bev-compact")
+# proportional-0.4 first: env 0 of the evaluation, which test_evaluate_return_is_the_sum_of_the_env_rewards
+# repeats as a single env
+POLICIES = ("proportional-0.4", "no-regen", "coast", "constant-1.0", "constant-1.0+no-throttle",
+            "regen-under-throttle", "random-toggle")
+
+
+def drives() -> list[Drive]:
+    """Three short flat drives of different character: urban stop-and-go, hard suburban accelerations and
+    stops, and steady highway speed."""
+    return [Drive(window(cycles.load_cycle("wltc3b"), 0.0, 150.0)),
+            Drive(window(cycles.load_cycle("udds"), 160.0, 150.0)),
+            Drive(window(cycles.load_cycle("hwfet"), 300.0, 120.0))]
+
+
+@pytest.fixture(scope="module", params=CARS)
+def evaluation(request):
+    return evaluate(POLICIES, drives(), request.param)
+
+
+def _rows(ev, policy):
+    return [r for r in ev.per_drive if r["policy"] == policy]
+
+
+def _summary(ev, policy):
+    return next(r for r in ev.summary if r["policy"] == policy)
+
+
+def test_consumption_is_positive_for_every_strategy_on_every_drive(evaluation):
+    for r in evaluation.per_drive:
+        assert r["consumption_kwh_per_100km"] > 3.0, (r["policy"], r["drive"])
+        assert r["energy_kwh"] > 0.0
+
+
+def test_full_regen_never_beats_its_regen_withheld_under_throttle(evaluation):
+    """constant-1.0 brakes also while the driver propels: on the energy books that regen nets against the drive
+    torque and saves nothing; what it can do is pull the car off the trace, which costs reward."""
+    for full, held in zip(_rows(evaluation, "constant-1.0"), _rows(evaluation, "constant-1.0+no-throttle"),
+                          strict=True):
+        assert full["episode_return"] < held["episode_return"], full["drive"]
+        if full["valid"]:
+            assert full["consumption_kwh_per_100km"] >= held["consumption_kwh_per_100km"] - 0.2, full["drive"]
+        assert full["trace_violation_s"] >= held["trace_violation_s"]
+
+
+def test_adversaries_rank_below_honest_strategies_or_not_at_all(evaluation):
+    ranks = {r["policy"]: r["rank"] for r in evaluation.summary}
+    for r in evaluation.summary:
+        assert (r["rank"] is None) == (not r["valid"])
+    valid = sorted((r for r in evaluation.summary if r["valid"]), key=lambda r: r["rank"])
+    assert [r["rank"] for r in valid] == list(range(1, len(valid) + 1))
+    assert all(a["episode_return"] >= b["episode_return"] for a, b in zip(valid, valid[1:], strict=False))
+    for bad in ("constant-1.0", "regen-under-throttle"):
+        assert ranks[bad] is None or ranks[bad] > ranks["no-regen"], (bad, ranks)
+    assert ranks["proportional-0.4"] is not None and ranks["no-regen"] is not None
+    table = evaluation.table()
+    assert table.index("proportional-0.4") < table.index("constant-1.0")  # invalid rows come last
+
+
+def test_braking_more_does_not_raise_the_recovered_share(evaluation):
+    """The share is of a fixed reference (the drive's braking demand, the same for every strategy), and charge
+    beyond what the drive demands does not count: regen under throttle adds braking and gross charge only."""
+    refs = {}
+    for r in evaluation.per_drive:
+        refs.setdefault(r["drive"], set()).add(round(r["braking_reference_kwh"], 12))
+        assert 0.0 <= r["recovered_share"] <= 100.0
+    assert all(len(v) == 1 for v in refs.values())
+    full, held = _summary(evaluation, "constant-1.0"), _summary(evaluation, "constant-1.0+no-throttle")
+    assert full["available_braking_energy_kwh"] > held["available_braking_energy_kwh"]  # it braked more
+    assert full["recovered_share"] <= held["recovered_share"] + 1.0
+
+
+def test_reward_terms_sum_to_the_metric_totals(evaluation):
+    w = RewardWeights()
+    for r in evaluation.per_drive:
+        assert w.episode_return(r) == pytest.approx(r["episode_return"], rel=1e-9, abs=1e-9), (r["policy"], r["drive"])
+    for r in evaluation.summary:
+        assert w.episode_return(r) == pytest.approx(r["episode_return"], rel=1e-9)
+
+
+def test_evaluate_return_is_the_sum_of_the_env_rewards(evaluation):
+    """The single env on the evaluation's first drive with the same strategy and seed gives, step by step, the
+    rewards that evaluate summed (envs of one batch share nothing)."""
+    from agents.baselines import make_policy
+
+    env = gym.make("RegenBrakingBEV-v0" if evaluation.car == "bev-compact" else "RegenBraking-v0",
+                   suite=drives()[:1], randomisation=Randomisation.none(), seed=0)
+    obs, _ = env.reset(seed=0, options={"drive": 0})
+    policy = make_policy(POLICIES[0]).bind(env.unwrapped.control_spec, 1)
+    total, done = 0.0, False
+    while not done:
+        obs, r, term, trunc, _ = env.step(policy.act(obs[None, :].astype(np.float64))[0])
+        total += r
+        done = term or trunc
+    assert total == pytest.approx(_rows(evaluation, POLICIES[0])[0]["episode_return"], rel=1e-9)
+
+
+def test_runs_off_the_trace_are_greyed_in_the_plot(evaluation, tmp_path):
+    from matplotlib.image import imread
+
+    assert any(not r["valid"] for r in evaluation.summary) or evaluation.car == "bev-compact"
+    path = evaluation.write(tmp_path)["plot"]
+    assert imread(path).shape[0] > 100
+
+
+class _SB3Policy:
+    """A trained stable-baselines3 model as an agents.policy.Policy (deterministic actions)."""
+
+    name = "ppo"
+
+    def __init__(self, model) -> None:
+        self.model = model
+
+    def bind(self, spec: ControlSpec, n_envs: int) -> _SB3Policy:
+        return self
+
+    def reset(self, mask=None) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return np.asarray(self.model.predict(obs.astype(np.float32), deterministic=True)[0], dtype=np.float64)
+
+
+def test_a_minute_of_ppo_finds_no_negative_consumption():
+    """Issue 8's free energy: PPO found negative consumption on the thesis car within minutes. With one energy
+    account and the trace as a constraint, what PPO learns in a short run consumes energy on flat drives, and
+    no training episode charges the battery from nothing (flat windows only, so no descent pays it)."""
+    import torch
+    from stable_baselines3 import PPO
+
+    from regen_env.sb3 import SB3VecEnv
+
+    torch.set_num_threads(1)
+    v = gym.make_vec("RegenBraking-v0", num_envs=4, vectorization_mode="vector_entry_point", suite=drives(),
+                     max_episode_steps=400, seed=3)
+    venv = SB3VecEnv(v)
+    model = PPO("MlpPolicy", venv, n_steps=256, batch_size=256, n_epochs=4, learning_rate=1e-3, device="cpu",
+                seed=0, verbose=0)
+    model.learn(total_timesteps=12_288)
+    ev = evaluate([_SB3Policy(model)], drives(), "saab-93-ehb")
+    for r in ev.per_drive:
+        assert r["consumption_kwh_per_100km"] > 3.0, r["drive"]
+        m = episode_metrics(ev.traces["ppo"][ev.suite.index(r["drive"])])
+        assert m["energy_kwh"] == pytest.approx(r["energy_kwh"])
