@@ -37,7 +37,7 @@ def _cmd_zoo(a: argparse.Namespace) -> int:
     from agents.modelzoo import publish, zoo_entries
 
     if a.publish:
-        dest = publish(a.publish, a.name or Path(a.publish).name)
+        dest = publish(a.publish, a.name or Path(a.publish).name, command=a.command)
         print(f"published {a.publish} as zoo:{dest.name} ({dest})")
         return 0
     rows = zoo_entries()
@@ -101,6 +101,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     z.add_argument("--json", action="store_true", help="one JSON list: name, car, algo, train_command, metrics")
     z.add_argument("--publish", default=None, metavar="RUN_DIR", help="copy a `regen train` run into the zoo")
     z.add_argument("--name", default=None, help="zoo name for --publish (default: the run directory's name)")
+    z.add_argument("--command", default=None,
+                   help="with --publish CHECKPOINT.zip of a run stopped early: that run's `regen train` command")
     z.set_defaults(func=_cmd_zoo)
 
     p = sub.add_parser("pareto", help="energy against pedal feel: trained sweeps, zoo models and baselines")

@@ -12,6 +12,8 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from agents.trained import ZOO_DIR, zoo_names
 
 ZOO_FILES = ("model.zip", "vecnormalize.pkl", "meta.json", "curve.png", "evaluations.npz")
@@ -32,6 +34,7 @@ def zoo_entries(zoo_dir: Path = ZOO_DIR) -> list[dict[str, Any]]:
                     "train_command": meta.get("train_command"), "metrics": meta.get("metrics", {}),
                     "env_id": meta.get("env_id"), "n_timesteps": meta.get("n_timesteps"),
                     "wall_time_s": meta.get("wall_time_s"), "control_period_s": meta.get("control_period_s"),
+                    "stopped_at_checkpoint": meta.get("stopped_at_checkpoint"),
                     "size_bytes": sum(f.stat().st_size for f in (zoo_dir / name).iterdir() if f.is_file())})
     return out
 
@@ -63,9 +66,70 @@ def held_out_metrics(policy: str, car: str, control_period_s: float, baseline: s
             baseline: rows[baseline]}
 
 
-def publish(run_dir: str | Path, name: str, zoo_dir: Path = ZOO_DIR, evaluate: bool = True) -> Path:
-    """Copy a `regen train` run into the zoo as `name`, with its held-out metrics in meta.json."""
+def checkpoint_meta(checkpoint: str | Path, command: str) -> dict[str, Any]:
+    """meta.json for a checkpoint of a run that was stopped before its end: the run's `regen train` command
+    (parsed again for its env, hyper-parameters and seed), the checkpoint's timesteps, and the wall time from
+    the run's first TensorBoard event to the checkpoint's file."""
+    import shlex
+
+    from agents.train import ENV_IDS, find_model_files, load_hyperparams, make_venv, parse_overrides, run_meta
+    from regen_env.cli import build_parser
+
+    model_zip, vn = find_model_files(checkpoint)
+    argv = shlex.split(command)
+    if argv[:2] != ["regen", "train"]:
+        raise ValueError(f"command {command!r}: expected the run's `regen train ...` command")
+    a = build_parser().parse_args(argv[1:])
+    env_id = a.env or ENV_IDS[a.car]
+    hp = load_hyperparams(a.algo, env_id, parse_overrides(a.params))
+    ekw = {**dict(hp.get("env_kwargs") or {}), **parse_overrides(a.env_kwargs)}
+    n_envs = int(a.n_envs or hp.get("n_envs", 1))
+    venv = make_venv(env_id, 1, a.seed, ekw)
+    core = venv.venv.vector_env.unwrapped.core
+    steps = int(model_zip.stem.split("_")[-2])
+    run = model_zip.parent.parent
+    events = sorted(run.glob("tb/*/events.out.tfevents.*"))
+    start = float(events[0].name.split(".")[3]) if events else model_zip.stat().st_mtime
+    from agents.train import held_out_windows
+
+    meta = run_meta(core, env_id, a.algo, hp, ekw, a.seed, n_envs, vn is not None,
+                    [d.scenario.name for d in held_out_windows()] if a.eval_freq > 0 else [], command,
+                    model_zip.stat().st_mtime - start, steps)
+    venv.close()
+    meta["stopped_at_checkpoint"] = (f"{model_zip.name} of a run of {a.n_timesteps} timesteps, stopped there for "
+                                     "time; its learning-rate schedule had not reached its end")
+    return meta
+
+
+def publish(run_dir: str | Path, name: str, zoo_dir: Path = ZOO_DIR, evaluate: bool = True,
+            command: str | None = None) -> Path:
+    """Copy a `regen train` run (or, with its `command`, a checkpoint .zip of a run stopped early) into the zoo
+    as `name`, with its held-out metrics in meta.json."""
     run = Path(run_dir)
+    if run.suffix == ".zip":
+        if command is None:
+            raise ValueError("publishing a checkpoint needs the run's `regen train` command (--command)")
+        from agents.train import find_model_files
+
+        model_zip, vn = find_model_files(run)
+        staging = zoo_dir / f".{name}.staging"
+        staging.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(model_zip, staging / "model.zip")
+        if vn is not None:
+            shutil.copy2(vn, staging / "vecnormalize.pkl")
+        src = model_zip.parent.parent
+        if (src / "evaluations.npz").is_file():
+            from agents.train import plot_curve
+
+            ev = np.load(src / "evaluations.npz")
+            keep = ev["timesteps"] <= int(model_zip.stem.split("_")[-2])
+            np.savez(staging / "evaluations.npz", **{k: ev[k][keep] for k in ev.files})
+            plot_curve(staging / "evaluations.npz", staging / "curve.png", title=f"{name}: held-out windows")
+        (staging / "meta.json").write_text(json.dumps(checkpoint_meta(run, command), indent=1))
+        try:
+            return publish(staging, name, zoo_dir, evaluate)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
     meta_path = run / "meta.json"
     if not meta_path.is_file():
         raise ValueError(f"run_dir {str(run)!r}: no meta.json (expected a directory `regen train` wrote)")

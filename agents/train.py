@@ -209,7 +209,6 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
         command: the command line recorded in meta.json as `train_command`.
         torch_threads: torch's intra-op threads (1: the simulation keeps the other core).
     """
-    import stable_baselines3
     import torch
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
     from stable_baselines3.common.vec_env import VecNormalize
@@ -256,7 +255,7 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
         from regen_env.scenarios import Randomisation
 
         n_eval = int(n_eval_episodes or len(windows))
-        eval_env = make_venv(env_id, min(len(windows), 16), seed + 10_000,
+        eval_env = make_venv(env_id, max(min(len(windows), n_eval, 16), 1), seed + 10_000,
                              {**ekw, "suite": windows, "randomisation": Randomisation.none()})
         if norm is not None:
             eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
@@ -283,27 +282,38 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
     if isinstance(model.get_env(), VecNormalize):
         vn_path = out / "vecnormalize.pkl"
         model.get_env().save(str(vn_path))
-    core = _core_of(model.get_env())
-    ctrl = float(core.control_period_s)
-    meta = {
-        "env_id": env_id, "car": CARS.get(env_id, core.setup.car.name), "algo": algo,
-        "n_timesteps": int(model.num_timesteps), "trained_timesteps_this_run": int(model.num_timesteps) - start_steps,
-        "seed": int(seed), "n_envs": n_envs, "hyperparams": _json_safe(hp),
-        "env_kwargs": _json_safe({k: v for k, v in ekw.items() if k != "suite"}),
-        "reward_weights": dict(zip(_weight_names(), core.weights.as_array().tolist(), strict=True)),
-        "control_period_s": ctrl, "observation_names": list(core.observation_names), "n_motors": int(core.n_motors),
-        "action": "SB3 acts on Box(-1, 1); the env's action is (a + 1) / 2 of peak wheel torque",
-        "normalize": norm is not None, "held_out_eval_drives": [d.scenario.name for d in windows],
-        "train_command": command or _default_command(env_id, algo, total, seed, n_envs, hyperparams, out),
-        "wall_time_s": round(wall, 1), "resumed_from": str(resume) if resume is not None else None,
-        "versions": {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__},
-        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-    }
+    meta = run_meta(_core_of(model.get_env()), env_id, algo, hp, ekw, seed, n_envs, norm is not None,
+                    [d.scenario.name for d in windows],
+                    command or _default_command(env_id, algo, total, seed, n_envs, hyperparams, out), wall,
+                    int(model.num_timesteps), start_steps, resume)
     (out / "meta.json").write_text(json.dumps(meta, indent=1))
     if (out / "evaluations.npz").exists():
         plot_curve(out / "evaluations.npz", out / "curve.png", title=f"{algo.upper()} on {env_id}")
     model.get_env().close()
     return TrainResult(out, model_path, vn_path, meta)
+
+
+def run_meta(core, env_id: str, algo: str, hp: dict, ekw: dict, seed: int, n_envs: int, normalize: bool,
+             eval_drives: list[str], command: str, wall_s: float, num_timesteps: int, start_steps: int = 0,
+             resume: str | Path | None = None) -> dict[str, Any]:
+    """meta.json of a run: what was trained, on which env (its observation names and control period), how."""
+    import stable_baselines3
+    import torch
+
+    return {
+        "env_id": env_id, "car": CARS.get(env_id, core.setup.car.name), "algo": algo,
+        "n_timesteps": int(num_timesteps), "trained_timesteps_this_run": int(num_timesteps) - int(start_steps),
+        "seed": int(seed), "n_envs": int(n_envs), "hyperparams": _json_safe(hp),
+        "env_kwargs": _json_safe({k: v for k, v in ekw.items() if k != "suite"}),
+        "reward_weights": dict(zip(_weight_names(), core.weights.as_array().tolist(), strict=True)),
+        "control_period_s": float(core.control_period_s), "observation_names": list(core.observation_names),
+        "n_motors": int(core.n_motors),
+        "action": "SB3 acts on Box(-1, 1); the env's action is (a + 1) / 2 of peak wheel torque",
+        "normalize": bool(normalize), "held_out_eval_drives": list(eval_drives), "train_command": command,
+        "wall_time_s": round(float(wall_s), 1), "resumed_from": str(resume) if resume is not None else None,
+        "versions": {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__},
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
 
 
 def _weight_names() -> list[str]:

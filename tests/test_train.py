@@ -141,3 +141,29 @@ def test_off_policy_algorithms_train_and_act(algo, tmp_path):
     obs, _ = env.reset(seed=0)
     a = pol.bind(env.control_spec, 2).act(obs)
     assert a.shape == (2, 1) and np.all((a >= 0) & (a <= 1))
+
+
+def test_readme_training_snippet_updates_before_it_ends():
+    """The README's PPO snippet collects at most its learn() budget before each update (SB3's default
+    n_steps=2048 at 1024 envs collected 2 M steps before the first one and looked hung)."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).parents[1] / "README.md").read_text()
+    n_envs = int(re.search(r'make_vec\("RegenBraking-v0", num_envs=(\d+)', text).group(1))
+    line = next(ln for ln in text.splitlines() if 'PPO("MlpPolicy", SB3VecEnv(vec)' in ln)
+    n_steps = int(re.search(r"n_steps=(\d+)", line).group(1))
+    total = int(re.search(r"learn\(([\d_]+)\)", line).group(1).replace("_", ""))
+    assert total // (n_envs * n_steps) >= 2 and total <= 20_000  # updates, and well under a minute of steps
+
+
+def test_train_cli_misuse_is_one_line_and_exit_2(tmp_path, capsys):
+    from regen_env.cli import main
+
+    assert main(["train", "--n-timesteps", "0", "--out", str(tmp_path / "a"), "--quiet"]) == 2
+    assert "n_timesteps = 0" in capsys.readouterr().err
+    (tmp_path / "f").write_text("x")
+    assert main(["train", "--n-timesteps", "8", "--out", str(tmp_path / "f"), "--quiet"]) == 2
+    assert "is a file" in capsys.readouterr().err
+    assert main(["train", "--car", "tesla", "--quiet"]) == 2
+    assert main(["train", "-params", "oops", "--out", str(tmp_path / "b"), "--quiet"]) == 2
