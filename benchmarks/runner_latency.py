@@ -1,8 +1,9 @@
 """The hardware runner's loop timing at 100 Hz against the simulated car over CAN (SIL).
 
 The simulated car (plant + SBC EHB unit + operator panel, hardware.sil.serve_car) runs in a second process
-on the wall clock and talks to the runner over python-can's udp_multicast interface (or, --interface virtual,
-in a thread of this process, sharing its interpreter lock). The runner runs its real-time loop
+on the wall clock (SCHED_FIFO below the runner's priority, on the other core) and talks to the runner over
+python-can's udp_multicast interface (or, --interface virtual, in a thread of this process, sharing its
+interpreter lock). The runner runs its real-time loop
 (hardware.runner.Runner.run) with SCHED_FIFO, mlockall, the garbage collector off and a pinned core where the
 OS allows (warnings say where not), arms, and drives the EHB with the proportional strategy over WLTC.
 
@@ -37,9 +38,14 @@ if str(REPO) not in sys.path:
 TARGETS = {"runner_cycle_p99_us": 1000.0, "deadline_misses": 0}
 
 
-def _car(interface: str, channel: str, duration_s: float, q) -> None:
+def _car(interface: str, channel: str, duration_s: float, q, realtime: bool = False) -> None:
+    from hardware import rt
     from hardware.sil import serve_car
 
+    if realtime:  # the simulated car keeps its own 10 ms on the other core (one below the runner's priority)
+        st = rt.enter(rt.RealtimeSettings(priority=40, cpu=0, lock_memory=False, gc_off=False))
+        for w in st.warnings:
+            print(f"simulated car real-time: {w}", file=sys.stderr)
     q.put(serve_car(interface, channel, "wltc3b", duration_s=duration_s))
 
 
@@ -62,7 +68,8 @@ def main() -> int:
     warm_s = 1.0
     q = mp.get_context("spawn").Queue() if a.interface == "udp_multicast" else None
     if a.interface == "udp_multicast":
-        car = mp.get_context("spawn").Process(target=_car, args=(a.interface, channel, duration + warm_s + 2.0, q))
+        car = mp.get_context("spawn").Process(target=_car, args=(a.interface, channel, duration + warm_s + 10.0, q,
+                                                                 not a.no_realtime))
     else:
         import queue
 
@@ -73,6 +80,7 @@ def main() -> int:
     warm = Runner(ReplayBus(), a.policy)  # compile and warm the kernels before the clock starts
     for k in range(5):
         warm.cycle(k * period)
+    warm.bus.shutdown()
     bus = make_bus(a.interface, channel)
     runner = Runner(bus, a.policy)
     car.start()
@@ -91,6 +99,7 @@ def main() -> int:
         "deadline_misses": stats["deadline_misses"],
         "deadline_misses_per_10k": round(misses_per_10k, 2),
         "cycles": stats["cycles"], "lagging": stats["lagging"], "final_gate_state": runner.gate.state.name.lower(),
+        "gate_fault": runner.gate.fault_name, "gate_fault_reason": runner.gate.fault_reason,
         "ehb_remote_cycles": car_stats["remote_cycles"], "interface": a.interface, "policy": a.policy,
         "realtime_applied": stats["realtime_applied"], "realtime_warnings": stats["realtime_warnings"],
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "

@@ -134,6 +134,15 @@ def control_spec(setup: CarSetup, obs: ObservationBuilder, n_motors: int, period
                                                    control_period_s=period_s))
 
 
+def policy_name(policy: str) -> str:
+    """The make_policy name of a strategy name or a saved model's path (a .zip becomes "sb3:PATH")."""
+    if policy.endswith(".zip") and not policy.startswith(("sb3:", "zoo:")):
+        if not Path(policy).is_file():
+            raise ValueError(f"policy = {policy!r}: no such model file")
+        return f"sb3:{policy}"
+    return policy
+
+
 def load_policy(policy: str | Policy | Callable) -> Policy:
     """A Policy from a make_policy name ("proportional-0.4", "sb3:PATH" where agents supports it), a saved
     stable-baselines3 model (a .zip path, through make_policy("sb3:PATH")), a Policy object, or a callable
@@ -141,11 +150,7 @@ def load_policy(policy: str | Policy | Callable) -> Policy:
     from agents.baselines import make_policy
 
     if isinstance(policy, str):
-        name = policy
-        if name.endswith(".zip") and not name.startswith("sb3:"):
-            if not Path(name).is_file():
-                raise ValueError(f"policy = {name!r}: no such model file")
-            name = f"sb3:{name}"
+        name = policy_name(policy)
         try:
             return make_policy(name)
         except ValueError as e:

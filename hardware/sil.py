@@ -31,7 +31,7 @@ from vehicle.cycles import scenario_by_name
 
 from .dbc import CMD, Codec, FrameError, codec
 from .gate import GateConfig, GateState
-from .runner import Runner, RunnerConfig
+from .runner import Runner, RunnerConfig, policy_name
 from .sim_car import OperatorPanel, SbcSettings, SimulatedCar
 
 PARITY_KEYS = ("regen_energy_kwh", "recovered_share", "pedal_predictability", "pedal_map_deviation_mps2",
@@ -270,7 +270,7 @@ def run_sil(policy, preset: str | CarSetup = "saab-93-ehb", cycle="wltc3b", road
             b.shutdown()
     env_metrics = diff = None
     if with_env:
-        traces, _ = rollout([policy if isinstance(policy, str) else runner.policy], [drive], setup,
+        traces, _ = rollout([policy_name(policy) if isinstance(policy, str) else runner.policy], [drive], setup,
                             control_period_s=period, seed=seed)
         tr = next(iter(traces.values()))[0]
         env_metrics = episode_metrics(tr, MetricSettings())

@@ -218,3 +218,25 @@ def test_runner_accepts_a_callable_policy():
     r = Runner(ReplayBus(), lambda obs: np.full((1, 1), 0.5))
     out = r.cycle(1.0)
     assert out.state == GateState.DISARMED and r.last_action[0, 0] == 0.5 and r.regen_nm.sum() == 0.0
+
+
+def test_a_saved_sb3_model_runs_on_the_runner_with_parity(tmp_path):
+    """A stable-baselines3 model .zip (untrained, deterministic) deploys through the runner unchanged."""
+    pytest.importorskip("stable_baselines3")
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+
+    import regen_env  # noqa: F401  (registers the envs)
+    from regen_env.sb3 import SB3VecEnv
+
+    vec = gym.make_vec("RegenBraking-v0", num_envs=1, vectorization_mode="vector_entry_point", control_period_s=0.01)
+    model = PPO("MlpPolicy", SB3VecEnv(vec), device="cpu", seed=0, policy_kwargs={"net_arch": [8]})
+    import torch
+
+    with torch.no_grad():  # untrained, but asking for regen: the mean action sits at 0.6 of the action box
+        model.policy.action_net.bias.fill_(0.2)
+    model.save(tmp_path / "model.zip")
+    vec.close()
+    res = run_sil(str(tmp_path / "model.zip"), cycle=cycles.stop(v0_mps=12.0, decel_mps2=3.0, hold_s=0.3))
+    assert res.policy.startswith("sb3:") and res.final_state == "active" and res.unsafe_commands == 0
+    assert abs(res.difference_percent["regen_energy_kwh"]) <= 2.0 and res.sil["regen_energy_kwh"] > 0.0
