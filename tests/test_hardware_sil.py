@@ -15,6 +15,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
 
 from hardware.faults import FAULTS, run_fault
 from hardware.gate import GateState
@@ -240,3 +241,65 @@ def test_a_saved_sb3_model_runs_on_the_runner_with_parity(tmp_path):
     res = run_sil(str(tmp_path / "model.zip"), cycle=cycles.stop(v0_mps=12.0, decel_mps2=3.0, hold_s=0.3))
     assert res.policy.startswith("sb3:") and res.final_state == "active" and res.unsafe_commands == 0
     assert abs(res.difference_percent["regen_energy_kwh"]) <= 2.0 and res.sil["regen_energy_kwh"] > 0.0
+
+
+def _frames_strategy():
+    from hypothesis import strategies as st
+
+    from hardware.dbc import codec
+
+    cdc = codec()
+    names = sorted(cdc.by_name)
+
+    def build(args):
+        name, counter, fracs, corrupt = args
+        sp = cdc.spec(name)
+        vals = [lo + f * (hi - lo) for f, lo, hi in zip(fracs, sp.phys_min, sp.phys_max, strict=False)]
+        vals += [0.0] * (len(sp.signals) - len(vals))
+        data = bytes(cdc.encode(name, vals, counter))
+        if corrupt == 1:
+            data = data[:5]
+        elif corrupt == 2:
+            data = bytes([data[0] ^ 0x10]) + data[1:]
+        return can.Message(arbitration_id=sp.frame_id, data=data, is_extended_id=False)
+
+    frame = st.tuples(st.sampled_from(names), st.integers(0, 15), st.lists(st.floats(0, 1), max_size=6),
+                      st.sampled_from([0, 0, 0, 1, 2])).map(build)
+    return st.lists(st.lists(frame, max_size=14), min_size=1, max_size=20)
+
+
+@pytest.fixture(scope="module")
+def fuzz_runner_factory():
+    from hardware.replay import ReplayBus
+    from hardware.runner import Runner
+
+    def make():
+        bus = ReplayBus()
+        return bus, Runner(bus, "proportional-0.4")
+
+    make()  # compile once
+    return make
+
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(periods=_frames_strategy())
+def test_fuzz_the_runner_random_frames_random_orders_no_crash_no_unsafe_frame(fuzz_runner_factory, periods):
+    from hardware.dbc import CMD, codec
+    from hardware.gate import GateConfig
+
+    cdc, limit = codec(), GateConfig()
+    bus, runner = fuzz_runner_factory()
+    prev = np.zeros(4)
+    for k, frames in enumerate(periods):
+        bus.rx.extend(frames)
+        runner.cycle(100.0 + 0.01 * k)
+        for m in [m for m in bus.sent if m.arbitration_id == cdc.spec(CMD).frame_id]:
+            d = cdc.decode_dict(m.arbitration_id, m.data)
+            p = np.array([d[f"ehb_request_{c}_pa"] for c in ("fl", "fr", "rl", "rr")])
+            assert np.all(p <= limit.max_pressure_pa + 1) and (p - prev).max() <= 20e5 + 5001
+            assert d["ehb_enable"] > 0.5 or not np.any(p > 0)
+            if np.any(p > 0):
+                assert runner.gate.state == GateState.ACTIVE
+            prev = p
+        bus.sent.clear()
