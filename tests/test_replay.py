@@ -24,10 +24,12 @@ def test_replay_follows_the_measured_speed(result):
 
 
 def test_replay_predicts_the_battery_energy_to_within_the_known_model_error(result):
-    # one short urban excerpt with air-con: the plant under-predicts by ~18 % (missing auxiliaries, see docs)
+    # one short urban excerpt with air-con: the plant under-predicts (missing auxiliaries, see docs). The battery
+    # at rest feeds 300 W - 1 kW beyond the logged heating and air-con (docs/bmw_i3_replay.md); over these 400 s
+    # that is 0.033-0.111 kWh of the 0.467 kWh, so the prediction lies at 76-93 % of the measurement, +-2 %
     assert result.measured_battery_energy_kwh == pytest.approx(0.467, abs=0.002)
-    assert 0.6 * result.measured_battery_energy_kwh < result.predicted_battery_energy_kwh \
-        < 1.2 * result.measured_battery_energy_kwh
+    assert 0.74 * result.measured_battery_energy_kwh < result.predicted_battery_energy_kwh \
+        < 0.95 * result.measured_battery_energy_kwh
     assert result.predicted_soc_change_percent < 0 and result.measured_soc_change_percent < 0
     assert median_abs_error_percent([result]) == pytest.approx(abs(result.battery_energy_error_percent))
 

@@ -76,6 +76,7 @@ class Result:
     file: str
     status: str  # killed | survived | timeout | error
     seconds: float
+    cpu_s: float = 0.0
     killed_by: str = ""
     description: str = ""
     output_tail: str = field(default="", repr=False)
@@ -300,6 +301,24 @@ def drop_numba_cache(module: Path) -> int:
 
 
 # ------------------------------------------------------------------------------------------ running
+def related_tests(root: Path, m: Mutant) -> list[str]:
+    """For a mutant without `tests`: the test files that name its module (or preset) first, most mentions
+    first, then the whole suite (pytest collects a file once, so this is the whole suite in a killing order)."""
+    target = Path(m.file)
+    if target.suffix == ".py":
+        dotted = ".".join(target.with_suffix("").parts)
+        keys = [dotted, f"import {target.stem}", f"{target.stem}."]
+    else:
+        keys = [target.stem]
+    scored = []
+    for f in sorted((root / "tests").glob("test_*.py")):
+        text = f.read_text()
+        n = sum(text.count(k) for k in keys)
+        if n:
+            scored.append((-n, f.relative_to(root).as_posix()))
+    return [name for _, name in sorted(scored)] + ["tests"]
+
+
 def pytest_cmd(tests: Iterable[str]) -> list[str]:
     return [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-W", "ignore::DeprecationWarning",
             *(tests or ["tests"])]
@@ -324,20 +343,29 @@ def check_imports_from(cwd: Path) -> None:
 FAILED_RE = re.compile(r"^(FAILED|ERROR) (\S+)", re.MULTILINE)
 
 
-def run_tests(cwd: Path, tests: Iterable[str], timeout_s: float) -> tuple[int | None, str, float]:
+def run_tests(cwd: Path, tests: Iterable[str], timeout_s: float) -> tuple[int | None, str, float, float]:
+    """Run pytest in cwd: (exit code or None on timeout, output, wall s, CPU s of the pytest process tree)."""
     t0 = time.perf_counter()
     with tempfile.TemporaryFile("w+") as log:
         p = subprocess.Popen(pytest_cmd(tests), cwd=cwd, env=_env(cwd), stdout=log, stderr=subprocess.STDOUT,
                              text=True, start_new_session=True)
-        try:
-            rc: int | None = p.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, 9)
-            p.wait()
-            rc = None
+        rc: int | None = None
+        cpu = 0.0
+        while True:  # os.wait4 gives this child's own CPU time, also when several jobs run at once
+            pid, status, usage = os.wait4(p.pid, os.WNOHANG)
+            if pid:
+                rc, cpu = os.waitstatus_to_exitcode(status), usage.ru_utime + usage.ru_stime
+                p.returncode = rc
+                break
+            if time.perf_counter() - t0 > timeout_s:
+                os.killpg(p.pid, 9)
+                _, _, usage = os.wait4(p.pid, 0)
+                p.returncode, cpu = -9, usage.ru_utime + usage.ru_stime
+                break
+            time.sleep(0.2)
         log.seek(0)
         out = log.read()
-    return rc, out, time.perf_counter() - t0
+    return rc, out, time.perf_counter() - t0, cpu
 
 
 def classify(rc: int | None, out: str) -> tuple[str, str]:
@@ -383,7 +411,7 @@ class Harness:
         check_imports_from(self.base)
 
     def baseline(self, tests: list[str]) -> float:
-        rc, out, sec = run_tests(self.base, tests, self.timeout_s * 3)
+        rc, out, sec, _ = run_tests(self.base, tests, self.timeout_s * 3)
         if rc != 0:
             tail = "\n".join(out.splitlines()[-30:])
             raise MutantError(f"the unmutated tests fail in {self.base} (exit {rc}); fix them first:\n{tail}")
@@ -404,9 +432,9 @@ class Harness:
         try:
             self._restore(job)
             apply_mutant(m, job)
-            rc, out, sec = run_tests(job, m.tests, self.timeout_s)
+            rc, out, sec, cpu = run_tests(job, m.tests or related_tests(job, m), self.timeout_s)
             status, by = classify(rc, out)
-            return Result(m.id, m.file, status, sec, by, m.description, "\n".join(out.splitlines()[-40:]))
+            return Result(m.id, m.file, status, sec, cpu, by, m.description, "\n".join(out.splitlines()[-40:]))
         finally:
             jobs.put(job)
 
@@ -436,15 +464,18 @@ def score(results: list[Result]) -> tuple[int, int, float]:
 
 
 def table(results: list[Result], total_s: float, header: str = "") -> str:
-    rows = ["| mutant | file | result | killed by | s |", "|---|---|---|---|---:|"]
+    rows = ["| mutant | file | result | killed by | wall s | CPU s |", "|---|---|---|---|---:|---:|"]
     for r in results:
-        rows.append(f"| `{r.id}` | {r.file} | {r.status} | {r.killed_by.replace('|', '/')} | {r.seconds:.1f} |")
+        rows.append(f"| `{r.id}` | {r.file} | {r.status} | {r.killed_by.replace('|', '/')} | {r.seconds:.1f} "
+                    f"| {r.cpu_s:.1f} |")
     k, n, pct = score(results)
     surv = [r.id for r in results if r.status == "survived"]
     err = [r.id for r in results if r.status == "error"]
     lines = ([header, ""] if header else []) + rows + [
         "", f"Score: {k}/{n} killed ({pct:.1f} %); survived: {', '.join(surv) or 'none'}"
-        + (f"; errors: {', '.join(err)}" if err else "") + f". Wall time {total_s / 60:.1f} min."]
+        + (f"; errors: {', '.join(err)}" if err else "")
+        + f". Wall time {total_s / 60:.1f} min; CPU time of the mutant runs "
+        f"{sum(r.cpu_s for r in results) / 60:.1f} min."]
     return "\n".join(lines)
 
 
@@ -518,7 +549,7 @@ def main(argv: list[str] | None = None) -> int:
 
         def report(r: Result, k: int, n: int) -> None:
             by = f" by {r.killed_by}" if r.killed_by else ""
-            print(f"[{k:>3}/{n}] {r.status:8s} {r.id}{by} ({r.seconds:.1f} s)", flush=True)
+            print(f"[{k:>3}/{n}] {r.status:8s} {r.id}{by} ({r.seconds:.1f} s, CPU {r.cpu_s:.1f} s)", flush=True)
             if r.status in ("survived", "error"):
                 print("        " + r.description, flush=True)
                 if r.status == "error":
