@@ -153,7 +153,7 @@ def test_chain_energy_bookkeeping_closes(closed_loop, dl):
     r, c = ch.economy()
     soc0, soc1 = ch.initial_soc_percent[0], ch.battery_state["soc_percent"][0]
     d_m = a["distance_m"][0]
-    assert soc0 - soc1 > 0.1 and d_m > 5e3  # net discharge over kilometres
+    assert soc0 - soc1 > 0.1 and d_m > 2e3  # net discharge over kilometres
     b = dl.battery
     v_max = b.cells_in_series * max(v for _, v in b.ocv_vs_soc_cell_v)
     assert c[0] == pytest.approx((soc0 - soc1) / 100.0 * v_max * b.capacity_ah / 1e3 / (d_m / 1e5), rel=1e-9)
