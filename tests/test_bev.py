@@ -347,8 +347,12 @@ def test_bev_consumption_in_the_published_range(bev: PlantParams, cycle_runs: Si
     kwh = e["battery_terminal"] / 3.6e6 / d_100km
     # every cycle follows its trace and every drive takes net energy from the battery
     assert np.all(np.array([s["speed_rms_error_kmh"] for s in cycle_runs.summary()]) < 1.0)
-    # WLTC 3b: the i3's 13-16 kWh/100 km class (real-world figures include HVAC, left out here)
+    # WLTC 3b: the i3's 13-16 kWh/100 km class (real-world figures include HVAC, left out here). A plausibility
+    # band only: no battery-side WLTC figure of the i3 is at hand, so the consumption is pinned by the EPA city
+    # and highway figures below (+-15 %), which a 10-point error in the inverter efficiency already breaks
+    # (UDDS 9.4 -> 11.4 kWh/100 km against 9.3). WLTC 3b with its extra-high phase costs more than HWFET.
     assert 10.0 < kwh[0] < 16.0
+    assert kwh[0] > kwh[3]
     # EPA label of the 2014 i3 (fueleconomy.gov): 137 / 111 MPGe city / highway, 33.7 kWh per gallon; the
     # unadjusted dyno value is the label x 0.7 and the wall-to-battery charging efficiency ~0.87 (estimate)
     for env, mpge in ((2, 137.0), (3, 111.0)):

@@ -51,8 +51,13 @@ def stepped_returns(drives: list[Drive]) -> dict[str, np.ndarray]:
     return {p: total[j * n_d:(j + 1) * n_d] for j, p in enumerate(POLICIES)}
 
 
-def test_evaluate_returns_are_each_policys_summed_step_rewards(drives):
-    _, returns = rollout(POLICIES, drives, control_period_s=PERIOD_S, seed=0)
+@pytest.fixture(scope="module")
+def rolled(drives):
+    return rollout(POLICIES, drives, control_period_s=PERIOD_S, seed=0)
+
+
+def test_evaluate_returns_are_each_policys_summed_step_rewards(drives, rolled):
+    _, returns = rolled
     assert set(returns) == set(POLICIES)
     ref = stepped_returns(drives)
     # the policies differ enough that a swap or a return counted past the episode end shows
@@ -91,3 +96,21 @@ def test_step_in_gain_on_a_ramped_pedal(dt):
     assert m["step_in_gain_mps2_per_m"] == pytest.approx(expected, rel=1e-9)
     # it is not the gain of the map itself (k) on a ramp, and the start-of-window pedal would give far more
     assert expected < 0.7 * k and k * (p_e - p_a) / p_a > 2.0 * expected
+
+
+def test_braking_energy_of_a_stop_is_bracketed_by_the_kinetic_energy(drives, rolled):
+    """The constant-pedal stop from 20 m/s: the brakes take at most the kinetic energy of the 1880 kg car and its
+    wheels (0.5 m v^2 + 0.5 sum J w^2) less what drag and rolling resistance took over the stopping distance
+    (at least c_r m g d), and at least 80 % of it: the car stops in gear, so engine braking and tyre slip take
+    the rest (measured 14 %), for either policy."""
+    car = car_setup("saab-93-ehb").car
+    m, w = car.chassis, car.wheel
+    v0 = drives[1].scenario.initial_speed_mps
+    ke = 0.5 * m.mass_kg * v0**2 + v0**2 * (w.front_inertia_kg_m2 / w.front_rolling_radius_m**2
+                                            + w.rear_inertia_kg_m2 / w.rear_rolling_radius_m**2)
+    for p in POLICIES:
+        t = rolled[0][p][1]
+        assert t.speed_mps[-1] < 0.1
+        dist = t.distance_m[-1] - t.distance_m[0]
+        rolling = m.rolling_resistance_coefficient * m.mass_kg * m.gravity_mps2 * dist
+        assert 0.8 * ke <= t.braking_energy_j[-1] <= ke - rolling, p
