@@ -160,25 +160,23 @@ def test_each_reward_term_is_its_weight_times_a_hand_integral(car):
     prev_e, prev_a = np.zeros(1), np.zeros((1, lag))
     band = np.full((2, 1, 2), 10.0)
     band[0], band[1] = 10.0, 12.0  # the band: 10..12 m/s
-    st = state[0]
-    st.v, st.a, st.pedal = 11.0, 0.0, 0.0
-    cs[0].acc_j[K.A_BATTERY_OUT] = 5000.0
+    state["v"], state["a"], state["pedal"] = 11.0, 0.0, 0.0
+    cs["acc_j"][0, K.A_BATTERY_OUT] = 5000.0
     terms, r = _reward(plant, kp, state, cs, w, period, prev_e, prev_a, band, 0)
     assert terms == pytest.approx([-1.5 * 5.0, 0.0, 0.0, 0.0], abs=1e-12)
     # braking at 3 m/s^2 (pedal 30 mm, reference 0): error 3; the step from 0 to -3 is jerk 3 / 0.1 s = 30
-    st.a, st.pedal = -3.0, 0.03
+    state["a"], state["pedal"] = -3.0, 0.03
     terms, r = _reward(plant, kp, state, cs, w, period, prev_e, prev_a, band, 1)
     assert terms[0] == 0.0  # nothing drawn since
     assert terms[1] == pytest.approx(2.0 * 3.0**2 * period + 0.05 * 30.0**2 * period, rel=1e-12)
-    # held: the 0.1 s window still spans the step for 3 more periods, then only the error remains
-    for step in (2, 3, 4):
+    # held: the 0.1 s window (a(t) - a(t - 0.1 s)) spans the step for 4 more periods, 5 in all
+    for step in (2, 3, 4, 5):
         terms, _ = _reward(plant, kp, state, cs, w, period, prev_e, prev_a, band, step)
         assert terms[1] == pytest.approx(2.0 * 9.0 * period + 0.05 * 900.0 * period, rel=1e-12)
-    terms, _ = _reward(plant, kp, state, cs, w, period, prev_e, prev_a, band, 5)  # a(t) = a(t - 0.1 s)
-    assert terms[1] == pytest.approx(2.0 * 9.0 * period, rel=1e-12)
-    # rear slip 0.25 on the right rear wheel, speed 9.2 m/s: below the band
-    st.slip[3], st.v = -0.25, 9.2
+    # then only the error remains; rear slip 0.25 on the right rear wheel, speed 9.2 m/s: below the band
+    state["slip"][0, 3], state["v"] = -0.25, 9.2
     terms, r = _reward(plant, kp, state, cs, w, period, prev_e, prev_a, band, 6)
+    assert terms[1] == pytest.approx(2.0 * 9.0 * period, rel=1e-12)
     assert terms[2] == pytest.approx(80.0 * 0.15 * period, rel=1e-12)
     assert terms[3] == pytest.approx(100.0 * period, rel=1e-12)
     assert r == pytest.approx(terms[0] - terms[1] - terms[2] - terms[3], rel=1e-12)
