@@ -102,7 +102,8 @@ def test_evaluate_return_is_the_sum_of_the_env_rewards(evaluation):
     from agents.baselines import make_policy
 
     env = gym.make("RegenBrakingBEV-v0" if evaluation.car == "bev-compact" else "RegenBraking-v0",
-                   suite=drives()[:1], randomisation=Randomisation.none(), seed=0)
+                   suite=drives()[:1], randomisation=Randomisation.none(), seed=0,
+                   max_episode_steps=100_000)  # the whole 150 s drive, not the registered 120 s
     obs, _ = env.reset(seed=0, options={"drive": 0})
     policy = make_policy(POLICIES[0]).bind(env.unwrapped.control_spec, 1)
     total, done = 0.0, False
