@@ -124,7 +124,8 @@ def publish(run_dir: str | Path, name: str, zoo_dir: Path = ZOO_DIR, evaluate: b
             ev = np.load(src / "evaluations.npz")
             keep = ev["timesteps"] <= int(model_zip.stem.split("_")[-2])
             np.savez(staging / "evaluations.npz", **{k: ev[k][keep] for k in ev.files})
-            plot_curve(staging / "evaluations.npz", staging / "curve.png", title=f"{name}: held-out windows")
+            plot_curve(staging / "evaluations.npz", staging / "curve.png", title=f"{name}", tb_dir=src / "tb",
+                       max_step=int(model_zip.stem.split("_")[-2]))
         (staging / "meta.json").write_text(json.dumps(checkpoint_meta(run, command), indent=1))
         try:
             return publish(staging, name, zoo_dir, evaluate)

@@ -288,7 +288,8 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
                     int(model.num_timesteps), start_steps, resume)
     (out / "meta.json").write_text(json.dumps(meta, indent=1))
     if (out / "evaluations.npz").exists():
-        plot_curve(out / "evaluations.npz", out / "curve.png", title=f"{algo.upper()} on {env_id}")
+        plot_curve(out / "evaluations.npz", out / "curve.png", title=f"{algo.upper()} on {env_id}",
+                   tb_dir=out / "tb" if tensorboard else None)
     model.get_env().close()
     return TrainResult(out, model_path, vn_path, meta)
 
@@ -361,8 +362,27 @@ def find_model_files(path: str | Path) -> tuple[Path, Path | None]:
     return model, (vn if vn.exists() else None)
 
 
-def plot_curve(npz_path: str | Path, png_path: str | Path, title: str = "") -> Path:
-    """The evaluation callback's curve: mean episode return on the held-out windows (+- one std)."""
+def training_curve(tb_dir: str | Path, tag: str = "rollout/ep_rew_mean", max_step: int | None = None):
+    """(timesteps, values) of a scalar in a run's TensorBoard logs (SB3 logs the training episodes' mean
+    return as rollout/ep_rew_mean); empty arrays where there is none."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    steps, values = [], []
+    for f in sorted(Path(tb_dir).rglob("events.out.tfevents.*")):
+        acc = EventAccumulator(str(f), size_guidance={"scalars": 0})
+        acc.Reload()
+        if tag in acc.Tags().get("scalars", []):
+            for e in acc.Scalars(tag):
+                if max_step is None or e.step <= max_step:
+                    steps.append(e.step)
+                    values.append(e.value)
+    return np.asarray(steps), np.asarray(values)
+
+
+def plot_curve(npz_path: str | Path, png_path: str | Path, title: str = "", tb_dir: str | Path | None = None,
+               max_step: int | None = None) -> Path:
+    """The evaluation callback's curve (mean episode return on the held-out windows, +- one std) and, from the
+    TensorBoard logs where given, the training episodes' mean return."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -372,10 +392,15 @@ def plot_curve(npz_path: str | Path, png_path: str | Path, title: str = "") -> P
     t, r = d["timesteps"], d["results"]
     mean, std = r.mean(axis=1), r.std(axis=1)
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
-    ax.plot(t, mean, marker="o", ms=3)
-    ax.fill_between(t, mean - std, mean + std, alpha=0.25)
+    if tb_dir is not None:
+        ts, vs = training_curve(tb_dir, max_step=max_step)
+        if ts.size:
+            ax.plot(ts, vs, color="C1", lw=1, label="training episodes (rollout/ep_rew_mean)")
+    ax.plot(t, mean, marker="o", ms=4, color="C0", label=f"held-out windows ({r.shape[1]} episodes)")
+    ax.fill_between(t, mean - std, mean + std, alpha=0.25, color="C0")
     ax.set_xlabel("timesteps")
-    ax.set_ylabel(f"episode return on {r.shape[1]} held-out windows")
+    ax.set_ylabel("episode return")
+    ax.legend(fontsize=8)
     ax.set_title(title or "evaluation on held-out drives")
     ax.grid(alpha=0.3)
     fig.savefig(png_path, dpi=90)

@@ -5,10 +5,10 @@ RegenBraking-v0: &regen-ppo
   policy: 'MlpPolicy'
   n_envs: 32            # one batched native vector env: 32 envs cost about what 1 does in Python overhead
   normalize: "{'norm_obs': True, 'norm_reward': True}"
-  n_steps: 128          # 32 x 128 = 4096 transitions per update (12.8 s of driving per env)
+  n_steps: 128          # 32 x 128 = 4096 transitions per update (6.4 s of driving per env at 0.05 s)
   batch_size: 512
   n_epochs: 10
-  gamma: 0.99           # 0.1 s control period: a horizon of ~10 s, one braking event
+  gamma: 0.99           # a horizon of ~100 control periods (5 s at 0.05 s): one braking event
   gae_lambda: 0.95
   learning_rate: lin_3e-4
   clip_range: 0.2
