@@ -1,4 +1,5 @@
-"""The `regen` command line: simulate, validate, replay, evaluate, demo, sil, deploy."""
+"""The `regen` command line: simulate, validate, replay, evaluate, demo, calibrate, train, zoo, pareto, sil,
+deploy."""
 
 from __future__ import annotations
 
@@ -54,11 +55,11 @@ def _check_simulate_args(a: argparse.Namespace, params, scenario) -> None:
 
 def _cmd_simulate(a: argparse.Namespace) -> int:
     from vehicle.cycles import scenario_by_name
-    from vehicle.params import load_preset
+    from vehicle.identify.cli import preset_from_args
     from vehicle.plotting import plot_run
     from vehicle.sim import simulate
 
-    params = load_preset(a.preset)
+    params = preset_from_args(a)
     scenario = scenario_by_name(a.cycle)
     _check_simulate_args(a, params, scenario)
     out = _out_dir(a.out)
@@ -98,11 +99,11 @@ def _cmd_validate(a: argparse.Namespace) -> int:
 
 
 def _cmd_replay(a: argparse.Namespace) -> int:
+    from vehicle.identify.cli import preset_from_args
     from vehicle.logs import read_logs
-    from vehicle.params import load_preset
     from vehicle.replay import median_abs_error_percent, replay
 
-    params = load_preset(a.preset)
+    params = preset_from_args(a)
     logs = read_logs(a.log, a.format)
     results = replay(params, logs, progress=not a.json, heating=a.heating)
     rows = [r.as_dict() for r in results]
@@ -125,7 +126,15 @@ def _cmd_replay(a: argparse.Namespace) -> int:
 def _cmd_evaluate(a: argparse.Namespace) -> int:
     from .evaluate import json_safe_row
 
-    ev = _evaluate(a.policies.split(","), a.suite, a.car, a.control_period, progress=not (a.json or a.quiet),
+    car = a.car
+    if getattr(a, "preset", None) or getattr(a, "set_values", None):
+        from vehicle.identify.cli import preset_from_args
+
+        from .core import car_setup
+
+        a.preset = a.preset or a.car
+        car = car_setup(preset_from_args(a))
+    ev = _evaluate(a.policies.split(","), a.suite, car, a.control_period, progress=not (a.json or a.quiet),
                    out=a.out)
     paths = ev.write(a.out)
     if a.json:
@@ -137,7 +146,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     return 0
 
 
-def _evaluate(policies: list[str], suite: str, car: str, control_period: float, progress: bool, out: str):
+def _evaluate(policies: list[str], suite: str, car, control_period: float, progress: bool, out: str):
     """The arguments checked (strategy names, then --out) before the rollout, then the evaluation."""
     from agents.baselines import make_policy
 
@@ -168,8 +177,10 @@ def _cmd_demo(a: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="regen", description="regen-env: additive regenerative braking research")
     sub = ap.add_subparsers(dest="command", required=True)
+    from vehicle.identify.cli import add_calibrate_parser, add_preset_args
+
     s = sub.add_parser("simulate", help="run a preset over a cycle or manoeuvre; write signals and a plot")
-    s.add_argument("--preset", default="saab-93-ehb")
+    add_preset_args(s, "saab-93-ehb")
     s.add_argument("--cycle", default="wltc3b",
                    help="shipped cycle (udds, hwfet, us06, wltc3a, wltc3b, nedc, ftp75, tsdc), a CSV path, "
                         "or a manoeuvre such as 'stop:v0_mps=27.8,decel_mps2=4', 'panic_stop:v0_mps=30', "
@@ -188,7 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--json", action="store_true", help="print a JSON list of checks")
     v.set_defaults(func=_cmd_validate)
     r = sub.add_parser("replay", help="drive the plant with measured logs and compare predicted with measured")
-    r.add_argument("--preset", default="bev-compact")
+    add_preset_args(r, "bev-compact")
     r.add_argument("--log", required=True, help="a log file or a folder of logs")
     r.add_argument("--format", default="auto", choices=("auto", "bmw-i3", "table"))
     r.add_argument("--heating", default="can", choices=("can", "lin", "auto", "none"),
@@ -207,10 +218,11 @@ def build_parser() -> argparse.ArgumentParser:
             e.add_argument("--policies", default=",".join(BASELINES),
                            help="comma-separated strategy names: " + ", ".join(BASELINES)
                                 + ", proportional-<k>, and the adversaries constant-1.0, regen-under-throttle, "
-                                "random-toggle, each optionally with +slip, +panic and +no-throttle; trained "
-                                "models: sb3:RUN_DIR_OR_ZIP, zoo:NAME (regen zoo)")
+                                "random-toggle, each optionally with +slip, +panic and +no-throttle; "
+                                "trained models: sb3:RUN_DIR_OR_ZIP, zoo:NAME (regen zoo)")
             e.add_argument("--suite", default="standard", choices=SUITES)
             e.add_argument("--car", default="saab-93-ehb", help="saab-93-ehb (EHB emulation) or bev-compact")
+            add_preset_args(e, None)
         e.add_argument("--control-period", type=float, default=DEFAULT_CONTROL_PERIOD_S,
                        help=f"strategy period (s), whole 1 ms steps (default {DEFAULT_CONTROL_PERIOD_S}, as training)")
         e.add_argument("--out", default=f"out/{name}")
@@ -220,6 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
     from agents.cli import add_commands  # train, zoo, pareto
     from hardware.cli import add_subparsers  # sil, deploy
 
+    add_calibrate_parser(sub)
     add_commands(sub)
     add_subparsers(sub)
     return ap
