@@ -1,30 +1,39 @@
-"""Regen strategies (hand-coded baselines and stable-baselines3 policies) arrive with the environments."""
+"""Regen strategies: hand-coded baselines, trained stable-baselines3 models (agents.trained) and their training
+(agents.train, agents.pareto)."""
 
 from agents.baselines import (
     BASELINES,
     NEGATIVE_CONTROLS,
     CoastRegen,
+    ConstantRegen,
     NoRegen,
     PanicRampOut,
     ProportionalRegen,
     RandomToggle,
+    RegenUnderThrottle,
     SlipRampOut,
     SpeedScheduledRegen,
+    WithheldUnderThrottle,
     make_policy,
 )
 from agents.policy import ControlSpec, Policy
+from agents.trained import TrainedPolicy
 
 __all__ = [
     "BASELINES",
     "NEGATIVE_CONTROLS",
     "CoastRegen",
+    "ConstantRegen",
     "ControlSpec",
     "NoRegen",
     "PanicRampOut",
     "Policy",
     "ProportionalRegen",
     "RandomToggle",
+    "RegenUnderThrottle",
     "SlipRampOut",
     "SpeedScheduledRegen",
+    "TrainedPolicy",
+    "WithheldUnderThrottle",
     "make_policy",
 ]
