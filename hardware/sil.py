@@ -25,8 +25,9 @@ from can.interfaces.virtual import VirtualBus
 from regen_env.core import CarSetup, RegenCore, car_setup
 from regen_env.evaluate import _Recorder, rollout
 from regen_env.metrics import MetricSettings, episode_metrics
-from regen_env.reward import RewardWeights
+from regen_env.reward import RewardWeights, trace_band_rows
 from regen_env.scenarios import Drive
+from vehicle import kernels as K
 from vehicle.cycles import scenario_by_name
 
 from .dbc import CMD, Codec, FrameError, codec
@@ -171,6 +172,15 @@ class _Host:
         self.plant, self.chain, self.setup, self.control_period_s = plant, chain, setup, period_s
         self.n = 1
         self.weights = RewardWeights()
+        p = plant
+        self._band = trace_band_rows(p.sc_speed, p.sc_dt, p.sc_len, p.sc_mode == 1)
+
+    @property
+    def trace_band_mps(self) -> np.ndarray:
+        """(1, 2) the drive trace's tolerance band at the plant's present time (as RegenCore keeps it)."""
+        p = self.plant
+        row, t = int(p.sc_row[0]), float(p.state["t"][0])
+        return np.array([[K.sample(self._band[j], row, t, p.sc_dt[row], p.sc_len[row]) for j in (0, 1)]])
 
 
 def _drive(cycle: str | Drive | object, road: str) -> Drive:
