@@ -303,7 +303,7 @@ def drop_numba_cache(module: Path) -> int:
 # ------------------------------------------------------------------------------------------ running
 def related_tests(root: Path, m: Mutant) -> list[str]:
     """For a mutant without `tests`: the test files that name its module (or preset) first, most mentions
-    first, then the whole suite (pytest collects a file once, so this is the whole suite in a killing order)."""
+    first, then every other test file: the whole suite, in an order that kills early."""
     target = Path(m.file)
     if target.suffix == ".py":
         dotted = ".".join(target.with_suffix("").parts)
@@ -316,7 +316,9 @@ def related_tests(root: Path, m: Mutant) -> list[str]:
         n = sum(text.count(k) for k in keys)
         if n:
             scored.append((-n, f.relative_to(root).as_posix()))
-    return [name for _, name in sorted(scored)] + ["tests"]
+    first = [name for _, name in sorted(scored)]
+    rest = [f.relative_to(root).as_posix() for f in sorted((root / "tests").glob("test_*.py"))]
+    return first + [f for f in rest if f not in first]
 
 
 def pytest_cmd(tests: Iterable[str]) -> list[str]:
@@ -432,7 +434,13 @@ class Harness:
         try:
             self._restore(job)
             apply_mutant(m, job)
-            rc, out, sec, cpu = run_tests(job, m.tests or related_tests(job, m), self.timeout_s)
+            tests = list(m.tests) or related_tests(job, m)
+            # pytest merges overlapping arguments into file order (a node id and its file), so the first entry,
+            # the one that should kill the mutant, runs on its own; the rest only if it passes
+            rc, out, sec, cpu = run_tests(job, tests[:1], self.timeout_s)
+            if rc == 0 and len(tests) > 1:
+                rc, out2, sec2, cpu2 = run_tests(job, tests[1:], max(self.timeout_s - sec, 1.0))
+                out, sec, cpu = out + out2, sec + sec2, cpu + cpu2
             status, by = classify(rc, out)
             return Result(m.id, m.file, status, sec, cpu, by, m.description, "\n".join(out.splitlines()[-40:]))
         finally:
