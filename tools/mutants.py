@@ -479,8 +479,10 @@ def table(results: list[Result], total_s: float, header: str = "") -> str:
     k, n, pct = score(results)
     surv = [r.id for r in results if r.status == "survived"]
     err = [r.id for r in results if r.status == "error"]
+    slow = [r.id for r in results if r.status == "timeout"]
     lines = ([header, ""] if header else []) + rows + [
         "", f"Score: {k}/{n} killed ({pct:.1f} %); survived: {', '.join(surv) or 'none'}"
+        + (f"; of the killed, {len(slow)} only by timeout ({', '.join(slow)})" if slow else "")
         + (f"; errors: {', '.join(err)}" if err else "")
         + f". Wall time {total_s / 60:.1f} min; CPU time of the mutant runs "
         f"{sum(r.cpu_s for r in results) / 60:.1f} min."]
