@@ -38,7 +38,7 @@ def chain_step(motor: D.Motor, pe: D.PowerElectronics, battery: D.Battery, torqu
 
 # ------------------------------------------------------------------------------------------ preset
 def test_preset_loads_and_plant_presets_unaffected(dl):
-    assert D.driveline_preset_names() == ["default"]
+    assert D.driveline_preset_names() == ["default", "emulated-ev"]
     assert "default" not in preset_names() and "driveline" not in preset_names()
     assert dl.n_envs == 1
     m = dl.motor
