@@ -448,9 +448,8 @@ def _read_text_rows(p: Path, encoding: str, delimiter: str) -> tuple[list[str], 
     return header, rows
 
 
-def _parse_block(p: Path, header: list[str], rows: list[tuple[int, list[str]]], cols: list[int],
-                 decimal_comma: bool) -> np.ndarray:
-    """Numeric (R, len(cols)) array of the chosen columns; ValueError naming file, row, line and column."""
+def _check_row_widths(p: Path, header: list[str], rows: list[tuple[int, list[str]]], cols: list[int]) -> None:
+    """ValueError naming file, row and line for a row missing a chosen column or carrying extra filled fields."""
     n_named = max(cols) + 1 if cols else 0
     width = len(header)
     for r, (line, cells) in enumerate(rows, start=1):
@@ -460,6 +459,12 @@ def _parse_block(p: Path, header: list[str], rows: list[tuple[int, list[str]]], 
                              f"{header[miss].strip()!r} (field {miss + 1}) is missing (truncated row?)")
         if len(cells) > width and any(c.strip() for c in cells[width:]):
             raise ValueError(f"{p}: row {r} (line {line}): has {len(cells)} fields, the header has {width}")
+
+
+def _parse_block(p: Path, header: list[str], rows: list[tuple[int, list[str]]], cols: list[int],
+                 decimal_comma: bool) -> np.ndarray:
+    """Numeric (R, len(cols)) array of the chosen columns; ValueError naming file, row, line and column."""
+    _check_row_widths(p, header, rows, cols)
     if not rows:
         return np.zeros((0, len(cols)))
     try:
@@ -568,15 +573,7 @@ def _parse_block_lenient(p: Path, header: list[str], rows: list[tuple[int, list[
         return _parse_block(p, header, rows, cols, decimal_comma), [True] * len(cols)
     except ValueError:
         pass
-    width = len(header)
-    n_named = max(cols) + 1
-    for r, (line, cells) in enumerate(rows, start=1):
-        if len(cells) < n_named:
-            miss = next(i for i in cols if i >= len(cells))
-            raise ValueError(f"{p}: row {r} (line {line}): has {len(cells)} fields, expected {width}; column "
-                             f"{header[miss].strip()!r} (field {miss + 1}) is missing (truncated row?)")
-        if len(cells) > width and any(c.strip() for c in cells[width:]):
-            raise ValueError(f"{p}: row {r} (line {line}): has {len(cells)} fields, the header has {width}")
+    _check_row_widths(p, header, rows, cols)
     out = np.full((len(rows), len(cols)), np.nan)
     keep = [True] * len(cols)
     for j, (i, kn) in enumerate(zip(cols, known, strict=True)):
