@@ -79,7 +79,7 @@ def car_setup(car: str | PlantParams = "saab-93-ehb", driveline: str | Driveline
     return CarSetup(params, dl, chain or ChainParams(hybrid_share=1.0), measured_driveline=False)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _post_env(i, obs_args, rew_args, state, sc_row, sc_len, sc_dt, ep_steps, max_steps, terminated, truncated):
     """After a control period, env i: observation, reward terms, episode end."""
     (meas, cs, mot_th, bat, radius, floor, prev_pedal, inv_dt, measured, net, low, high, out) = obs_args
@@ -116,7 +116,7 @@ def _post_parallel(obs_args, rew_args, state, sc_row, sc_len, sc_dt, ep_steps, m
                     max_steps, terminated, truncated)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _apply_action(action, peak, regen):
     """regen (N, MAX_MOTORS) = clip(action, 0, 1) * peak; False, touching nothing, if action holds NaN or inf."""
     n, nm = action.shape

@@ -62,7 +62,7 @@ _M_OMEGA = MEASURED_INDEX["wheel_speed_fl_rad_s"]
 _M_SOC, _M_TWIND = MEASURED_INDEX["soc_percent"], MEASURED_INDEX["motor_winding_temperature_c"]
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def observe_env(i, meas, cs, mot_th, bat, radius, slip_floor, prev_pedal, inv_dt, measured_driveline, net, low,
                 high, out):
     """Fill row i of out (N, n_obs) float32 from the sensors and the chain (order of observation_signals)."""

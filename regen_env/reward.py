@@ -111,7 +111,7 @@ def trace_band_rows(speed: np.ndarray, dt: np.ndarray, length: np.ndarray, repla
     return band
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def reference_decel(pedal_m, throttle, v, grade, gain, kp, pedal_x, pedal_y):
     """Deceleration (m/s^2) the car gives without additive regen: `gain` x the OEM pedal map (pedal map ->
     front pressure x the driver's nominal decel per pressure, thesis 3.2.1), the BEV's own lift-off regen,
@@ -133,7 +133,7 @@ def reference_decel_trace(pedal_m, throttle, v, grade, gain, kp, pedal_x, pedal_
     return out
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def consumed_energy_j(st, cs, bev):
     """The emulated car's energy account since reset (J at the battery terminals; > 0 consumed).
 
@@ -156,7 +156,7 @@ def consumed_energy_all_j(state, cs, bev, out):
         out[i] = consumed_energy_j(state[i], cs[i], bev)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def reward_env(i, state, kp, cs, bev, w, period_s, sc_row, sc_grade, sc_dt, sc_len, pedal_x, pedal_y, prev_e,
                prev_a, band, step, terms, out_band, reward):
     """Env i after its control period `step` (0 the first): terms[i] = (energy, pedal_feel >= 0, safety >= 0,

@@ -208,9 +208,9 @@ def battery_records(p: BatteryParams, n: int) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------ motor kernels
-# Each model is one per-env function (`*_env`, njit inline, usable from other kernels such as a fused step
+# Each model is one per-env function (`*_env`, njit, usable from other kernels such as a fused step
 # loop) and one batch kernel: a prange loop over envs calling it.
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _field(k, r, i_rated, speed_abs, supply_v):
     """E_peak (Eq 3.10 at rated current and the supply voltage), base speed and k_f = E_peak/(k_e omega) (4.5)."""
     e_peak = max(supply_v - i_rated * r, 0.0)
@@ -221,7 +221,7 @@ def _field(k, r, i_rated, speed_abs, supply_v):
     return e_peak, base, kf
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def motor_limits_env(p, speed_rad_s, supply_voltage_v, thermal_current_limit_a, drive_power_limit_w,
                      regen_power_limit_w, o):
     """One env of `motor_limits`: p a MOTOR_PARAM_DTYPE record, o a MOTOR_LIMITS_DTYPE record (written)."""
@@ -291,7 +291,7 @@ def motor_limits(mp, speed_rad_s, supply_voltage_v, thermal_current_limit_a, dri
                          drive_power_limit_w[i], regen_power_limit_w[i], out[i])
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def motor_electrical_env(p, torque_nm, speed_rad_s, supply_voltage_v, o):
     """One env of `motor_electrical`: o a MOTOR_ELECTRICAL_DTYPE record (written)."""
     k, r = p.torque_constant_nm_per_a, p.winding_resistance_ohm
@@ -322,13 +322,13 @@ def motor_electrical(mp, torque_nm, speed_rad_s, supply_voltage_v, out):
         motor_electrical_env(mp[i], torque_nm[i], speed_rad_s[i], supply_voltage_v[i], out[i])
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _derated_current(p, winding_c):
     frac = (p.winding_temperature_limit_c + p.derating_band_k - winding_c) / p.derating_band_k
     return p.rated_current_a * min(max(frac, 0.0), 1.0)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def motor_thermal_env(p, s, current_a, ambient_temperature_c, dt_s):
     """One env of `motor_thermal_step`: s a MOTOR_THERMAL_DTYPE record (updated)."""
     q = current_a * current_a * p.winding_resistance_ohm
@@ -382,7 +382,7 @@ def motor_thermal_limits(mp, ms):
 
 
 # ---------------------------------------------------------------------------- power electronics kernels
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def inverter_battery_power_env(efficiency, motor_electrical_power_w):
     """Battery power = motor electrical power / eta when motoring, * eta when regenerating (thesis 4.6.3)."""
     pm = motor_electrical_power_w
@@ -406,7 +406,7 @@ def inverter_motor_power_limits(efficiency, battery_discharge_power_limit_w, bat
 
 
 # ---------------------------------------------------------------------------------- battery kernels
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _ocv(soc, cells, soc_table, ocv_table):
     """Pack open-circuit voltage: cells * piecewise-linear cell OCV(SOC), clamped at the table ends."""
     n = soc_table.shape[0]
@@ -421,7 +421,7 @@ def _ocv(soc, cells, soc_table, ocv_table):
     return cells * (ocv_table[j - 1] + (ocv_table[j] - ocv_table[j - 1]) * (soc - x0) / (x1 - x0))
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def battery_limits_env(p, s, soc_table, ocv_table, dt_s):
     """C-rate and SOC-window current limits and the matching terminal power limits (thesis 3.3.3, 3.3.2)."""
     soc, q, r = s.soc_percent, s.capacity_ah, p.internal_resistance_ohm
@@ -446,7 +446,7 @@ def battery_limits(bp, bs, soc_table_percent, cell_ocv_table_v, dt_s):
         battery_limits_env(bp[i], bs[i], soc_table_percent, cell_ocv_table_v, dt_s)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def battery_step_env(p, s, soc_table, ocv_table, power_request_w, dt_s):
     """One env of `battery_step`: p a BATTERY_PARAM_DTYPE record, s a BATTERY_STATE_DTYPE record (updated)."""
     battery_limits_env(p, s, soc_table, ocv_table, dt_s)

@@ -143,7 +143,7 @@ STATE_DTYPE = np.dtype([
 
 
 # ---------------------------------------------------------------------------------------------- helpers
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def interp_table(x, xs, ys):
     """Piecewise-linear lookup, constant beyond the ends."""
     n = xs.shape[0]
@@ -165,7 +165,7 @@ def interp_table(x, xs, ys):
     return ys[lo] + (ys[hi] - ys[lo]) * (x - xs[lo]) / w
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def inverse_table(y, xs, ys):
     """x for a monotonic non-decreasing y(x) table: the smallest x reaching y."""
     n = xs.shape[0]
@@ -180,7 +180,7 @@ def inverse_table(y, xs, ys):
     return xs[n - 1]
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def temperature_from_enthalpy(h, tt, cc, hh):
     """Invert a piecewise-quadratic specific enthalpy (piecewise-linear c(T)); constant c beyond the ends."""
     n = tt.shape[0]
@@ -195,7 +195,7 @@ def temperature_from_enthalpy(h, tt, cc, hh):
     return tt[n - 1] + (h - hh[n - 1]) / cc[n - 1]
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def enthalpy_from_temperature(t, tt, cc, hh):
     n = tt.shape[0]
     if t <= tt[0]:
@@ -208,14 +208,14 @@ def enthalpy_from_temperature(t, tt, cc, hh):
     return hh[n - 1] + cc[n - 1] * (t - tt[n - 1])
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def convection_h(x, y, v):
     """Thesis Eq 3.7: h = X + Y sqrt(v) - v, never below X's natural-convection floor of 0."""
     av = abs(v)
     return max(x + y * math.sqrt(av) - av, 0.0)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def burckhardt(s, c1, c2, c3):
     """mu(s) and d mu / d s of Burckhardt's curve, odd in s."""
     a = abs(s)
@@ -227,14 +227,14 @@ def burckhardt(s, c1, c2, c3):
     return mu, dmu
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def ehb_mu(temp_c, peak, tpeak, curv, floor):
     """EHB pad friction, parabolic in temperature (thesis 6.3.1)."""
     d = temp_c - tpeak
     return max(peak - curv * d * d, floor)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _splitmix_uniform(x):
     x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
     x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
@@ -242,7 +242,7 @@ def _splitmix_uniform(x):
     return (float(x >> np.uint64(11)) + 0.5) / 9007199254740992.0
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def hash_normal(seed, counter, channel):
     """Standard normal from a counter-based hash (splitmix64 + Box-Muller): independent of batch layout."""
     z = np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(counter) * np.uint64(0xBF58476D1CE4E5B9) \
@@ -252,7 +252,7 @@ def hash_normal(seed, counter, channel):
     return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def sample(arr, i, t, dt, n):
     """Scenario sample at time t (linear interpolation, held beyond the end)."""
     n = min(n, arr.shape[1])
@@ -348,7 +348,7 @@ def thermal_update(st, kp, i, net_i, period, v_air, scratch):
             st.qacc[c, 1, k] = 0.0
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def contact_temperature(st, c, source, net_i, i):
     """Contact-weighted disc temperature under one pad pair (the temperature its friction depends on)."""
     n_patches, patch_source, patch_node, patch_w = net_i[9], net_i[10], net_i[11], net_i[13]
@@ -362,7 +362,7 @@ def contact_temperature(st, c, source, net_i, i):
     return num / den if den > 0.0 else st.temp[c, 0]
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def update_friction(st, kp, i, net_i, mu_t, mu_v):
     for c in range(4):
         axle = c // 2
@@ -378,7 +378,7 @@ def update_friction_all(state, kp, net, mu_t, mu_v, idx):
 
 
 # ---------------------------------------------------------------------------------------------- engine
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def engine_full_torque(w, kp, torque_rpm, torque_nm):
     if w >= kp.w_max:
         return 0.0
@@ -386,13 +386,13 @@ def engine_full_torque(w, kp, torque_rpm, torque_nm):
     return min(tq, kp.power_max / max(w, 1.0))
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def engine_drag(w, kp):
     return kp.drag0 + kp.drag_slope * (w / RAD_PER_RPM) / 1000.0
 
 
 # ---------------------------------------------------------------------------------------------- motor
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def motor_command(st, kp, mp, ms, bs, ml, w_m, wheel_speed_mps, throttle, ext_regen_nm, aux_w, neutral):
     """Motor torque (Nm, positive forward) of the battery-electric drive; also stores its envelope in `st`.
 
@@ -469,7 +469,7 @@ CHAIN_STATE_DTYPE = np.dtype([
 ], align=True)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _chain_env(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_t, mu_v, speed, omega, p_oem,
                t_engine, w_engine, regen_req, dt, scratch):
     nm = ckp.n_motors
@@ -579,7 +579,7 @@ def _chain_env(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_t, mu_v
         update_friction(cs, ckp, i, net, mu_t, mu_v)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def chain_on_measured(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_t, mu_v, meas, omega, p_oem,
                       regen_req, dt, scratch):
     """One chain period of env i on its row of the measured-signal array (MEASURED_SIGNALS order)."""
@@ -592,9 +592,10 @@ def chain_on_measured(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_
 
 
 # ---------------------------------------------------------------------------------------------- plant stages
-# One physics step of one env, in the order _advance_env calls them. Each stage is inlined (inline="always"), so
-# the split costs nothing at run time; arrays of shape (4,) are per-corner scratch rows from the caller.
-@nb.njit(cache=True, inline="always")
+# One physics step of one env, in the order _advance_env calls them. Each stage is its own njit function; LLVM
+# inlines them when it links the caller (numba's IR-level inline="always" gave the same code at 2.4x the cold
+# compile time); arrays of shape (4,) are per-corner scratch rows from the caller.
+@nb.njit(cache=True)
 def _chain_period(i, kp, chn, c_net, meas, ext_req, regen_req, c_omega, c_poem, tscratch):
     """Thesis 4.1, fig. 25: one period of the emulation chain on this env's sensors; its requests drive the EHB
     (the thesis car) or, on a battery-electric car, the traction motor."""
@@ -614,7 +615,7 @@ def _chain_period(i, kp, chn, c_net, meas, ext_req, regen_req, c_omega, c_poem, 
             ext_req[i, c] = cs.p_req[c]
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _driver_commands(i, st, kp, t, v, cos_th, sin_th, mode, is_motor, srow, sdt, scn, sc_speed, sc_pedal,
                      sc_throttle, pedal_x, pedal_y, torque_rpm, torque_nm):
     """Thesis ch. 2 / 7 use-case driver, once per driver period: replays recorded pedals (mode 1) or follows the
@@ -664,7 +665,7 @@ def _driver_commands(i, st, kp, t, v, cos_th, sin_th, mode, is_motor, srow, sdt,
     st.cmd_pedal = min(ped, kp.pedal_max)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _driver_pedals(i, st, kp, stp, mode, drv_buf):
     """The driver's commands reach the pedals drv_delay driver periods later (reaction time), then move at the
     pedals' rate limits; recorded pedals (mode 1) are applied as they are."""
@@ -691,7 +692,7 @@ def _driver_pedals(i, st, kp, stp, mode, drv_buf):
         st.throttle = min(max(thr_t, st.throttle - rt), st.throttle + rt)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _gearbox(st, kp, is_motor, neutral):
     """Shift by engine speed thresholds (the battery-electric drive has one fixed reduction: gear 1, 0 in
     neutral)."""
@@ -711,7 +712,7 @@ def _gearbox(st, kp, is_motor, neutral):
         st.gear = gi
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _propulsion(i, st, kp, t, is_motor, neutral, srow, sdt, scn, sc_aux, regen_req, mp, ms, bs, ml, torque_rpm,
                 torque_nm):
     """Propulsion torque at the driven axle (thesis 4.9): the engine through gearbox and clutch, or the
@@ -760,7 +761,7 @@ def _propulsion(i, st, kp, t, is_motor, neutral, srow, sdt, scn, sc_aux, regen_r
     return td_axle, t_m, w_m, aux
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _oem_hydraulics(st, kp, pedal_x, pedal_y):
     """OEM brake hydraulics (thesis 5.3.2, fig. 74 pedal map): front pressure from pedal travel with its dead
     travel, the rear proportioning valve's knee, and a first-order line lag per axle."""
@@ -773,7 +774,7 @@ def _oem_hydraulics(st, kp, pedal_x, pedal_y):
     st.p_oem[1] += (pr_target - st.p_oem[1]) * kp.alpha_oem
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _ehb_actuator(i, st, kp, stp, t, ext_req, sc_ehb, srow, sdt, scn, ehb_buf):
     """EHB unit (thesis 5.3, 6.4.1-6.4.2): dead time, saturation, rate-limited first-order apply and release,
     and its regulation ripple (a triangle, larger when it regulates one corner than four)."""
@@ -813,7 +814,7 @@ def _ehb_actuator(i, st, kp, stp, t, ext_req, sc_ehb, srow, sdt, scn, ehb_buf):
         st.p_ehb[c] = min(max(p + rip, 0.0), kp.ehb_pmax)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _brake_capacity(st, kp, c):
     """Thesis Eq 3.1: the torque each brake system at corner c can give now, gain * mu * pressure (OEM, EHB)."""
     cap_oem = kp.oem_gain[c] * st.mu_oem[c] * st.p_oem[c // 2]
@@ -821,7 +822,7 @@ def _brake_capacity(st, kp, c):
     return cap_oem, cap_ehb
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _wheel_loads(st, kp, cos_th, sin_th, fz_n):
     """Static axle loads with longitudinal load transfer from the last step's acceleration, split equally
     left/right."""
@@ -836,7 +837,7 @@ def _wheel_loads(st, kp, cos_th, sin_th, fz_n):
     fz_n[3] = fz_n[2]
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _tyre(st, kp, c, v, fz_c):
     """Longitudinal tyre force of corner c (Burckhardt's curve of the road's coefficients) at the slip
     (omega r - v) / max(|v|, slip floor), clipped to +-1. Returns (slip, force, d force / d v): the
@@ -854,7 +855,7 @@ def _tyre(st, kp, c, v, fz_c):
     return s, fz_c * mu, 0.0 if clipped else fz_c * dmu / den
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _corner_setup(st, kp, v, td_axle, fz_n, cap_nm, drive_nm, fx_n, kslip, a_diag, brake_nm, spin, roll_nm,
                   stuck):
     """Per corner: brake capacity, drive torque, rolling-resistance moment, tyre force and its linearisation,
@@ -888,7 +889,7 @@ def _corner_setup(st, kp, v, td_axle, fz_n, cap_nm, drive_nm, fx_n, kslip, a_dia
                 spin[c] = 1.0 if net > 0.0 else -1.0
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _chassis_solve(st, kp, f_drag, f_grav, cap_nm, drive_nm, fx_n, kslip, a_diag, resid_nm, brake_nm, dw, spin,
                    roll_nm, stuck):
     """Linearly implicit Euler step of body speed and four wheel speeds, coupled through the linearised tyre
@@ -936,7 +937,7 @@ def _chassis_solve(st, kp, f_drag, f_grav, cap_nm, drive_nm, fx_n, kslip, a_diag
     return dv
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _chassis_commit(st, kp, v, dv, fz_n, cap_nm, drive_nm, fx_n, kslip, brake_nm, dw, roll_nm):
     """Apply the step: wheel states, tyre forces, each brake system's share of the brake torque, and the energy
     accounts at the step's mid speeds. Brake heat (thesis Eq 3.2) goes to the pie sector under the caliper
@@ -978,7 +979,7 @@ def _chassis_commit(st, kp, v, dv, fz_n, cap_nm, drive_nm, fx_n, kslip, brake_nm
     return e_drive, w_drv_mid, v_mid
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _electric_drive_power(st, kp, mp, bp, bs, me, soc_t, ocv_t, t_m, w_drv_mid, e_drive, aux):
     """Battery-electric drive: motor electrical power at the step's mean speed (thesis 4.6.1), inverter (4.6.3),
     battery (4.7), and their energy accounts."""
@@ -1009,7 +1010,7 @@ def _electric_drive_power(st, kp, mp, bp, bs, me, soc_t, ocv_t, t_m, w_drv_mid, 
     st.i2_acc += me.current_a * me.current_a * dt
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _thermal_period(st, kp, i, net_i, mu_t, mu_v, is_motor, mp, ms, tscratch):
     """Slow parts, once per thermal period: the brake discs' and pads' heat networks (thesis 3.1.1, 4.3), the pad
     friction at the new temperatures (6.3.1, 6.3.2) and the motor winding heat of the period's RMS current
@@ -1022,7 +1023,7 @@ def _thermal_period(st, kp, i, net_i, mu_t, mu_v, is_motor, mp, ms, tscratch):
         st.i2_acc = 0.0
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _sensors(i, st, kp, sin_th, bs, ms, sens_buf, meas):
     """Sensors once per sensor period (thesis 5.5): true values into a ring buffer, read back with each channel's
     delay (the torque wheels' radio link, 6.2.2), plus seeded noise and quantisation, into meas[i]."""
@@ -1081,7 +1082,7 @@ def _sensors(i, st, kp, sin_th, bs, ms, sens_buf, meas):
     st.sens_count = cnt + 1
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _log_row(i, st, grade, srow, sdt, scn, sc_speed, bs, ms, meas, net_i, lg):
     """One row of the LOG_SIGNALS log (vehicle.signals)."""
     lg[L_TIME] = st.t
@@ -1129,7 +1130,7 @@ def _log_row(i, st, grade, srow, sdt, scn, sc_speed, bs, ms, meas, net_i, lg):
         lg[L_MEAS + ch] = meas[i, ch]
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def mean_disc_temperature(st, c, net_i, i):
     n_disc, mass = net_i[0], net_i[2]
     num = 0.0
@@ -1141,7 +1142,7 @@ def mean_disc_temperature(st, c, net_i, i):
 
 
 # ---------------------------------------------------------------------------------------------- main loop
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _advance_env(i, st, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_pedal, sc_throttle, sc_ehb, sc_dt,
                  sc_len, sc_mode, sc_neutral, ehb_buf, drv_buf, sens_buf, meas, log, log_stride, log_count,
                  net_i, tables, ev, chn, c_net, work, stuck):
