@@ -301,3 +301,26 @@ def test_human_render_mode_shows_the_dashboard_in_a_window(recwarn):
     assert env.unwrapped._viewer is viewer  # the same window is reused
     env.close()
     assert env.unwrapped._viewer is None
+
+
+def test_parallel_and_serial_kernels_give_the_same_steps(monkeypatch):
+    """Small batches run on one thread (vehicle.plant.PARALLEL_MIN_ENV_STEPS); the parallel kernels that large
+    batches take must give the same observations, rewards and episode ends, bit for bit."""
+    import regen_env.core as core
+
+    def run(threshold: int):
+        monkeypatch.setattr(core, "PARALLEL_MIN_ENV_STEPS", threshold)
+        v = gym.make_vec("RegenBraking-v0", num_envs=3, vectorization_mode="vector_entry_point",
+                         control_period_s=0.05)
+        obs, _ = v.reset(seed=5)
+        out = [obs]
+        rng = np.random.default_rng(11)
+        for _ in range(60):
+            obs, rew, term, trunc, _ = v.step(rng.uniform(0.0, 1.0, (3, v.core.n_motors)).astype(np.float32))
+            out += [obs, rew, term, trunc]
+        v.close()
+        return out
+
+    serial, parallel = run(1 << 30), run(1)
+    assert all(np.array_equal(a, b) for a, b in zip(serial, parallel, strict=True))
+    assert np.ptp(np.concatenate([o.ravel() for o in serial[::4]])) > 0  # the drive moved

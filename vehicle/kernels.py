@@ -98,7 +98,11 @@ WORK_SHAPE = (16, max(4, N_NODES, MAX_PATCHES))
 RAD_PER_RPM = 2.0 * math.pi / 60.0
 
 
-def kernel_param_dtype(n_gears: int) -> np.dtype:
+MAX_GEARS = 8  # gearbox ratios per env record (engine.gear_ratios takes 1 to 8), padded so that every car has one
+# record layout: a layout per gear count made each car compile every kernel again (about 3 min)
+
+
+def kernel_param_dtype() -> np.dtype:
     """Record layout of the per-env kernel parameters (derived from PlantParams by vehicle.plant)."""
     f = "f8"
     fields = [
@@ -112,7 +116,7 @@ def kernel_param_dtype(n_gears: int) -> np.dtype:
         ("ripple_pfull", f), ("ripple_phase", f, (4,)),
         ("ehb_mu_peak", f), ("ehb_mu_tpeak", f), ("ehb_mu_curv", f), ("ehb_mu_floor", f),
         ("power_max", f), ("w_idle", f), ("w_max", f), ("final_drive", f), ("eta", f), ("drag0", f),
-        ("drag_slope", f), ("w_up", f), ("w_down", f), ("n_gears", "i8"), ("gears", f, (n_gears,)),
+        ("drag_slope", f), ("w_up", f), ("w_down", f), ("n_gears", "i8"), ("gears", f, (MAX_GEARS,)),
         ("drv_delay", "i8"), ("drv_period_steps", "i8"), ("preview", f), ("k_speed", f), ("k_int", f),
         ("pedal_rate_dt", f), ("throttle_rate_dt", f), ("coast_band", f), ("nominal_gain", f),
         ("sens_period_steps", "i8"), ("tw_delay", f), ("sig_delay", f), ("tw_noise", f), ("p_noise", f),

@@ -15,7 +15,10 @@ from .scenario import Scenario
 from .signals import LOG_NAMES, MEASURED_NAMES
 from .thermal import build_network
 
-PARALLEL_MIN_ENV_STEPS = 64  # below this much work per call (envs x steps) one thread beats waking the pool
+# below this much work per call (envs x physics steps, ~2 us each) one thread beats the pool: a parallel region
+# waits on every thread, and with another process on a core one wait costs a scheduler slice (ms). At 64 the
+# 7-env demo ran 13 ms per control period instead of 1.2 ms beside one busy process (2 cores).
+PARALLEL_MIN_ENV_STEPS = 8192
 # parameters an env may change per episode (Plant.reset_envs overrides) -> their kernel record field
 RANDOMISABLE = {"chassis.mass_kg": "mass", "sim.ambient_temperature_c": "ambient"}
 
@@ -57,7 +60,7 @@ def _propulsion_params(kp: np.ndarray, p: PlantParams, n: int, E) -> None:
         kp["fade_v"] = P("regen_fade_speed_mps")
         kp["inv_eta"] = per_env(p.power_electronics.efficiency, n, "power_electronics.efficiency")
         kp["n_gears"] = 1
-        kp["gears"] = 1.0
+        kp["gears"][:, 0] = 1.0
         return
     kp["power_max"] = E("engine", "power_max_w")
     kp["w_idle"] = E("engine", "idle_speed_rpm") * K.RAD_PER_RPM
@@ -69,13 +72,12 @@ def _propulsion_params(kp: np.ndarray, p: PlantParams, n: int, E) -> None:
     kp["w_up"] = E("engine", "upshift_speed_rpm") * K.RAD_PER_RPM
     kp["w_down"] = E("engine", "downshift_speed_rpm") * K.RAD_PER_RPM
     kp["n_gears"] = len(p.engine.gear_ratios)
-    kp["gears"] = np.asarray(p.engine.gear_ratios)[None, :]
+    kp["gears"][:, :len(p.engine.gear_ratios)] = np.asarray(p.engine.gear_ratios)[None, :]
 
 
 def kernel_params(p: PlantParams, n: int, road: np.ndarray, seeds: np.ndarray) -> np.ndarray:
     """Per-env kernel record from validated parameters (derived quantities computed once here)."""
-    gears = p.engine.gear_ratios if p.engine is not None else (1.0,)
-    kp = np.zeros(n, dtype=K.kernel_param_dtype(len(gears)))
+    kp = np.zeros(n, dtype=K.kernel_param_dtype())
     E = lambda sec, name: per_env(getattr(getattr(p, sec), name), n, f"{sec}.{name}")  # noqa: E731
     dt = E("sim", "physics_dt_s")
     kp["dt"] = dt
