@@ -75,6 +75,12 @@ class Recorder:
             return f"frame logger is {self._q.qsize()} items behind"
         return ""
 
+    def catch_up(self, backlog: int) -> None:
+        """Block until at most `backlog` items wait for the writer (or it has died). For hosts that run faster
+        than the wall clock (the lock-step SIL): on the car the writer has a whole period per cycle."""
+        while self._q.qsize() > backlog and self._thread.is_alive() and not self.error:
+            time.sleep(self.flush_period_s / 4)
+
     # ------------------------------------------------------------------ the writer thread
     def _run(self) -> None:
         # wake every flush period and drain: the loop's put never has to hand the interpreter to this thread

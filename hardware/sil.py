@@ -326,6 +326,8 @@ def _lockstep(h: Harness, rec, n_max: int, t0: float, arm_at: int, progress: boo
         car.publish()
         h.operator_step(k)
         if h.runner_alive:
+            if runner.recorder is not None:  # as fast as possible, but never faster than the log is written
+                runner.recorder.catch_up(runner.recorder.max_backlog // 4)
             runner.cycle(t0 + k * period + h.clock_offset_s)
         h.states.append(runner.gate.state)
         h.monitor.observe(k)
