@@ -87,6 +87,7 @@ def main() -> int:
     time.sleep(warm_s + (8.0 if a.interface == "udp_multicast" else 0.0))  # the car process imports and compiles
     settings = None if a.no_realtime else rt.RealtimeSettings(cpu=a.cpu)
     print(f"runner: {a.cycles} cycles at 100 Hz over {a.interface} ...", file=sys.stderr, flush=True)
+    t_start = time.monotonic()
     stats = runner.run(duration_s=duration, realtime=settings)
     car_stats = q.get(timeout=duration + 120)
     car.join(timeout=30)
@@ -100,7 +101,11 @@ def main() -> int:
         "deadline_misses_per_10k": round(misses_per_10k, 2),
         "cycles": stats["cycles"], "lagging": stats["lagging"], "final_gate_state": runner.gate.state.name.lower(),
         "gate_fault": runner.gate.fault_name, "gate_fault_reason": runner.gate.fault_reason,
-        "ehb_remote_cycles": car_stats["remote_cycles"], "interface": a.interface, "policy": a.policy,
+        "gate_fault_at_cycle": next((round((t - t_start) / period) for t, kind, _, _ in runner.events
+                                     if kind == "fault"), None),
+        "ehb_remote_cycles": car_stats["remote_cycles"],
+        "car_late_max_ms": round(car_stats["late_max_s"] * 1e3, 1), "backlog_discarded": stats["backlog_discarded"],
+        "interface": a.interface, "policy": a.policy,
         "realtime_applied": stats["realtime_applied"], "realtime_warnings": stats["realtime_warnings"],
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
                    f"load {os.getloadavg()[0]:.1f}",

@@ -256,6 +256,7 @@ class Runner:
         self.send_times: collections.deque = collections.deque(maxlen=100_000)
         self._dt_window: collections.deque = collections.deque(maxlen=100)
         self._last_now: float | None = None
+        self.backlog_discarded = 0  # frames queued before run() started, dropped unread
         self.events: list[tuple[float, str, str, str]] = []
         self.last_output: GateOutput | None = None
         self.last_action = np.zeros((1, self.chain.n_motors))
@@ -428,6 +429,20 @@ class Runner:
         self.recorder.row(row)
 
     # ------------------------------------------------------------------ the real-time loop
+    def discard_backlog(self, max_frames: int = 100_000) -> int:
+        """Drop the frames queued on the bus before the loop starts (as panda clears its receive buffers on
+        connect); returns how many. They are old, and a receive buffer that overflowed while nobody read it
+        holds its oldest frames and then a gap, which the counter check rightly calls a skip."""
+        n = 0
+        while n < max_frames:
+            try:
+                if self.bus.recv(0.0) is None:
+                    break
+            except can.CanError:
+                break  # the loop's first drain reports it
+            n += 1
+        return n
+
     def run(self, duration_s: float | None = None, should_stop: Callable[[], bool] | None = None,
             realtime: rt.RealtimeSettings | None = None, clock: Callable[[], float] = time.monotonic) -> dict:
         """Cycle at the period on the monotonic clock until duration_s or should_stop(); returns stats."""
@@ -437,6 +452,7 @@ class Runner:
             import warnings
 
             warnings.warn(f"regen runner real-time: {w}", RuntimeWarning, stacklevel=2)
+        self.backlog_discarded = self.discard_backlog()
         start = clock()
         deadline = start
         try:
@@ -470,7 +486,8 @@ class Runner:
         return {"cycles": self.cycles, "runner_cycle_p50_us": float(np.percentile(cyc, 50)),
                 "runner_cycle_p99_us": float(np.percentile(cyc, 99)),
                 "command_jitter_p99_us": float(np.percentile(jit, 99)), "deadline_misses": self.deadline_misses,
-                "lagging": self.lagging, "realtime_applied": state.applied if state else [],
+                "lagging": self.lagging, "backlog_discarded": self.backlog_discarded,
+                "realtime_applied": state.applied if state else [],
                 "realtime_warnings": state.warnings if state else []}
 
     def close(self) -> None:

@@ -378,7 +378,8 @@ def final_state_name(state: GateState) -> str:
 def serve_car(interface: str, channel: str, cycle="wltc3b", preset: str = "saab-93-ehb", duration_s: float = 60.0,
               period_s: float = 0.01, seed: int = 0, arm_at_cycle: int = 20) -> dict:
     """The simulated car and the operator's panel alone, in real time, for a runner in another process (the
-    latency benchmark; a bench test of `regen deploy`). Arms at arm_at_cycle; returns the car's counts."""
+    latency benchmark; a bench test of `regen deploy`). The operator presses arm arm_at_cycle periods after
+    the EHB unit's first valid command frame (once the runner is up); returns the car's counts."""
     setup = car_setup(preset)
     drive = _drive(cycle, "dry")
     car_bus = op_bus = make_bus(interface, channel)
@@ -389,11 +390,15 @@ def serve_car(interface: str, channel: str, cycle="wltc3b", preset: str = "saab-
         n = int(round(duration_s / period_s))
         nxt = time.monotonic()
         remote = 0
+        late_max_s = 0.0
+        first_cmd: int | None = None
         for k in range(n):
             car.receive()
+            if first_cmd is None and car.ehb.last_valid_cycle >= 0:
+                first_cmd = k
             car.advance()
             car.publish()
-            arm = arm_at_cycle <= k < arm_at_cycle + 10
+            arm = first_cmd is not None and first_cmd + arm_at_cycle <= k < first_cmd + arm_at_cycle + 10
             force = arm != op.arm
             op.arm = arm
             op.publish(k, force=force)
@@ -401,7 +406,9 @@ def serve_car(interface: str, channel: str, cycle="wltc3b", preset: str = "saab-
             if car.done():
                 break
             nxt += period_s
+            late_max_s = max(late_max_s, time.monotonic() - nxt)
             time.sleep(max(0.0, nxt - time.monotonic()))
-        return {"cycles": k + 1, "remote_cycles": int(remote), "rejected_commands": car.ehb.rejected}
+        return {"cycles": k + 1, "remote_cycles": int(remote), "rejected_commands": car.ehb.rejected,
+                "late_max_s": late_max_s}
     finally:
         car_bus.shutdown()
