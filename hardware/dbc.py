@@ -157,9 +157,22 @@ class Codec:
                ) -> tuple[FrameSpec, np.ndarray, int]:
         """(spec, payload values in spec.signals order, counter) of a checked frame (FrameError if bad)."""
         sp = self.check(frame_id, data, is_extended)
+        vals = np.empty(len(sp.signals))
+        return sp, vals, self._unpack(sp, data, vals)
+
+    def decode_into(self, frame_id: int, data: bytes | bytearray, out: np.ndarray, is_extended: bool = False
+                    ) -> tuple[FrameSpec, int]:
+        """(spec, counter) of a checked frame, its payload values written into `out` (length of spec.signals,
+        as given by the caller for that ID); FrameError, with `out` untouched, if the frame is bad."""
+        sp = self.check(frame_id, data, is_extended)
+        return sp, self._unpack(sp, data, out)
+
+    @staticmethod
+    def _unpack(sp: FrameSpec, data: bytes | bytearray, out: np.ndarray) -> int:
         raw = sp.fmt.unpack(bytes(data)[::-1])
-        vals = np.array([raw[s] * sc + off for s, off, sc, _, _ in sp.layout])
-        return sp, vals, data[6] >> COUNTER_SHIFT
+        for i, (s, off, sc, _, _) in enumerate(sp.layout):
+            out[i] = raw[s] * sc + off
+        return data[6] >> COUNTER_SHIFT
 
     def decode_dict(self, frame_id: int, data: bytes | bytearray) -> dict[str, float]:
         """Payload values by name (FrameError if bad)."""

@@ -150,8 +150,10 @@ class SafetyGate:
         self.fault_name = ""
         self.fault_reason = ""
         self.events: list[tuple[str, str, str]] = []  # (event, name, reason), for the log
-        self._prev_sent = np.zeros(4)
-        self._history = np.zeros((self.config.mismatch_delay_periods + 1, 4))  # requests sent, newest last
+        self._prev_sent = (0.0,) * 4
+        # the pressures sent in the last mismatch_delay_periods + 1 periods: a ring, _oldest its oldest entry
+        self._history = [(0.0,) * 4] * (self.config.mismatch_delay_periods + 1)
+        self._oldest = 0
         self._mismatch_count = 0
         self._wheel_count = 0
         self._last = {"arm": False, "reset": False}
@@ -182,15 +184,16 @@ class SafetyGate:
 
     def _plausibility(self, inp: GateInputs) -> None:
         cfg = self.config
-        expected = self._history[0]
-        err = np.abs(np.asarray(inp.measured_pa, dtype=np.float64) - expected)
-        bound = np.maximum(cfg.mismatch_bound_pa, cfg.mismatch_fraction * expected)
-        if np.all(np.isfinite(err)) and not np.any(err > bound):
+        expected = self._history[self._oldest]
+        measured = np.asarray(inp.measured_pa, dtype=np.float64).tolist()
+        err = [abs(m - e) for m, e in zip(measured, expected, strict=True)]
+        bound = [max(cfg.mismatch_bound_pa, cfg.mismatch_fraction * e) for e in expected]
+        if all(e <= b for e, b in zip(err, bound, strict=True)):  # a NaN measurement compares False: a mismatch
             self._mismatch_count = 0
         else:
             self._mismatch_count += 1
         if self._mismatch_count >= cfg.mismatch_periods:
-            k = int(np.argmax(np.where(np.isfinite(err), err - bound, np.inf)))
+            k = max(range(4), key=lambda j: err[j] - bound[j] if math.isfinite(err[j]) else math.inf)
             self._latch("pressure_mismatch", f"EHB corner {('fl', 'fr', 'rl', 'rr')[k]}: measured "
                         f"{float(inp.measured_pa[k]) / 1e5:.2f} bar, requested {expected[k] / 1e5:.2f} bar for "
                         f"{self._mismatch_count} periods (bound {bound[k] / 1e5:.2f} bar)")
@@ -204,14 +207,14 @@ class SafetyGate:
                         f"{inp.undriven_wheel_speed_mps:.2f} m/s for {self._wheel_count} periods "
                         f"(bound {cfg.wheel_speed_bound_mps:g} m/s)")
 
-    def _limits(self, req: np.ndarray) -> tuple[str, str]:
+    def _limits(self, req: list[float]) -> tuple[str, str]:
         cfg = self.config
-        if not np.all(np.isfinite(req)) or np.any(req < 0.0):
-            return "request_invalid", f"pressure request {req.tolist()} Pa"
-        if np.any(req > cfg.max_pressure_pa):
-            return "pressure_limit", (f"pressure request {req.max() / 1e5:.2f} bar above the maximum "
+        if not all(map(math.isfinite, req)) or min(req) < 0.0:
+            return "request_invalid", f"pressure request {req} Pa"
+        if max(req) > cfg.max_pressure_pa:
+            return "pressure_limit", (f"pressure request {max(req) / 1e5:.2f} bar above the maximum "
                                       f"{cfg.max_pressure_pa / 1e5:.2f} bar")
-        rise = (req - self._prev_sent).max()  # a rise is limited; a release may be as fast as it likes
+        rise = max(r - p for r, p in zip(req, self._prev_sent, strict=True))  # releases are not limited
         if rise > cfg.max_rate_pa_per_s * cfg.period_s:
             return "pressure_rate", (f"pressure request rises by {rise / 1e5:.2f} bar in one period, limit "
                                      f"{cfg.max_rate_pa_per_s * cfg.period_s / 1e5:.2f} bar")
@@ -222,6 +225,8 @@ class SafetyGate:
         """Advance one period: the runner's detected faults, the operator, the interlocks and plausibility,
         then the request's limits; returns the command to send (zero pressure, no enable unless ACTIVE)."""
         req = np.asarray(request_pa, dtype=np.float64).reshape(4)
+        r = req.tolist()
+        requested = any(x != 0.0 for x in r)  # NaN counts as a request
         before = self.state
         for name, reason in inp.faults:
             self._latch(name, reason)
@@ -265,22 +270,22 @@ class SafetyGate:
         out = np.zeros(4)
         enable = False
         if self.state == GateState.ACTIVE and before == GateState.ACTIVE:
-            name, reason = self._limits(req)
+            name, reason = self._limits(r)
             if name:
                 self._latch(name, reason)
             else:
                 out, enable = req.copy(), True
         elif self.state in (GateState.ARMED, GateState.ACTIVE):
             enable = True  # arming: the unit takes remote mode at zero pressure
-            if np.any(req != 0.0):
+            if requested:
                 self._latch("request_not_active", f"pressure request {req.max() / 1e5:.2f} bar before active")
                 enable = False
-        elif np.any(req != 0.0) and self.state != GateState.FAULT and before != GateState.ACTIVE:
+        elif requested and self.state != GateState.FAULT and before != GateState.ACTIVE:
             # (the period of a disarm still carries the active period's request: blocked, not a fault)
             self._latch("request_not_active", f"pressure request {req.max() / 1e5:.2f} bar while disarmed")
-        self._prev_sent = out
-        self._history = np.roll(self._history, -1, axis=0)
-        self._history[-1] = out
+        self._prev_sent = sent = tuple(out.tolist())
+        self._history[self._oldest] = sent  # the oldest entry gives way to this period's
+        self._oldest = (self._oldest + 1) % len(self._history)
         latched = self.fault_name if self.state == GateState.FAULT and before != GateState.FAULT else ""
         return GateOutput(out, enable, self.state, latched, self.fault_reason)
 

@@ -18,6 +18,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from operator import itemgetter
 from pathlib import Path
 
 import can
@@ -27,7 +28,7 @@ from agents.policy import ControlSpec, Policy
 from regen_env.core import CarSetup, RegenCore, car_setup
 from regen_env.observation import ObservationBuilder
 from vehicle import kernels as K
-from vehicle.chain import EmulationChain
+from vehicle.chain import MAX_MOTORS, EmulationChain
 from vehicle.params import per_env
 from vehicle.signals import CORNERS, MEASURED_INDEX, MEASURED_NAMES
 
@@ -84,17 +85,25 @@ class RunnerConfig:
                              "expected (0, 1]")
 
 
+def _as_slice(ix: np.ndarray) -> slice | np.ndarray:
+    """ix as a slice where it is a contiguous ascending run (a slice copies without fancy indexing)."""
+    if ix.size and np.array_equal(ix, np.arange(ix[0], ix[0] + ix.size)):
+        return slice(int(ix[0]), int(ix[0]) + ix.size)
+    return ix
+
+
 class InputMonitor:
     """Per input message: the latest valid payload, its age in periods and its counter (panda's rx checks)."""
 
     def __init__(self, cdc: Codec, names, period_s: float, stale_cycles: int) -> None:
         self.codec = cdc
         self.names = tuple(names)
-        self.ids = {cdc.spec(n).frame_id for n in self.names}
+        self.name_of = {cdc.spec(n).frame_id: n for n in self.names}
         self.limit = {n: stale_cycles * max(1, round(cdc.spec(n).cycle_time_s / period_s)) for n in self.names}
         self.age = dict.fromkeys(self.names, 1 << 30)
         self.counter: dict[str, int | None] = dict.fromkeys(self.names)
         self.values = {n: np.zeros(len(cdc.spec(n).signals)) for n in self.names}
+        self._spare = {n: np.zeros_like(v) for n, v in self.values.items()}  # decoded into; swapped in if valid
         self.updated: set[str] = set()
 
     def begin_cycle(self) -> None:
@@ -103,20 +112,22 @@ class InputMonitor:
 
     def accept(self, msg: can.Message) -> tuple[str, str] | None:
         """Take a frame: None if valid (or not an input), else (fault name, reason)."""
-        if msg.arbitration_id not in self.ids:
+        name = self.name_of.get(msg.arbitration_id)
+        if name is None:
             return None
+        vals = self._spare[name]
         try:
-            sp, vals, ctr = self.codec.decode(msg.arbitration_id, msg.data, msg.is_extended_id)
+            _, ctr = self.codec.decode_into(msg.arbitration_id, msg.data, vals, msg.is_extended_id)
         except FrameError as e:
             return e.kind, str(e)
-        prev = self.counter[sp.name]
-        self.counter[sp.name] = ctr
-        if prev is not None and self.age[sp.name] <= self.limit[sp.name] and ctr != (prev + 1) & 0xF:
+        prev = self.counter[name]
+        self.counter[name] = ctr
+        if prev is not None and self.age[name] <= self.limit[name] and ctr != (prev + 1) & 0xF:
             kind = "repeated" if ctr == prev else "skipped"
-            return "counter", f"{sp.name}: counter {ctr} after {prev} ({kind})"
-        self.values[sp.name] = vals
-        self.age[sp.name] = 0
-        self.updated.add(sp.name)
+            return "counter", f"{name}: counter {ctr} after {prev} ({kind})"
+        self._spare[name], self.values[name] = self.values[name], vals
+        self.age[name] = 0
+        self.updated.add(name)
         return None
 
     def fresh(self, name: str) -> bool:
@@ -233,15 +244,24 @@ class Runner:
         self.gate = SafetyGate(cfg.gate)
         self.inputs = InputMonitor(self.codec, (*CAR_FRAMES, *EHB_FRAMES, OPERATOR), cfg.period_s, cfg.stale_cycles)
         self.meas = np.zeros((1, K.N_MEAS))
-        self._scatter = {}
-        self._names = {n: self.codec.spec(n).signals for n in (EHB_FRONT, EHB_REAR, OPERATOR)}
+        self._scatter = {}  # frame -> (its payload positions, their measured-signal columns): slices where contiguous
         for name in (*CAR_FRAMES, *EHB_FRAMES):
             sig = self.codec.spec(name).signals
             cols = np.array([MEASURED_INDEX.get(s, -1) for s in sig])
-            self._scatter[name] = (np.flatnonzero(cols >= 0), cols[cols >= 0])
+            if np.any(cols >= 0):
+                self._scatter[name] = (_as_slice(np.flatnonzero(cols >= 0)), _as_slice(cols[cols >= 0]))
+        def pick(frame: str, *signals: str) -> itemgetter:  # the gate's signals out of a frame's payload
+            return itemgetter(*(self.codec.spec(frame).signals.index(s) for s in signals))
+
+        self._pick_op = pick(OPERATOR, "operator_arm", "operator_disarm", "operator_estop", "operator_reset")
+        self._pick_rear = pick(EHB_REAR, "ehb_ready", "ehb_fault", "ehb_remote_active", "ehb_usam_on", "ehb_k15_on",
+                               "ehb_pressure_rl_pa", "ehb_pressure_rr_pa")
+        self._pick_front = pick(EHB_FRONT, "ehb_accumulator_pressure_pa", "ehb_pressure_fl_pa", "ehb_pressure_fr_pa")
+        self._speed_col = MEASURED_INDEX["vehicle_speed_mps"]
+        w0 = MEASURED_INDEX["wheel_speed_fl_rad_s"]
         prop = car.effective_propulsion
         rear_undriven = prop.driven_axle == "front"
-        self._undriven = (2, 3) if rear_undriven else (0, 1)
+        self._undriven = (w0 + 2, w0 + 3) if rear_undriven else (w0, w0 + 1)  # their measured columns
         radius = (car.wheel.rear_rolling_radius_m if rear_undriven else car.wheel.front_rolling_radius_m)
         self._undriven_radius_m = float(np.max(per_env(radius, 1)))
         self._tx_ids = {self.codec.spec(CMD).frame_id, self.codec.spec(HEARTBEAT).frame_id}
@@ -261,6 +281,7 @@ class Runner:
         self.last_output: GateOutput | None = None
         self.last_action = np.zeros((1, self.chain.n_motors))
         self.regen_nm = np.zeros((1, self.chain.n_motors))
+        self._regen_wheel_nm = np.zeros((1, MAX_MOTORS))  # the chain kernel's regen input, all motor slots
         if recorder is None and out_dir is not None:
             recorder = Recorder(out_dir, stem, ["env", "time_s", *TABLE_EXTRA,
                                                 *(f"meas_{n}" for n in MEASURED_NAMES)])
@@ -298,33 +319,30 @@ class Runner:
                 faults.append(bad)
 
     def _chain_request(self, regen_nm: np.ndarray) -> np.ndarray:
-        """The emulation chain's EHB pressure requests (4,) Pa for this period's regen request."""
-        return self.chain.step_measured(self.meas, regen_nm)[0]
+        """The emulation chain's EHB pressure requests (4,) Pa for this period's regen request (1, n_motors),
+        which cycle() keeps finite and >= 0 (so the chain's own argument checks are skipped)."""
+        self._regen_wheel_nm[:, :self.chain.n_motors] = regen_nm
+        return self.chain.advance_measured(self.meas, self._regen_wheel_nm)[0].copy()
 
-    def _gate_inputs(self, faults: list) -> GateInputs:
+    def _gate_inputs(self, faults: list, inputs_fresh: bool) -> GateInputs:
         inp = self.inputs
+        m = self.meas[0]
         for name in inp.updated:  # the frames that arrived valid this period
             if name in self._scatter:
                 idx, cols = self._scatter[name]
-                self.meas[0, cols] = inp.values[name][idx]
+                m[cols] = inp.values[name][idx]
         inp.updated.clear()
-        front = dict(zip(self._names[EHB_FRONT], inp.values[EHB_FRONT].tolist(), strict=True))
-        rear = dict(zip(self._names[EHB_REAR], inp.values[EHB_REAR].tolist(), strict=True))
-        op = dict(zip(self._names[OPERATOR], inp.values[OPERATOR].tolist(), strict=True))
+        vals = inp.values
+        acc, p_fl, p_fr = self._pick_front(vals[EHB_FRONT].tolist())
+        ready, fault, remote, usam, k15, p_rl, p_rr = self._pick_rear(vals[EHB_REAR].tolist())
         op_fresh = inp.fresh(OPERATOR)
-        v = self.meas[0]
-        w = v[MEASURED_INDEX["wheel_speed_fl_rad_s"]:MEASURED_INDEX["wheel_speed_fl_rad_s"] + 4]
-        undriven = 0.5 * (w[self._undriven[0]] + w[self._undriven[1]]) * self._undriven_radius_m
+        arm, disarm, estop, reset = (op_fresh and b > 0.5 for b in self._pick_op(vals[OPERATOR].tolist()))
+        undriven = 0.5 * (m[self._undriven[0]] + m[self._undriven[1]]) * self._undriven_radius_m
         return GateInputs(
-            faults=faults, inputs_fresh=not inp.stale(REQUIRED_INPUTS), operator_fresh=op_fresh,
-            arm=op_fresh and op["operator_arm"] > 0.5, disarm=op_fresh and op["operator_disarm"] > 0.5,
-            estop=op_fresh and op["operator_estop"] > 0.5, reset=op_fresh and op["operator_reset"] > 0.5,
-            ehb_ready=rear["ehb_ready"] > 0.5, ehb_fault=rear["ehb_fault"] > 0.5,
-            ehb_remote=rear["ehb_remote_active"] > 0.5, usam_on=rear["ehb_usam_on"] > 0.5,
-            k15_on=rear["ehb_k15_on"] > 0.5, accumulator_pa=float(front["ehb_accumulator_pressure_pa"]),
-            measured_pa=np.array([front["ehb_pressure_fl_pa"], front["ehb_pressure_fr_pa"],
-                                  rear["ehb_pressure_rl_pa"], rear["ehb_pressure_rr_pa"]]),
-            vehicle_speed_mps=float(v[MEASURED_INDEX["vehicle_speed_mps"]]), undriven_wheel_speed_mps=float(undriven))
+            faults=faults, inputs_fresh=inputs_fresh, operator_fresh=op_fresh, arm=arm, disarm=disarm, estop=estop,
+            reset=reset, ehb_ready=ready > 0.5, ehb_fault=fault > 0.5, ehb_remote=remote > 0.5, usam_on=usam > 0.5,
+            k15_on=k15 > 0.5, accumulator_pa=float(acc), measured_pa=np.array([p_fl, p_fr, p_rl, p_rr]),
+            vehicle_speed_mps=float(m[self._speed_col]), undriven_wheel_speed_mps=float(undriven))
 
     def cycle(self, now: float) -> GateOutput:
         """One period at loop time `now` (s, monotonic): read, decide, gate, send, log."""
@@ -349,7 +367,7 @@ class Runner:
             problem = self.recorder.healthy()
             if problem:
                 faults.append(("logger", problem))
-        inp = self._gate_inputs(faults)
+        inp = self._gate_inputs(faults, not stale)
         obs = self.obs.build(self.meas)
         t_pol = time.perf_counter()
         c_pol = self.policy_clock()
@@ -360,7 +378,7 @@ class Runner:
             action = np.zeros((1, self.chain.n_motors))
         dt_policy = time.perf_counter() - t_pol
         took = self.policy_clock() - c_pol
-        if not np.all(np.isfinite(action)):
+        if not all(map(math.isfinite, action.flat)):
             faults.append(("policy_nan", f"policy {self.policy.name!r} returned {action.tolist()}"))
             action = np.zeros_like(action)
         if took > cfg.policy_budget_fraction * cfg.period_s:
@@ -368,7 +386,10 @@ class Runner:
                            f"{cfg.policy_budget_fraction * cfg.period_s * 1e3:.2f} ms"))
         self.last_action = action
         allowed = self.gate.state == GateState.ACTIVE and not faults
-        self.regen_nm[...] = np.clip(action, 0.0, 1.0) * self.peak_nm if allowed else 0.0
+        if allowed:  # (clip without np.clip's overhead: the action is finite here)
+            np.multiply(np.minimum(np.maximum(action, 0.0), 1.0), self.peak_nm, out=self.regen_nm)
+        else:
+            self.regen_nm[...] = 0.0
         request = self._chain_request(self.regen_nm)
         out = self.gate.step(inp, request)
         self._send_command(now, out)

@@ -193,11 +193,16 @@ class EmulationChain:
         meas = np.asarray(meas, dtype=np.float64)
         if meas.ndim != 2 or meas.shape[0] != self.n:
             raise ValueError(f"meas has shape {meas.shape}, expected ({self.n}, n_signals)")
+        return self.advance_measured(meas, self._regen(regen_request_nm), n_steps).copy()
+
+    def advance_measured(self, meas: np.ndarray, regen_wheel_nm: np.ndarray, n_steps: int = 1) -> np.ndarray:
+        """step_measured without its argument checks, for a real-time host that keeps its inputs valid itself:
+        meas (N, n_signals) float64, regen_wheel_nm (N, MAX_MOTORS) finite wheel torques >= 0 (Nm). Returns the
+        chain's own (N, 4) pressure-request buffer (Pa; overwritten by the next step)."""
         chain_step_measured(self.state, self.kp, self.motor, self.motor_thermal, self._limits, self._elec,
                             self.battery, self.battery_state, self._soc_t, self._ocv_t, self._net, self._mu_t,
-                            self._mu_v, meas, self._regen(regen_request_nm), self.dt_s, int(n_steps),
-                            self.pressure_request_pa)
-        return self.pressure_request_pa.copy()
+                            self._mu_v, meas, regen_wheel_nm, self.dt_s, int(n_steps), self.pressure_request_pa)
+        return self.pressure_request_pa
 
     def step(self, signals: Mapping[str, Any], regen_request_nm: Any, n_steps: int = 1) -> np.ndarray:
         """Advance on named signals (INPUT_SIGNALS; e.g. decoded from CAN in the car); returns (N, 4) Pa."""
