@@ -221,6 +221,45 @@ def test_runner_accepts_a_callable_policy():
     assert out.state == GateState.DISARMED and r.last_action[0, 0] == 0.5 and r.regen_nm.sum() == 0.0
 
 
+def test_frames_queued_before_the_loop_starts_are_dropped_not_judged():
+    """A receive buffer that filled while nobody read it (the runner's bus opened seconds before its loop)
+    holds old frames and then a gap; judged, the gap reads as a counter skip. The loop starts on a clean bus,
+    and the counter check still catches a skip among frames that arrive while it runs."""
+    from hardware.dbc import codec
+    from hardware.gate import GateConfig
+    from hardware.runner import Runner, RunnerConfig
+    from hardware.sil import make_bus
+
+    c, ch = codec(), f"backlog-{os.getpid()}"
+    car, runner_bus = make_bus("virtual", ch), make_bus("virtual", ch)
+    sp = c.spec("WHEEL_SPEEDS_FRONT")
+
+    def frame(counter: int) -> can.Message:
+        return can.Message(arbitration_id=sp.frame_id, data=c.encode(sp.name, [0.0] * len(sp.signals), counter),
+                           is_extended_id=False)
+
+    try:
+        slow = 0.1  # a long period: a loaded test machine must not read as a clock jump
+        r = Runner(runner_bus, "no-regen", config=RunnerConfig(period_s=slow, gate=GateConfig(period_s=slow)))
+        for k in (*range(20), 9):  # 0..15, 0..3, then a gap to 9
+            car.send(frame(k))
+        live = iter((0, 1, 5))  # while the loop runs (one frame a period), 5 after 1 is a skip
+
+        def feed() -> bool:
+            k = next(live, None)
+            if k is not None:
+                car.send(frame(k))
+            return k is None
+
+        stats = r.run(should_stop=feed)
+        assert stats["backlog_discarded"] == 21 and stats["cycles"] == 3
+        assert r.gate.state == GateState.FAULT and r.gate.fault_name == "counter"
+        assert r.gate.fault_reason == "WHEEL_SPEEDS_FRONT: counter 5 after 1 (skipped)", r.events
+    finally:
+        car.shutdown()
+        runner_bus.shutdown()
+
+
 def test_a_saved_sb3_model_runs_on_the_runner_with_parity(tmp_path):
     """A stable-baselines3 model .zip (untrained, deterministic) deploys through the runner unchanged."""
     pytest.importorskip("stable_baselines3")
