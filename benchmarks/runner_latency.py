@@ -11,7 +11,10 @@ Reported (last line JSON):
     runner_cycle_p50_us, runner_cycle_p99_us: one cycle's work (drain and check frames, decode, observation,
         chain, gate, encode, send, log) EXCLUDING the policy's own call;
     command_jitter_p99_us: |interval between two command frames - 10 ms|, 99th percentile;
-    deadline_misses: cycles whose work ended after their deadline, per --cycles cycles.
+    deadline_misses: cycles whose work ended after their deadline, per --cycles cycles;
+    cpu_steal_ms: per CPU, the time the hypervisor took the (virtual) CPU away during the run (/proc/stat):
+        on a virtual machine this, not the loop, decides the misses; gate_fault_at_cycle, car_late_max_ms:
+        where the gate faulted, and the simulated car's worst lateness against its own 10 ms.
 Targets (idle machine): p99 cycle <= 1000 us, zero misses.
 
     .venv/bin/python benchmarks/runner_latency.py               # 10 000 cycles (100 s)
@@ -47,6 +50,16 @@ def _car(interface: str, channel: str, duration_s: float, q, realtime: bool = Fa
         for w in st.warnings:
             print(f"simulated car real-time: {w}", file=sys.stderr)
     q.put(serve_car(interface, channel, "wltc3b", duration_s=duration_s))
+
+
+def _steal_ms() -> dict[str, float]:
+    """Per CPU, the time the hypervisor ran something else on this (virtual) CPU so far (/proc/stat "steal";
+    {} where there is none): no setting inside the machine can keep a loop's deadline through it."""
+    try:
+        rows = [ln.split() for ln in Path("/proc/stat").read_text().splitlines() if ln[:3] == "cpu" and ln[3] != " "]
+        return {r[0]: int(r[8]) * 1000.0 / os.sysconf("SC_CLK_TCK") for r in rows}
+    except (OSError, IndexError, ValueError):
+        return {}
 
 
 def main() -> int:
@@ -87,8 +100,10 @@ def main() -> int:
     time.sleep(warm_s + (8.0 if a.interface == "udp_multicast" else 0.0))  # the car process imports and compiles
     settings = None if a.no_realtime else rt.RealtimeSettings(cpu=a.cpu)
     print(f"runner: {a.cycles} cycles at 100 Hz over {a.interface} ...", file=sys.stderr, flush=True)
+    steal0 = _steal_ms()
     t_start = time.monotonic()
     stats = runner.run(duration_s=duration, realtime=settings)
+    steal = {c: round(v - steal0.get(c, 0.0)) for c, v in _steal_ms().items()}
     car_stats = q.get(timeout=duration + 120)
     car.join(timeout=30)
     bus.shutdown()
@@ -104,7 +119,8 @@ def main() -> int:
         "gate_fault_at_cycle": next((round((t - t_start) / period) for t, kind, _, _ in runner.events
                                      if kind == "fault"), None),
         "ehb_remote_cycles": car_stats["remote_cycles"],
-        "car_late_max_ms": round(car_stats["late_max_s"] * 1e3, 1), "backlog_discarded": stats["backlog_discarded"],
+        "cpu_steal_ms": steal, "car_late_max_ms": round(car_stats["late_max_s"] * 1e3, 1),
+        "backlog_discarded": stats["backlog_discarded"],
         "interface": a.interface, "policy": a.policy,
         "realtime_applied": stats["realtime_applied"], "realtime_warnings": stats["realtime_warnings"],
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
