@@ -468,16 +468,11 @@ class SlipRampOut(_Wrapper):
     Description:
         A per-env scale factor (starting at 1) multiplies the inner policy's action. While triggered it falls
         by 1 / `ramp_out_s` per second (0 within `ramp_out_s`); otherwise it rises by 1 / `ramp_in_s` per
-        second (back to 1 within `ramp_in_s`). Triggers (Hancock and Assadian, in thesis 2.2):
+        second (back to 1 within `ramp_in_s`). Triggers (thesis 2.2, after Hancock and Assadian):
         - a rear wheel's braking slip beyond the threshold: slip_rl or slip_rr < -slip_threshold (regen on
           the rear axle shifts the brake bias rearwards and may lock the rear wheels first);
-        - ABS activity: oem_pressure_front_pa or oem_pressure_rear_pa falls by more than
-          `abs_pressure_drop_pa` from one control period to the next while the pedal is steady or rising
-          (brake_pedal_rate_mps >= -pedal_steady_rate_mps): a pressure release the driver did not ask for.
-          The default, 10 bar per period, is 1000 bar/s at a 10 ms period: an ABS dump valve is at least that
-          fast, while the lag of the OEM hydraulics (20 ms) after a driver's fastest release stops gives less
-          than 7 bar in 10 ms. With pressure sensors sampled at 10 ms and a faster control rate the drop of a
-          sample arrives in one period, so the threshold keeps its meaning.
+        - the ABS/ESC unit's active flag (abs_active): the ABS modulates the OEM brakes, which cannot take
+          the EHB's or the motor's torque off a locking wheel, so regen must go.
         Name: the inner policy's name + "+slip".
 
     Arguments:
@@ -485,47 +480,35 @@ class SlipRampOut(_Wrapper):
         slip_threshold: rear braking slip magnitude that triggers the ramp-out (> 0 and < 1).
         ramp_out_s: time from full to no regen (> 0).
         ramp_in_s: time from no regen back to full once clear (> 0).
-        abs_pressure_drop_pa: OEM pressure fall within one control period taken as an ABS release (> 0).
-        pedal_steady_rate_mps: pedal release rate still counted as a steady pedal (>= 0).
     """
 
     suffix = "+slip"
 
     def __init__(self, policy: Policy, slip_threshold: float = 0.08, ramp_out_s: float = 0.1,
-                 ramp_in_s: float = 1.0, abs_pressure_drop_pa: float = 1.0e6,
-                 pedal_steady_rate_mps: float = 0.01) -> None:
+                 ramp_in_s: float = 1.0) -> None:
         super().__init__(policy)
         self.slip_threshold = _number("slip_threshold", slip_threshold, gt=0.0, lt=1.0)
         self.ramp_out_s = _number("ramp_out_s", ramp_out_s, gt=0.0)
         self.ramp_in_s = _number("ramp_in_s", ramp_in_s, gt=0.0)
-        self.abs_pressure_drop_pa = _number("abs_pressure_drop_pa", abs_pressure_drop_pa, gt=0.0)
-        self.pedal_steady_rate_mps = _number("pedal_steady_rate_mps", pedal_steady_rate_mps, ge=0.0)
 
     def _signals(self, spec: ControlSpec) -> list[str]:
         self._slip_cols = [spec.index("slip_rl"), spec.index("slip_rr")]
-        self._p_cols = [spec.index("oem_pressure_front_pa"), spec.index("oem_pressure_rear_pa")]
-        return ["slip_rl", "slip_rr", "oem_pressure_front_pa", "oem_pressure_rear_pa", "brake_pedal_rate_mps"]
+        return ["slip_rl", "slip_rr", "abs_active"]
 
     def _init_state(self) -> None:
         self._out = self._dt / self.ramp_out_s * _RAMP_SLACK
         self._in = self._dt / self.ramp_in_s * _RAMP_SLACK
         self.scale = np.ones(self.n_envs, dtype=np.float64)
-        self._p_prev = np.full((self.n_envs, 2), np.nan)  # no previous sample: no ABS detection
         self.triggered = np.zeros(self.n_envs, dtype=bool)
 
     def _reset_state(self, mask: np.ndarray) -> None:
         self.scale[mask] = 1.0
-        self._p_prev[mask] = np.nan
         self.triggered[mask] = False
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
         a = self.inner.act(obs)
         slipping = (obs[:, self._slip_cols] < -self.slip_threshold).any(axis=1)
-        p = obs[:, self._p_cols].astype(np.float64)
-        released = ((self._p_prev - p) > self.abs_pressure_drop_pa).any(axis=1)
-        steady = obs[:, self._col["brake_pedal_rate_mps"]] >= -self.pedal_steady_rate_mps
-        self._p_prev = p
-        self.triggered = slipping | (released & steady)
+        self.triggered = slipping | (obs[:, self._col["abs_active"]] > 0.5)
         np.clip(self.scale + np.where(self.triggered, -self._out, self._in), 0.0, 1.0, out=self.scale)
         return _finish(a * self.scale[:, None])
 
@@ -535,9 +518,11 @@ class PanicRampOut(_Wrapper):
 
     Description:
         Panic braking is recognised from the pedal rate (thesis 2.3: "the value and rate of change of brake
-        pedal displacement can be used to recognize panic braking"): brake_pedal_rate_mps above
-        `pedal_rate_threshold_mps` latches a per-env panic flag, which clears once brake_pedal_travel_m is
-        below `release_pedal_m` (with the pedal not being stamped on in that same sample). While latched a
+        pedal displacement can be used to recognize panic braking") or from the ABS/ESC unit's active flag
+        (thesis 2.2: ramp out "when the ABS or ESC is activated"): brake_pedal_rate_mps above
+        `pedal_rate_threshold_mps`, or abs_active, latches a per-env panic flag, which clears once
+        brake_pedal_travel_m is below `release_pedal_m` (with the pedal not being stamped on, nor the ABS
+        active, in that same sample). While latched a
         per-env scale on the inner policy's action falls by 1 / `ramp_out_s` per second (0 within
         `ramp_out_s`: a ramp, not a step, so the OEM brakes' build-up covers the lost regen); once cleared it
         rises by 1 / `ramp_in_s` per second. Name: the inner policy's name + "+panic".
@@ -562,7 +547,7 @@ class PanicRampOut(_Wrapper):
         self.ramp_in_s = _number("ramp_in_s", ramp_in_s, gt=0.0)
 
     def _signals(self, spec: ControlSpec) -> list[str]:
-        return ["brake_pedal_travel_m", "brake_pedal_rate_mps"]
+        return ["brake_pedal_travel_m", "brake_pedal_rate_mps", "abs_active"]
 
     def _init_state(self) -> None:
         self._out = self._dt / self.ramp_out_s * _RAMP_SLACK
@@ -576,7 +561,8 @@ class PanicRampOut(_Wrapper):
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
         a = self.inner.act(obs)
-        stamp = obs[:, self._col["brake_pedal_rate_mps"]] > self.pedal_rate_threshold_mps
+        stamp = (obs[:, self._col["brake_pedal_rate_mps"]] > self.pedal_rate_threshold_mps) \
+            | (obs[:, self._col["abs_active"]] > 0.5)
         released = obs[:, self._col["brake_pedal_travel_m"]] < self.release_pedal_m
         self.panic = stamp | (self.panic & ~released)
         np.clip(self.scale + np.where(self.panic, -self._out, self._in), 0.0, 1.0, out=self.scale)

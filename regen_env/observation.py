@@ -52,6 +52,8 @@ def observation_signals(n_motors: int) -> list[ObservationSignal]:
         ]
     sig += [S(f"chain_disc_temperature_{c}_c", "degC", -60.0, 1200.0, f"chain's {c.upper()} disc temperature "
               "estimate (mass-weighted)") for c in CORNERS]
+    sig.append(S("abs_active", "1", 0.0, 1.0, "the ABS/ESC unit modulates the OEM brakes (thesis 2.2: monitor "
+                 "its activation)"))
     return sig
 
 
@@ -60,13 +62,15 @@ _M_SPEED, _M_ACCEL, _M_PEDAL, _M_THR = (MEASURED_INDEX[n] for n in (
 _M_POEM_F, _M_POEM_R = MEASURED_INDEX["oem_pressure_front_pa"], MEASURED_INDEX["oem_pressure_rear_pa"]
 _M_OMEGA = MEASURED_INDEX["wheel_speed_fl_rad_s"]
 _M_SOC, _M_TWIND = MEASURED_INDEX["soc_percent"], MEASURED_INDEX["motor_winding_temperature_c"]
+_M_ABS = MEASURED_INDEX["abs_active"]
+N_FIXED = 18  # observation signals besides the three per motor
 
 
 @nb.njit(cache=True, inline="always")
 def observe_env(i, meas, cs, mot_th, bat, radius, slip_floor, prev_pedal, inv_dt, measured_driveline, net, low,
                 high, out):
     """Fill row i of out (N, n_obs) float32 from the sensors and the chain (order of observation_signals)."""
-    n_motors = (out.shape[1] - 17) // 3
+    n_motors = (out.shape[1] - N_FIXED) // 3
     mi = meas[i]
     c = cs[i]
     v = mi[_M_SPEED]
@@ -98,6 +102,7 @@ def observe_env(i, meas, cs, mot_th, bat, radius, slip_floor, prev_pedal, inv_dt
         j += 3
     for k in range(4):
         o[j + k] = K.mean_disc_temperature(c, k, net, i)
+    o[j + 4] = mi[_M_ABS]
     for k in range(out.shape[1]):
         x = o[k]
         if not (x >= low[k]):  # also catches NaN from a broken sensor

@@ -37,7 +37,7 @@ DISC_NAMES = tuple(f"chain_disc_temperature_{c}_c" for c in ("fl", "fr", "rl", "
 def names(n_motors: int) -> tuple[str, ...]:
     motors = tuple(f"motor{m}_{k}" for m in range(n_motors)
                    for k in ("winding_temperature_c", "regen_available_nm", "regen_torque_nm"))
-    return BASE_NAMES + motors + DISC_NAMES
+    return BASE_NAMES + motors + DISC_NAMES + ("abs_active",)
 
 
 def make_spec(n_motors: int = 1, order: tuple[str, ...] | None = None, peak=None) -> ControlSpec:
@@ -308,19 +308,25 @@ def test_slip_wrapper_triggers_on_either_rear_wheel_beyond_the_threshold_only():
     np.testing.assert_allclose(a, [0.0, 0.0, full, full], rtol=1e-6)
 
 
-def test_slip_wrapper_recognises_an_abs_release_but_not_a_driver_release():
+def test_slip_wrapper_ramps_out_on_the_abs_active_flag():
     spec = make_spec(1)
-    p = SlipRampOut(ProportionalRegen()).bind(spec, 3)
-    before = make_obs(spec, 3, oem_brake_torque_nm=3000.0, oem_pressure_front_pa=8e6, oem_pressure_rear_pa=4e6)
-    p.act(before)
-    p.act(before)
-    # env 0: front pressure dumps 30 bar with the pedal held (ABS); env 1: same drop, the driver releasing;
-    # env 2: a small (5 bar) drop with the pedal held
-    after = make_obs(spec, 3, oem_brake_torque_nm=3000.0, oem_pressure_front_pa=[5e6, 5e6, 7.5e6],
-                     oem_pressure_rear_pa=4e6, brake_pedal_rate_mps=[0.0, -0.2, 0.0])
-    p.act(after)
-    assert p.triggered.tolist() == [True, False, False]
-    assert p.scale[0] == pytest.approx(0.9) and p.scale[1] == 1.0 and p.scale[2] == 1.0
+    p = SlipRampOut(ProportionalRegen()).bind(spec, 2)
+    # env 0: the ABS/ESC unit reports activity with no rear slip seen; env 1: neither
+    obs = make_obs(spec, 2, oem_brake_torque_nm=3000.0, abs_active=[1.0, 0.0])
+    p.act(obs)
+    assert p.triggered.tolist() == [True, False]
+    assert p.scale[0] == pytest.approx(0.9) and p.scale[1] == 1.0
+
+
+def test_panic_wrapper_latches_on_the_abs_active_flag_until_release():
+    spec = make_spec(1)
+    p = PanicRampOut(ProportionalRegen(0.4)).bind(spec, 1)
+    p.act(make_obs(spec, 1, oem_brake_torque_nm=2000.0, brake_pedal_travel_m=0.05, abs_active=1.0))
+    assert p.panic[0]
+    p.act(make_obs(spec, 1, oem_brake_torque_nm=2000.0, brake_pedal_travel_m=0.05))  # pedal still down
+    assert p.panic[0]
+    p.act(make_obs(spec, 1, brake_pedal_travel_m=0.0))
+    assert not p.panic[0]
 
 
 def test_panic_wrapper_ramps_out_on_a_fast_pedal_and_stays_out_until_release():
@@ -426,7 +432,6 @@ def test_reset_none_resets_all_envs():
     (lambda **kw: SlipRampOut(NoRegen(), **kw), "slip_threshold", 0.0),
     (lambda **kw: SlipRampOut(NoRegen(), **kw), "ramp_out_s", 0.0),
     (lambda **kw: SlipRampOut(NoRegen(), **kw), "ramp_in_s", -1.0),
-    (lambda **kw: SlipRampOut(NoRegen(), **kw), "abs_pressure_drop_pa", 0.0),
     (lambda **kw: PanicRampOut(NoRegen(), **kw), "pedal_rate_threshold_mps", 0.0),
     (lambda **kw: PanicRampOut(NoRegen(), **kw), "ramp_out_s", math.nan),
     (lambda **kw: PanicRampOut(NoRegen(), **kw), "release_pedal_m", -0.001),

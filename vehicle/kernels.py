@@ -35,6 +35,8 @@ L_TARGET = LOG_INDEX["target_speed_mps"]
 L_THROTTLE = LOG_INDEX["throttle"]
 L_PEDAL = LOG_INDEX["pedal_travel_m"]
 L_POEM = LOG_INDEX["oem_pressure_front_pa"]
+L_PWHEEL = LOG_INDEX["oem_wheel_pressure_fl_pa"]
+L_ABS = LOG_INDEX["abs_active_fl"]
 L_EHB_REQ = LOG_INDEX["ehb_request_fl_pa"]
 L_EHB_P = LOG_INDEX["ehb_pressure_fl_pa"]
 L_OMEGA = LOG_INDEX["wheel_speed_fl_rad_s"]
@@ -81,6 +83,7 @@ M_VB = MEASURED_INDEX["battery_voltage_v"]
 M_IB = MEASURED_INDEX["battery_current_a"]
 M_SOC = MEASURED_INDEX["soc_percent"]
 M_TWIND = MEASURED_INDEX["motor_winding_temperature_c"]
+M_ABS = MEASURED_INDEX["abs_active"]
 
 # energy accounts (J), in st.energy_j. Chassis: drive work at the wheels, brake heat (OEM, EHB), tyre slip, air
 # drag, rolling resistance; brake networks: heat in, convected. Battery-electric drive (kind "motor", else 0):
@@ -93,6 +96,8 @@ M_TWIND = MEASURED_INDEX["motor_winding_temperature_c"]
  E_BATT_CHARGED, E_WHEEL_REGEN) = range(20)
 N_ENERGY = 20
 PROP_ENGINE, PROP_MOTOR = 0, 1
+# OEM ABS modulator, per corner (st.abs_mode): pass the circuit pressure through, dump, hold, build
+ABS_OFF, ABS_DUMP, ABS_HOLD, ABS_BUILD = 0, 1, 2, 3
 # scratch rows of the step body: 11 corner vectors, chain wheel speeds and OEM pressures, 3 thermal rows
 WORK_SHAPE = (16, max(4, N_NODES, MAX_PATCHES))
 RAD_PER_RPM = 2.0 * math.pi / 60.0
@@ -121,6 +126,11 @@ def kernel_param_dtype(n_gears: int) -> np.dtype:
         # propulsion: PROP_ENGINE / PROP_MOTOR, driven axle 0 front / 1 rear; the battery-electric drive
         ("prop_kind", "i8"), ("drive_axle", "i8"), ("m_ratio", f), ("m_eta", f), ("inv_eta", f), ("aux_w", f),
         ("lift_decel", f), ("fade_v", f),
+        # pad friction temperature: disc surface + mu_pad_w (pad - disc surface)
+        ("mu_pad_w", f),
+        # OEM ABS modulator (abs_on 0: none)
+        ("abs_on", "i8"), ("abs_period_steps", "i8"), ("abs_dump_slip", f), ("abs_hold_slip", f), ("abs_dump_dt", f),
+        ("abs_build_dt", f), ("abs_v_min", f), ("abs_margin", f),
     ]
     return np.dtype(fields, align=True)
 
@@ -139,6 +149,8 @@ STATE_DTYPE = np.dtype([
     # battery-electric drive (motor and battery state live in the driveline records, see _advance_env)
     ("t_motor", "f8"), ("w_motor", "f8"), ("m_tdmax", "f8"), ("m_trmax", "f8"), ("m_tlift", "f8"),
     ("regen_req_now", "f8"), ("aux_now", "f8"), ("i2_acc", "f8"),
+    # OEM wheel-cylinder pressures after the ABS modulator, its per-corner mode and reference speed
+    ("p_wheel", "f8", (4,)), ("abs_mode", "i8", (4,)), ("abs_v_ref", "f8"),
 ], align=True)
 
 
@@ -363,12 +375,23 @@ def contact_temperature(st, c, source, net_i, i):
 
 
 @nb.njit(cache=True, inline="always")
-def update_friction(st, kp, i, net_i, mu_t, mu_v):
+def pad_friction(st, kp, i, net_i, mu_t, mu_v, pad_weight):
+    """Pad friction of both systems at every corner: the OEM pad's mu(T) table (thesis 6.3.2) and the EHB pad's
+    parabola (6.3.1) at the temperature the friction follows, T_disc + pad_weight (T_pad - T_disc), T_disc the
+    contact-weighted disc surface under that pad."""
     for c in range(4):
         axle = c // 2
-        st.mu_oem[c] = interp_table(contact_temperature(st, c, 0, net_i, i), mu_t[axle], mu_v[axle])
-        st.mu_ehb[c] = ehb_mu(contact_temperature(st, c, 1, net_i, i), kp.ehb_mu_peak, kp.ehb_mu_tpeak,
-                              kp.ehb_mu_curv, kp.ehb_mu_floor)
+        t_disc = contact_temperature(st, c, 0, net_i, i)
+        st.mu_oem[c] = interp_table(t_disc + pad_weight * (st.temp[c, OEM_PAD] - t_disc), mu_t[axle], mu_v[axle])
+        t_disc = contact_temperature(st, c, 1, net_i, i)
+        st.mu_ehb[c] = ehb_mu(t_disc + pad_weight * (st.temp[c, EHB_PAD] - t_disc), kp.ehb_mu_peak,
+                              kp.ehb_mu_tpeak, kp.ehb_mu_curv, kp.ehb_mu_floor)
+
+
+@nb.njit(cache=True, inline="always")
+def update_friction(st, kp, i, net_i, mu_t, mu_v):
+    """The thesis software's friction estimate (4.3.1): mu from the disc surface temperature alone."""
+    pad_friction(st, kp, i, net_i, mu_t, mu_v, 0.0)
 
 
 @nb.njit(cache=True)
@@ -730,9 +753,57 @@ def _propulsion(i, st, kp, t, is_motor, neutral, srow, sdt, scn, sc_aux, regen_r
 
 
 @nb.njit(cache=True, inline="always")
-def _oem_hydraulics(st, kp, pedal_x, pedal_y):
+def _abs_control(st, kp):
+    """OEM ABS controller, once per control period (thesis 2.2; slip-threshold logic of Bosch-type ABS, Reif
+    2014): the reference speed is the fastest wheel's, falling no faster than the accelerometer's deceleration
+    plus a margin; per corner, dump beyond the dump slip, hold beyond the hold slip, else build back towards the
+    driver's pressure, and leave control once the wheel pressure is back at it. Off below the minimum speed."""
+    period = kp.abs_period_steps * kp.dt
+    v_wheels = 0.0
+    for c in range(4):
+        v_wheels = max(v_wheels, st.omega[c] * kp.radius[c])
+    v_ref = max(v_wheels, st.abs_v_ref + (min(st.a, 0.0) - kp.abs_margin) * period)
+    st.abs_v_ref = v_ref
+    for c in range(4):
+        p_circuit = st.p_oem[c // 2]
+        if v_ref < kp.abs_v_min or p_circuit <= 0.0:
+            st.abs_mode[c] = ABS_OFF
+            continue
+        slip = (st.omega[c] * kp.radius[c] - v_ref) / v_ref
+        if slip < -kp.abs_dump_slip:
+            st.abs_mode[c] = ABS_DUMP
+        elif st.abs_mode[c] == ABS_OFF:
+            continue
+        elif slip < -kp.abs_hold_slip:
+            st.abs_mode[c] = ABS_HOLD
+        elif st.p_wheel[c] >= p_circuit:
+            st.abs_mode[c] = ABS_OFF
+        else:
+            st.abs_mode[c] = ABS_BUILD
+
+
+@nb.njit(cache=True, inline="always")
+def _abs_modulator(st, kp):
+    """OEM hydraulic modulator, every physics step: each corner's wheel pressure follows its circuit (ABS off),
+    falls at the dump gradient, holds, or rises at the pulsed build gradient, never above its circuit."""
+    for c in range(4):
+        p_circuit = st.p_oem[c // 2]
+        mode = st.abs_mode[c]
+        p = st.p_wheel[c]
+        if mode == ABS_OFF:
+            p = p_circuit
+        elif mode == ABS_DUMP:
+            p = max(p - kp.abs_dump_dt, 0.0)
+        elif mode == ABS_BUILD:
+            p = p + kp.abs_build_dt
+        st.p_wheel[c] = min(p, p_circuit)
+
+
+@nb.njit(cache=True, inline="always")
+def _oem_hydraulics(st, kp, stp, pedal_x, pedal_y):
     """OEM brake hydraulics (thesis 5.3.2, fig. 74 pedal map): front pressure from pedal travel with its dead
-    travel, the rear proportioning valve's knee, and a first-order line lag per axle."""
+    travel, the rear proportioning valve's knee, and a first-order line lag per axle; then the ABS modulator
+    between each circuit and its wheels."""
     pf_target = interp_table(st.pedal, pedal_x, pedal_y)
     if pf_target <= kp.rear_knee:
         pr_target = pf_target
@@ -740,6 +811,9 @@ def _oem_hydraulics(st, kp, pedal_x, pedal_y):
         pr_target = kp.rear_knee + kp.rear_slope * (pf_target - kp.rear_knee)
     st.p_oem[0] += (pf_target - st.p_oem[0]) * kp.alpha_oem
     st.p_oem[1] += (pr_target - st.p_oem[1]) * kp.alpha_oem
+    if kp.abs_on == 1 and stp % kp.abs_period_steps == 0:
+        _abs_control(st, kp)
+    _abs_modulator(st, kp)
 
 
 @nb.njit(cache=True, inline="always")
@@ -784,8 +858,9 @@ def _ehb_actuator(i, st, kp, stp, t, ext_req, sc_ehb, srow, sdt, scn, ehb_buf):
 
 @nb.njit(cache=True, inline="always")
 def _brake_capacity(st, kp, c):
-    """Thesis Eq 3.1: the torque each brake system at corner c can give now, gain * mu * pressure (OEM, EHB)."""
-    cap_oem = kp.oem_gain[c] * st.mu_oem[c] * st.p_oem[c // 2]
+    """Thesis Eq 3.1: the torque each brake system at corner c can give now, gain * mu * pressure (OEM at its
+    wheel cylinder, after the ABS; EHB)."""
+    cap_oem = kp.oem_gain[c] * st.mu_oem[c] * st.p_wheel[c]
     cap_ehb = kp.ehb_gain[c] * st.mu_ehb[c] * st.p_ehb[c]
     return cap_oem, cap_ehb
 
@@ -985,7 +1060,7 @@ def _thermal_period(st, kp, i, net_i, mu_t, mu_v, is_motor, mp, ms, tscratch):
     (4.6.2)."""
     period = kp.thermal_steps * kp.dt
     thermal_update(st, kp, i, net_i, period, st.v, tscratch)
-    update_friction(st, kp, i, net_i, mu_t, mu_v)
+    pad_friction(st, kp, i, net_i, mu_t, mu_v, kp.mu_pad_w)
     if is_motor:
         motor_thermal_env(mp, ms, math.sqrt(st.i2_acc / period), kp.ambient, period)
         st.i2_acc = 0.0
@@ -1018,6 +1093,11 @@ def _sensors(i, st, kp, sin_th, bs, ms, sens_buf, meas):
     sens_buf[i, M_IB, kw] = bs.current_a
     sens_buf[i, M_SOC, kw] = bs.soc_percent
     sens_buf[i, M_TWIND, kw] = ms.winding_temperature_c
+    abs_any = 0.0
+    for c in range(4):
+        if st.abs_mode[c] != ABS_OFF:
+            abs_any = 1.0
+    sens_buf[i, M_ABS, kw] = abs_any
     for ch in range(N_MEAS):
         is_tw = ch >= M_TW and ch < M_TW + 4
         delay = kp.tw_delay if is_tw else kp.sig_delay
@@ -1067,6 +1147,8 @@ def _log_row(i, st, grade, srow, sdt, scn, sc_speed, bs, ms, meas, net_i, lg):
     for c in range(4):
         lg[L_EHB_REQ + c] = st.ehb_req_now[c]
         lg[L_EHB_P + c] = st.p_ehb[c]
+        lg[L_PWHEEL + c] = st.p_wheel[c]
+        lg[L_ABS + c] = 1.0 if st.abs_mode[c] != ABS_OFF else 0.0
         lg[L_OMEGA + c] = st.omega[c]
         lg[L_SLIP + c] = st.slip[c]
         lg[L_FX + c] = st.fx[c]
@@ -1162,7 +1244,7 @@ def _advance_env(i, st, kp, n_steps, ext_req, sc_row, sc_speed, sc_grade, sc_ped
             _gearbox(st, kp, is_motor, neutral)
         td_axle, t_m, w_m, aux = _propulsion(i, st, kp, t, is_motor, neutral, srow, sdt, scn, sc_aux, regen_req, mp,
                                              ms, bs, ml, torque_rpm, torque_nm)
-        _oem_hydraulics(st, kp, pedal_x, pedal_y)
+        _oem_hydraulics(st, kp, stp, pedal_x, pedal_y)
         _ehb_actuator(i, st, kp, stp, t, ext_req, sc_ehb, srow, sdt, scn, ehb_buf)
         _wheel_loads(st, kp, cos_th, sin_th, fz_n)
         f_drag = kp.half_rho_cda * v * abs(v)

@@ -137,6 +137,9 @@ class OEMBrakeParams(_Validated):
     rear_effective_radius_m: Scalar = _f(0.05, 0.25)
     front_pad_mu_vs_temperature: tuple = _table("temperature (degC) -> pad/disc friction coefficient")
     rear_pad_mu_vs_temperature: tuple = _table("temperature (degC) -> pad/disc friction coefficient")
+    friction_pad_temperature_weight: Scalar = _f(
+        0.0, 1.0, "the plant's pad friction (OEM and EHB) follows the pad-disc contact temperature T_disc + w "
+        "(T_pad - T_disc); 0: the disc surface alone, as the thesis's software assumes (4.3.1)", default=0.0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -164,6 +167,31 @@ class EHBParams(_Validated):
     pad_mu_peak_temperature_c: Scalar = _f(0.0, 800.0)
     pad_mu_curvature_per_k2: Scalar = _f(0.0, 1e-4, "mu = peak - curvature * (T - T_peak)^2")
     pad_mu_floor: Scalar = _f(0.01, 1.0, default=0.1)
+    pad_mu_manufacturer: Scalar = _f(0.05, 1.0, "the pad maker's friction coefficient (thesis 6.3.1 found about "
+                                                "0.1 less); used by `regen validate` only", default=0.45)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ABSParams(_Validated):
+    """OEM anti-lock brakes: the hydraulic modulator's slip-threshold control of each corner's OEM wheel
+    pressure (thesis 2.2; Bosch-type logic, Reif (ed.), Brakes, Brake Control and Driver Assistance Systems,
+    Springer 2014). The EHB circuit bypasses it, as in the thesis car."""
+
+    SECTION = "abs"
+    enabled: str = _choice(("yes", "no"), "modulate the OEM wheel pressures (yes) or pass them through (no)")
+    control_period_s: Scalar = _f(0.001, 0.05, "ECU loop: slip evaluated and valves switched at this rate")
+    dump_slip: Scalar = _f(0.01, 0.6, "braking slip beyond which the outlet valve dumps pressure")
+    hold_slip: Scalar = _f(0.005, 0.6, "braking slip beyond which the pressure is held (below it: build)")
+    dump_rate_pa_per_s: Scalar = _f(1e6, 1e10, "pressure fall with the outlet valve open")
+    build_rate_pa_per_s: Scalar = _f(1e5, 1e10, "pulsed pressure rise back towards the driver's pressure")
+    min_speed_mps: Scalar = _f(0.0, 10.0, "no control below this reference speed (the wheels may stop)")
+    reference_decel_margin_mps2: Scalar = _f(0.0, 5.0, "the reference speed falls at most this much faster than "
+                                                       "the accelerometer's deceleration")
+
+    def _check(self) -> None:
+        if np.any(np.asarray(self.hold_slip) >= np.asarray(self.dump_slip)):
+            raise ParameterError(f"abs.hold_slip = {self.hold_slip!r}: must be below abs.dump_slip = "
+                                 f"{self.dump_slip!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -417,6 +445,7 @@ class PlantParams:
     sim: SimParams
     sources: dict = field(default_factory=dict)
     propulsion: PropulsionParams | None = None
+    abs: ABSParams | None = None
     motor: MotorParams | None = None
     power_electronics: PowerElectronicsParams | None = None
     battery: BatteryParams | None = None
@@ -479,9 +508,9 @@ PROPULSION_KINDS = ("engine", "motor")
 
 
 def optional_sections() -> dict[str, type]:
-    """Sections beyond SECTIONS: [propulsion] and the battery-electric drive of vehicle.driveline."""
-    return {"propulsion": PropulsionParams, "motor": MotorParams, "power_electronics": PowerElectronicsParams,
-            "battery": BatteryParams}
+    """Sections beyond SECTIONS: [propulsion], [abs] and the battery-electric drive of vehicle.driveline."""
+    return {"propulsion": PropulsionParams, "abs": ABSParams, "motor": MotorParams,
+            "power_electronics": PowerElectronicsParams, "battery": BatteryParams}
 
 
 def all_sections() -> dict[str, type]:

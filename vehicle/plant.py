@@ -43,6 +43,23 @@ def _ehb_params(kp: np.ndarray, p: PlantParams, E, dt: np.ndarray, gain) -> None
     kp["ehb_mu_floor"] = E("ehb", "pad_mu_floor")
 
 
+def _abs_params(kp: np.ndarray, p: PlantParams, E, dt: np.ndarray) -> None:
+    """OEM ABS modulator (vehicle.kernels._abs_control); a car without [abs], or with it off, passes the circuit
+    pressures straight to the wheels."""
+    kp["abs_period_steps"] = 1
+    if p.abs is None or p.abs.enabled != "yes":
+        kp["abs_on"] = 0
+        return
+    kp["abs_on"] = 1
+    kp["abs_period_steps"] = np.maximum(np.round(E("abs", "control_period_s") / dt), 1).astype(np.int64)
+    kp["abs_dump_slip"] = E("abs", "dump_slip")
+    kp["abs_hold_slip"] = E("abs", "hold_slip")
+    kp["abs_dump_dt"] = E("abs", "dump_rate_pa_per_s") * dt
+    kp["abs_build_dt"] = E("abs", "build_rate_pa_per_s") * dt
+    kp["abs_v_min"] = E("abs", "min_speed_mps")
+    kp["abs_margin"] = E("abs", "reference_decel_margin_mps2")
+
+
 def _propulsion_params(kp: np.ndarray, p: PlantParams, n: int, E) -> None:
     """Engine and gearbox (kind "engine") or the battery-electric drive's scalars (kind "motor")."""
     prop = p.effective_propulsion
@@ -104,6 +121,8 @@ def kernel_params(p: PlantParams, n: int, road: np.ndarray, seeds: np.ndarray) -
         return np.stack([g[0], g[0], g[1], g[1]], axis=1)
 
     kp["oem_gain"] = gain("oem_brake")
+    kp["mu_pad_w"] = E("oem_brake", "friction_pad_temperature_weight")
+    _abs_params(kp, p, E, dt)
     kp["ripple_phase"] = np.stack([np.random.default_rng([int(s), 7]).random(4) for s in seeds])
     if p.has_ehb:
         _ehb_params(kp, p, E, dt, gain)

@@ -32,6 +32,8 @@ LOG_SIGNALS: list[Signal] = [
     Signal("pedal_travel_m", "m", "brake pedal travel"),
     Signal("oem_pressure_front_pa", "Pa", "OEM front circuit pressure"),
     Signal("oem_pressure_rear_pa", "Pa", "OEM rear circuit pressure"),
+    *_corner("oem_wheel_pressure", "pa", "OEM wheel-cylinder pressure after the ABS modulator"),
+    *_corner("abs_active", "", "ABS modulating this corner's OEM pressure: 1, else 0"),
     *_corner("ehb_request", "pa", "EHB pressure request"),
     *_corner("ehb_pressure", "pa", "EHB achieved pressure"),
     *_corner("wheel_speed", "rad_s", "wheel angular speed"),
@@ -85,6 +87,8 @@ MEASURED_SIGNALS: list[Signal] = [
     Signal("battery_current_a", "A", "battery current from the BMS, discharge positive"),
     Signal("soc_percent", "%", "state of charge from the BMS"),
     Signal("motor_winding_temperature_c", "degC", "motor winding temperature sensor"),
+    # thesis 2.2: 'the activation of the ABS and ESC units should be monitored'
+    Signal("abs_active", "1", "ABS active flag of the ABS/ESC unit: 1 while it modulates any corner, else 0"),
 ]
 
 # The log table also carries each measured signal as the sensors deliver it, prefixed "meas_".

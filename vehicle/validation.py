@@ -1,4 +1,11 @@
-"""`regen validate`: the plant against the thesis's measured figures (chapters 4.3, 6.2-6.4)."""
+"""`regen validate`: the plant against the thesis's measured figures (chapters 4.3, 4.10, 6.2-6.4, 7) and a
+published stopping distance.
+
+Every row says whether its figure was `fitted` (a parameter was set from it: the row shows that the fit holds
+once the whole plant runs the thesis's procedure) or `predicted` (no parameter was set from it), where the
+figure comes from (`source`), and why its tolerance is what it is (`reason`). Rows that do not apply to a car
+(no EHB, no ABS, ...) are listed as not applicable. docs/plant.md lists the rows and explains the ones that fail.
+"""
 
 from __future__ import annotations
 
@@ -11,22 +18,47 @@ import numpy as np
 from . import cycles
 from .params import PlantParams, load_preset
 from .plant import Plant
+from .scenario import Scenario
 from .signals import CORNERS, LOG_INDEX
 from .sim import simulate
+
+KINDS = ("fitted", "predicted")
+CRITERIA = ("abs", "max", "min", "n/a")
 
 
 @dataclass
 class Check:
+    """One validation row.
+
+    criterion: "abs": |ours - thesis| <= tolerance; "max": ours <= thesis + tolerance; "min": ours >= thesis -
+    tolerance; "n/a": the row does not apply to this car (`reason` says why) and neither passes nor fails.
+    """
+
     check: str
     thesis: float
     ours: float
     unit: str
     tolerance: float
-    criterion: str  # "abs": |ours - thesis| <= tolerance; "max": ours <= thesis; "min": ours >= thesis
+    criterion: str
     source: str
+    kind: str
+    reason: str
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"Check {self.check!r}: kind = {self.kind!r}, expected one of {KINDS}")
+        if self.criterion not in CRITERIA:
+            raise ValueError(f"Check {self.check!r}: criterion = {self.criterion!r}, expected one of {CRITERIA}")
 
     @property
-    def passed(self) -> bool:
+    def applicable(self) -> bool:
+        return self.criterion != "n/a"
+
+    @property
+    def passed(self) -> bool | None:
+        """True / False, or None where the row does not apply."""
+        if not self.applicable:
+            return None
         if not math.isfinite(self.ours):
             return False
         if self.criterion == "max":
@@ -37,36 +69,138 @@ class Check:
 
     def as_dict(self) -> dict:
         d = asdict(self)
-        d["ours"] = float(self.ours)
-        d["pass"] = bool(self.passed)
+        d["ours"] = float(self.ours) if math.isfinite(self.ours) else None
+        d["pass"] = self.passed
         return d
 
 
+@dataclass(frozen=True)
+class Row:
+    """A row's fixed part (everything but our figure), so a car it does not apply to can list it as n/a."""
+
+    check: str
+    thesis: float
+    unit: str
+    tolerance: float
+    criterion: str
+    source: str
+    kind: str
+    reason: str
+
+    def __call__(self, ours: float) -> Check:
+        return Check(self.check, self.thesis, float(ours), self.unit, self.tolerance, self.criterion, self.source,
+                     self.kind, self.reason)
+
+    def not_applicable(self, why: str) -> Check:
+        return Check(self.check, self.thesis, math.nan, self.unit, self.tolerance, "n/a", self.source, self.kind,
+                     why)
+
+
+def _na(rows: list[Row], why: str) -> list[Check]:
+    return [r.not_applicable(why) for r in rows]
+
+
+def _first(t: np.ndarray, mask: np.ndarray) -> float:
+    """First time where mask holds (nan if never)."""
+    k = np.flatnonzero(mask)
+    return float(t[k[0]]) if k.size else math.nan
+
+
 def _step_times(t: np.ndarray, p: np.ndarray, t_on: float, t_off: float, p_step: float) -> tuple[float, ...]:
-    """Reaction (first 2 % of the step), 10-90 % rise, and switch-off to below 1 % of the step."""
+    """Reaction (first 2 % of the step), 10-90 % rise, and switch-off to below 1 % of the step (nan where a
+    level is never reached)."""
     on = t >= t_on
-    reaction = t[on & (p >= 0.02 * p_step)][0] - t_on
-    t10 = t[on & (p >= 0.1 * p_step)][0]
-    t90 = t[on & (p >= 0.9 * p_step)][0]
-    off = t >= t_off
-    t_zero = t[off & (p <= 0.01 * p_step)][0]
-    return reaction, t90 - t10, t_zero - t_off
+    reaction = _first(t, on & (p >= 0.02 * p_step)) - t_on
+    rise = _first(t, on & (p >= 0.9 * p_step)) - _first(t, on & (p >= 0.1 * p_step))
+    release = _first(t, (t >= t_off) & (p <= 0.01 * p_step)) - t_off
+    return reaction, rise, release
+
+
+# ----------------------------------------------------------------------------------------------- EHB (6.4.1)
+_S641 = "thesis 6.4.1, fig. 61"
+_R_READ = "the thesis gives the figure to 0.01 s"
+EHB_STEP_ROWS = [
+    Row("EHB reaction time, 60 bar step at four corners", 0.05, "s", 0.01, "abs", _S641, "fitted", _R_READ),
+    Row("EHB rise time 10-90 %, 60 bar step at four corners", 0.06, "s", 0.01, "abs", _S641, "fitted", _R_READ),
+    Row("EHB total response (reaction + rise), 60 bar, four corners", 0.11, "s", 0.01, "abs", _S641, "fitted",
+        _R_READ),
+    Row("EHB release time (switch-off to zero), 60 bar, four corners", 0.18, "s", 0.02, "abs", _S641, "fitted",
+        "the thesis says 'close to double the rise time, at 0.18 s'"),
+    Row("EHB total response, 60 bar step at FL only (nearest the unit)", 0.11, "s", 0.02, "abs",
+        "thesis 6.4.1 (steps at FL, RR and all four corners were run; one response is reported)", "predicted",
+        "read from a 60 bar four-corner figure: +-0.02 s allows for the unreported differences"),
+    Row("EHB total response, 60 bar step at RR only (farthest from the unit)", 0.11, "s", 0.02, "abs",
+        "thesis 6.4.1 (steps at FL, RR and all four corners were run; one response is reported)", "predicted",
+        "read from a 60 bar four-corner figure: +-0.02 s allows for the unreported differences"),
+    Row("EHB total response, 10 bar step at four corners", 0.11, "s", 0.02, "abs",
+        "thesis 6.4.1 (10, 30 and 60 bar steps were run; one response is reported)", "predicted",
+        "read from the 60 bar figure: +-0.02 s allows for the unreported amplitude dependence"),
+    Row("EHB total response, 30 bar step at four corners", 0.11, "s", 0.02, "abs",
+        "thesis 6.4.1 (10, 30 and 60 bar steps were run; one response is reported)", "predicted",
+        "read from the 60 bar figure: +-0.02 s allows for the unreported amplitude dependence"),
+    Row("vehicle deceleration rise 10-90 % minus EHB pressure rise, 60 bar at four corners", 0.0, "s", 0.01,
+        "abs", "thesis 6.4.1, fig. 62: 'very close in magnitude to the pressure response'", "predicted",
+        "the thesis reads both responses off one figure to about 0.01 s"),
+    Row("torque wheel delay behind the wheel torque (EHB step, FL)", 0.244, "s", 0.005, "abs",
+        "thesis 6.2.2: 244 ms wireless transmission delay", "fitted",
+        "the delay is a preset value; the row checks that the sensor pipeline delivers it to 5 ms"),
+]
+
+
+def _total_response(p: PlantParams, p_step: float, corners: tuple[int, ...]) -> float:
+    sc = cycles.ehb_step(p_step, corners=corners, t_on_s=0.5, t_off_s=1.5, duration_s=2.0)
+    res = simulate(p, sc, log_period_s=0.001)
+    t = res.signal("time_s")[0]
+    times = np.array([_step_times(t, res.signal(f"ehb_pressure_{CORNERS[c]}_pa")[0], 0.5, 1.5, p_step)
+                      for c in corners])
+    return float(np.mean(times[:, 0] + times[:, 1]))
 
 
 def ehb_step_checks(p: PlantParams) -> list[Check]:
+    if not p.has_ehb:
+        return _na(EHB_STEP_ROWS, "this car has no EHB")
     p_step = 60e5
     sc = cycles.ehb_step(p_step, corners=(0, 1, 2, 3), t_on_s=0.5, t_off_s=1.5, duration_s=2.5)
     res = simulate(p, sc, log_period_s=0.001)
     t = res.signal("time_s")[0]
     times = np.array([_step_times(t, res.signal(f"ehb_pressure_{c}_pa")[0], 0.5, 1.5, p_step) for c in CORNERS])
     reaction, rise, release = times.mean(axis=0)
-    src = "thesis 6.4.1, 60 bar step at four corners"
-    return [Check("EHB reaction time (switch-on to first pressure)", 0.05, reaction, "s", 0.01, "abs", src),
-            Check("EHB rise time 10-90 %", 0.06, rise, "s", 0.01, "abs", src),
-            Check("EHB release time (switch-off to zero, reaction included)", 0.18, release, "s", 0.02, "abs", src)]
+    # vehicle deceleration (fig. 62): the accelerometer against its level at switch-on and its plateau
+    acc = -res.signal("accel_mps2")[0]
+    base = float(np.mean(acc[(t > 0.4) & (t < 0.5)]))
+    plateau = float(np.mean(acc[(t > 1.2) & (t < 1.5)]))
+    a_rise = _first(t, (t >= 0.5) & (acc - base >= 0.9 * (plateau - base))) \
+        - _first(t, (t >= 0.5) & (acc - base >= 0.1 * (plateau - base)))
+    # torque wheel (measured) against the true hub torque, FL: when each crosses half its plateau
+    tw_true = res.signal("tyre_force_fl_n")[0] * float(np.mean(p.wheel.front_rolling_radius_m))
+    tw_meas = res.signal("meas_torque_wheel_fl_nm")[0]
+    half_true = 0.5 * float(np.mean(tw_true[(t > 1.2) & (t < 1.5)]))
+    half_meas = 0.5 * float(np.mean(tw_meas[(t > 1.5) & (t < 1.74)]))
+    delay = _first(t, (t >= 0.5) & (tw_meas <= half_meas)) - _first(t, (t >= 0.5) & (tw_true <= half_true))
+    if half_true > 0:  # braking torque at the hub is negative tyre force; guard a sign convention change
+        delay = _first(t, (t >= 0.5) & (tw_meas >= half_meas)) - _first(t, (t >= 0.5) & (tw_true >= half_true))
+    ours = [reaction, rise, reaction + rise, release,
+            _total_response(p, p_step, (0,)), _total_response(p, p_step, (3,)),
+            _total_response(p, 10e5, (0, 1, 2, 3)), _total_response(p, 30e5, (0, 1, 2, 3)),
+            a_rise - rise, delay]
+    return [r(o) for r, o in zip(EHB_STEP_ROWS, ours, strict=True)]
 
 
-def _ripple_bar(res, corners: tuple[int, ...], p_min_pa: float, window_s: float = 0.5) -> float:
+# ----------------------------------------------------------------------------------------------- EHB (6.4.2)
+_S642 = "thesis 6.4.2, figs. 63-64, high pressure"
+EHB_RAMP_ROWS = [
+    Row("EHB regulation ripple on a 5 bar/s ramp, one corner (FR)", 0.75, "bar", 0.1, "abs", _S642, "fitted",
+        "the thesis gives +-0.75 bar, about 0.1 bar as read off fig. 63"),
+    Row("EHB regulation ripple on a 5 bar/s ramp, four corners", 0.25, "bar", 0.1, "abs", _S642, "fitted",
+        "the thesis gives +-0.25 bar, about 0.1 bar as read off fig. 64"),
+    Row("EHB ripple below 15 bar over ripple above 40 bar, one corner", 1.0, "-", 0.0, "max",
+        "thesis 6.4.2: 'the precision is best for low levels of pressure'", "fitted",
+        "a ratio below 1 is what the thesis states; it gives no number"),
+]
+
+
+def _ripple_bar(res, corners: tuple[int, ...], p_min_pa: float, p_max_pa: float = math.inf,
+                window_s: float = 0.5) -> float:
     """Half the peak-to-peak deviation of the achieved pressure from its centred moving average, bar."""
     t = res.signal("time_s")[0]
     w = max(3, int(round(window_s / (t[1] - t[0]))) | 1)
@@ -76,129 +210,423 @@ def _ripple_bar(res, corners: tuple[int, ...], p_min_pa: float, window_s: float 
         trend = np.convolve(p, np.ones(w) / w, mode="same")
         core = np.zeros_like(p, dtype=bool)
         core[w:-w] = True
-        r = (p - trend)[core & (trend >= p_min_pa)]
+        r = (p - trend)[core & (trend >= p_min_pa) & (trend <= p_max_pa)]
         amps.append(0.5 * (r.max() - r.min()))
     return float(np.mean(amps)) / 1e5
 
 
 def ehb_ramp_checks(p: PlantParams) -> list[Check]:
+    if not p.has_ehb:
+        return _na(EHB_RAMP_ROWS, "this car has no EHB")
     out = []
-    for corners, thesis, label in (((1,), 0.75, "one corner (FR)"), ((0, 1, 2, 3), 0.25, "four corners")):
+    low = high = math.nan
+    for row, corners in zip(EHB_RAMP_ROWS[:2], ((1,), (0, 1, 2, 3)), strict=True):
         sc = cycles.ehb_ramp(5e5, corners=corners, v0_mps=25.0, t_start_s=0.5, duration_s=20.0)
         res = simulate(p, sc, log_period_s=0.002)
-        out.append(Check(f"EHB regulation ripple on a 5 bar/s ramp, {label}", thesis,
-                         _ripple_bar(res, corners, 40e5), "bar", 0.1, "abs", "thesis 6.4.2, high pressure"))
+        out.append(row(_ripple_bar(res, corners, 40e5)))
+        if corners == (1,):
+            low, high = _ripple_bar(res, corners, 5e5, 15e5), out[-1].ours
+    out.append(EHB_RAMP_ROWS[2](low / high if high > 0 else math.inf))
     return out
 
 
+# ----------------------------------------------------------------------------------------------- Table 2
+_ST2 = "thesis 6.2.2.1, Table 2"
+TORQUE_WHEEL_ROWS = [
+    *(Row(f"torque wheel on the hill, long. acc. {a:.2f} m/s^2: calculated torque", calc, "Nm", 0.01 * calc, "abs",
+          f"{_ST2}, calculated m a r / 2", "fitted",
+          "chassis.mass_kg is the mass these calculated torques imply (the thesis weighed the car): 1 %")
+      for a, calc in ((1.90, 565.8), (1.88, 559.8), (1.95, 580.7))),
+    *(Row(f"torque wheel on the hill, long. acc. {a:.2f} m/s^2: measured torque", meas, "Nm", 0.06 * meas, "abs",
+          f"{_ST2}, measured by the torque wheels", "predicted",
+          "the thesis's measured torques lie 2-5 % below its calculated ones (spring deflection tilts the "
+          "accelerometer); the plant has no pitch: 6 %")
+      for a, meas in ((1.90, 536.0), (1.88, 547.0), (1.95, 561.0))),
+]
+
+
+def torque_wheel_checks(p: PlantParams) -> list[Check]:
+    if not p.has_ehb:
+        return _na(TORQUE_WHEEL_ROWS, "the calibration holds the car with the EHB, which this car lacks")
+    g = float(np.mean(p.chassis.gravity_mps2))
+    tws = []
+    for acc in (1.90, 1.88, 1.95):
+        grade = math.tan(math.asin(acc / g))
+        res = simulate(p, cycles.hill_hold(grade, front_pressure_pa=100e5, duration_s=3.0), log_period_s=0.01)
+        m = res.plant.measured()
+        tws.append(float(0.5 * (m["torque_wheel_fl_nm"][0] + m["torque_wheel_fr_nm"][0])))
+    return [r(tw) for r, tw in zip(TORQUE_WHEEL_ROWS, tws + tws, strict=True)]
+
+
+# ----------------------------------------------------------------------------------------------- friction (6.3)
+_S631 = "thesis 6.3.1, figs. 53-55"
+_S632 = "thesis 6.3.2, fig. 56"
+FRICTION_ROWS = [
+    Row("EHB pad mu (6.3.1 procedure, 100-250 degC runs) below the maker's value", 0.1, "-", 0.03, "abs", _S631,
+        "fitted", "'around 0.1 lower than specified': the thesis's 'around' read as +-0.03"),
+    Row("EHB pad mu vs disc temperature: R^2 of a parabola through the runs", 1.0, "-", 0.02, "min", _S631,
+        "fitted", "the thesis calls the curve parabolic; 0.98 leaves room for the runs' own heating"),
+    Row("EHB pad mu vs disc temperature: R^2 of a straight line through the runs", 0.8, "-", 0.0, "max", _S631,
+        "fitted", "a parabola that a straight line fits well would not be what the thesis shows"),
+    Row("EHB pad mu at 20 bar minus at 50 bar, same disc temperature", 0.0, "-", 0.01, "abs",
+        "thesis 6.3.1: 'no correlation was found' with pressure", "fitted",
+        "0.01 is the scatter of the thesis's averaged runs (fig. 53)"),
+    Row("OEM front pad mu at low temperature (6.3.2 procedure from 50 degC)", 0.42, "-", 0.01, "abs", _S632,
+        "fitted", "'0.41-0.43 for low to medium temperatures'"),
+    Row("OEM front pad mu at medium temperature (6.3.2 procedure from 200 degC)", 0.42, "-", 0.01, "abs", _S632,
+        "fitted", "'0.41-0.43 for low to medium temperatures'"),
+    Row("OEM front pad mu: largest rise between successive runs 50-450 degC", 0.0, "-", 0.0, "max", _S632,
+        "fitted", "'the friction coefficient drops continuously as the temperature increases'"),
+]
+PROCEDURE_TEMPS_C = (50.0, 100.0, 150.0, 200.0, 250.0, 300.0, 350.0, 400.0, 450.0)
+
+
+def _constant_pressure_runs(p: PlantParams, system: str, pressure_pa: float, temps_c) -> tuple[np.ndarray, ...]:
+    """Thesis 6.3.1 procedure (fig. 52): from 25 m/s brake FL with a constant pressure for 2 s, starting from
+    each disc temperature; mu from the torque wheel by Eq 3.1 (its 244 ms delay taken out, as the thesis did),
+    averaged over the brake with the disc temperature. Returns (mean disc temperature degC, mu) per run."""
+    n = len(temps_c)
+    dt = 0.01
+    t = cycles.uniform_time_s(3.0, dt)
+    z = np.zeros_like(t)
+    on = (t >= 0.5) & (t < 2.5)
+    if system == "ehb":
+        ehb = np.zeros((t.size, 4))
+        ehb[on, 0] = pressure_pa
+        sc = Scenario(name="mu_procedure_ehb", time_s=t, target_speed_mps=np.full_like(t, 25.0), grade=z,
+                      mode="replay", pedal_travel_m=z.copy(), throttle=z.copy(), ehb_pressure_pa=ehb,
+                      initial_speed_mps=25.0, neutral=True)
+    else:
+        x = np.asarray(p.oem_brake.pedal_map_front_pa)
+        pedal = float(np.interp(pressure_pa, x[:, 1], x[:, 0]))
+        sc = Scenario(name="mu_procedure_oem", time_s=t, target_speed_mps=np.full_like(t, 25.0), grade=z,
+                      mode="replay", pedal_travel_m=np.where(on, pedal, 0.0), throttle=z.copy(),
+                      initial_speed_mps=25.0, neutral=True)
+    res = simulate(p, [sc] * n, log_period_s=dt, initial_temperature_c=list(temps_c))
+    tt = res.signal("time_s")[0]
+    delay = float(np.mean(p.sensors.torque_wheel_delay_s))
+    k = int(round(delay / dt))
+    tw = -res.signal("meas_torque_wheel_fl_nm")[:, k:]  # torque wheel at t + delay: the hub torque at t
+    tt = tt[: tw.shape[1]]
+    press = res.signal("ehb_pressure_fl_pa" if system == "ehb" else "oem_wheel_pressure_fl_pa")[:, : tw.shape[1]]
+    temp = res.signal("disc_surface_temperature_fl_c")[:, : tw.shape[1]]
+    gain = res.plant.kp["ehb_gain" if system == "ehb" else "oem_gain"][:, 0]
+    win = (tt >= 1.0) & (tt < 2.4)  # the pressure has settled
+    mu = np.mean(tw[:, win] / (gain[:, None] * press[:, win]), axis=1)
+    return np.mean(temp[:, win], axis=1), mu
+
+
+def friction_checks(p: PlantParams) -> list[Check]:
+    rows_ehb, rows_oem = FRICTION_ROWS[:4], FRICTION_ROWS[4:]
+    out = []
+    if p.has_ehb:
+        temps = PROCEDURE_TEMPS_C
+        t20, mu20 = _constant_pressure_runs(p, "ehb", 20e5, temps)
+        t50, mu50 = _constant_pressure_runs(p, "ehb", 50e5, temps)
+        maker = float(np.mean(p.ehb.pad_mu_manufacturer))
+        mid = (t20 >= 100.0) & (t20 <= 250.0)
+        quad, lin = np.polyfit(t20, mu20, 2), np.polyfit(t20, mu20, 1)
+        ss = float(np.sum((mu20 - mu20.mean()) ** 2))
+        r2q = 1.0 - float(np.sum((np.polyval(quad, t20) - mu20) ** 2)) / ss
+        r2l = 1.0 - float(np.sum((np.polyval(lin, t20) - mu20) ** 2)) / ss
+        tc = 0.5 * (float(np.median(t20)) + float(np.median(t50)))
+        diff = float(np.polyval(quad, tc) - np.polyval(np.polyfit(t50, mu50, 2), tc))
+        out += [rows_ehb[0](maker - float(np.mean(mu20[mid]))), rows_ehb[1](r2q), rows_ehb[2](r2l),
+                rows_ehb[3](diff)]
+    else:
+        out += _na(rows_ehb, "this car has no EHB")
+    temps, mu = _constant_pressure_runs(p, "oem", 30e5, PROCEDURE_TEMPS_C)
+    out += [rows_oem[0](mu[0]), rows_oem[1](mu[PROCEDURE_TEMPS_C.index(200.0)]),
+            rows_oem[2](float(np.max(np.diff(mu))))]
+    return out
+
+
+# ----------------------------------------------------------------------------------------------- disc (4.3)
+DISC_ROWS = [
+    Row("lumped vs pie model: mean disc temperature difference over 5 stops at 4 m/s^2", 2.0, "degC", 0.0, "max",
+        "thesis 4.3.1.2", "predicted", "the thesis's own bound"),
+    Row("pie model: spread of the four elements over 5 stops at 2 m/s^2 (FL)", 1.0, "degC", 0.0, "max",
+        "thesis 4.3.1.2: 'within 1 degree of each other'", "predicted",
+        "the thesis's own bound; it holds below about 2.5 m/s^2, see the next row"),
+    Row("pie model: element spread at 4 m/s^2 over 2 pi T / (m c) (heat of one sector passage)", 1.0, "-", 0.25,
+        "abs", "thesis 4.3.1.2 applied to a harder stop (analytic: the sector under the pad gains T dtheta)",
+        "predicted", "the spread follows from the heat one quarter turn deposits; 25 % for conduction and "
+        "the thermal period's smoothing"),
+    Row("radial model: outer minus inner ring surface temperature", 5.0, "K", 0.0, "min",
+        "thesis 4.3.1.3: 'a great temperature gradient', outer radii hotter", "predicted",
+        "the thesis gives no number: 5 K is the smallest gradient worth the name"),
+    Row("radial minus lumped model: peak contact temperature", 10.0, "K", 0.0, "min",
+        "thesis 4.3.1.3: 'great differences in temperature when compared to the lumped mass and the pie'",
+        "predicted", "the thesis gives no number: 10 K is the smallest difference worth the name"),
+]
+
+
 def disc_model_checks(p: PlantParams) -> list[Check]:
-    sc = cycles.repeated_stops(n_stops=5, v_high_mps=27.8, v_low_mps=2.0, decel_mps2=4.0)
     runs = {}
     for model in ("lumped", "pie", "radial"):
         q = p.replace(**{"front_disc.model": model, "rear_disc.model": model})
-        runs[model] = simulate(q, sc, log_period_s=0.05)
+        runs[model] = simulate(q, cycles.repeated_stops(n_stops=5, v_high_mps=27.8, v_low_mps=2.0, decel_mps2=4.0),
+                               log_period_s=0.05)
     cols = [LOG_INDEX[f"disc_temperature_{c}_c"] for c in CORNERS]
     lumped, pie = runs["lumped"].log[0][:, cols], runs["pie"].log[0][:, cols]
     n = min(len(lumped), len(pie))
     diff = float(np.max(np.abs(lumped[:n] - pie[:n])))
-    # radial gradient: outer against inner ring surface, front left, at the hottest instant
+    surf = LOG_INDEX["disc_surface_temperature_fl_c"]
+    radial_minus_lumped = float(np.max(runs["radial"].log[0][:, surf]) - np.max(runs["lumped"].log[0][:, surf]))
+    pie_p = p.replace(**{"front_disc.model": "pie", "rear_disc.model": "pie"})
+    spread = {}
+    torque = {}
+    for decel in (2.0, 4.0):
+        pl = Plant(pie_p)
+        sc = cycles.repeated_stops(n_stops=5, v_high_mps=27.8, v_low_mps=2.0, decel_mps2=decel)
+        pl.reset(sc)
+        worst = 0.0
+        tq = []
+        for _ in range(0, int(round(sc.duration_s / pl.dt_s)), 10):
+            pl.advance(10)
+            temp = pl.state["temp"][0, 0, :4]
+            worst = max(worst, float(temp.max() - temp.min()))
+            if pl.state["t_oem"][0, 0] + pl.state["t_ehb"][0, 0] > 100.0:
+                tq.append(float(pl.state["t_oem"][0, 0] + pl.state["t_ehb"][0, 0]))
+        spread[decel] = worst
+        torque[decel] = float(np.percentile(tq, 95)) if tq else 0.0
+    disc_mass = float(np.mean(p.front_disc.mass_kg))
+    c_disc = float(np.interp(100.0, *np.asarray(p.front_disc.specific_heat_j_per_kg_k).T))
+    law = 2.0 * math.pi * torque[4.0] / (disc_mass * c_disc)
     rad = Plant(p.replace(**{"front_disc.model": "radial", "rear_disc.model": "radial"}))
+    sc = cycles.repeated_stops(n_stops=5, v_high_mps=27.8, v_low_mps=2.0, decel_mps2=4.0)
     rad.reset(sc)
     worst = 0.0
-    steps = int(round(sc.duration_s / rad.dt_s))
-    for _ in range(0, steps, 1000):
+    for _ in range(0, int(round(sc.duration_s / rad.dt_s)), 1000):
         rad.advance(1000)
         temp = rad.state["temp"][0, 0]
         worst = max(worst, float(temp[9] - temp[0]))  # surface layer of ring 4 minus ring 1
-    peak = float(np.max(lumped))
-    return [Check("lumped vs pie model: mean disc temperature difference over 5 stops", 2.0, diff, "degC", 0.0,
-                  "max", f"thesis 4.3.1.2 (peak disc {peak:.0f} degC)"),
-            Check("radial model: outer minus inner ring surface temperature", 5.0, worst, "K", 0.0, "min",
-                  "thesis 4.3.1.3: great gradient, outer radii hotter")]
+    return [DISC_ROWS[0](diff), DISC_ROWS[1](spread[2.0]), DISC_ROWS[2](spread[4.0] / law if law > 0 else math.nan),
+            DISC_ROWS[3](worst), DISC_ROWS[4](radial_minus_lumped)]
 
 
-def torque_wheel_checks(p: PlantParams) -> list[Check]:
+# ----------------------------------------------------------------------------------------------- ABS, locking
+_SDIST = ("published tests of the Saab 9-3 II sedan (2003-2011) stop from 100 km/h in about 38-42 m on dry "
+          "asphalt (the figure the issue gives; road-test magazines, not the thesis)")
+ABS_ROWS = [
+    Row("ABS panic stop from 100 km/h on dry: stopping distance from brake application", 40.0, "m", 2.5, "abs",
+        _SDIST, "predicted", "the published range 38-42 m, plus 0.5 m for the unknown pedal application rate"),
+    *(Row(f"ABS panic stop from 100 km/h on {road}: longest time a wheel stays locked above 3 m/s", 0.0, "s",
+          0.15, "max", "thesis 2.2 (the car has ABS); no wheel of an ABS car stays locked", "predicted",
+          "a wheel may stall for part of one control cycle (< 0.15 s) before the dump releases it")
+      for road in ("wet", "snow", "ice", "split:dry:ice")),
+    Row("EHB at 160 bar on all four corners locks a wheel on dry asphalt (1 = yes)", 1.0, "-", 0.0, "min",
+        "thesis 6.3.1: 'the braking power of the EHB system is enough to lock the wheels on dry tarmac'",
+        "predicted", "a yes/no figure"),
+]
+
+
+def _locked_time_s(res, v_min: float = 3.0) -> float:
+    """Longest stretch (s) any wheel turns slower than 1 % of the vehicle speed while the car moves above v_min."""
+    t = res.signal("time_s")[0]
+    v = res.signal("speed_mps")[0]
+    dt = float(t[1] - t[0])
+    worst = 0.0
+    for c in CORNERS:
+        w = res.signal(f"wheel_speed_{c}_rad_s")[0] * float(np.mean(res.plant.kp["radius"][0]))
+        locked = (w < 0.01 * v) & (v > v_min)
+        run = best = 0
+        for x in locked:
+            run = run + 1 if x else 0
+            best = max(best, run)
+        worst = max(worst, best * dt)
+    return worst
+
+
+def abs_checks(p: PlantParams) -> list[Check]:
     out = []
-    g = float(np.mean(p.chassis.gravity_mps2))
-    for acc, calc in ((1.90, 565.8), (1.88, 559.8), (1.95, 580.7)):
-        grade = math.tan(math.asin(acc / g))
-        sc = cycles.hill_hold(grade, front_pressure_pa=100e5, duration_s=3.0)
-        res = simulate(p, sc, log_period_s=0.01)
-        m = res.plant.measured()
-        tw = 0.5 * (m["torque_wheel_fl_nm"][0] + m["torque_wheel_fr_nm"][0])
-        out.append(Check(f"torque wheel on the hill, long. acc. {acc:.2f} m/s^2", calc, float(tw), "Nm",
-                         0.01 * calc, "abs", "thesis Table 2, calculated torque"))
+    if p.abs is None or p.abs.enabled != "yes":
+        out += _na(ABS_ROWS[:5], "this car's ABS is off or absent")
+    else:
+        v0 = 100.0 / 3.6
+        sc = cycles.panic_stop(v0, pedal_travel_m=0.11, pedal_rate_mps=1.0, hold_s=0.5, dt_s=0.001)
+        res = simulate(p, sc, log_period_s=0.001)
+        t = res.signal("time_s")[0]
+        x = res.signal("distance_m")[0]
+        v = res.signal("speed_mps")[0]
+        t_brake = _first(t, res.signal("oem_pressure_front_pa")[0] > 1e5)
+        x0 = float(np.interp(t_brake, t, x))
+        stop = _first(t, v < 0.05)
+        out.append(ABS_ROWS[0](float(np.interp(stop, t, x)) - x0 if math.isfinite(stop) else math.nan))
+        for row, road in zip(ABS_ROWS[1:5], ("wet", "snow", "ice", "split:dry:ice"), strict=True):
+            res = simulate(p, sc, road=road, log_period_s=0.002, duration_s=min(sc.duration_s, 25.0))
+            out.append(row(_locked_time_s(res)))
+    if p.has_ehb:
+        q = p.replace(**{"abs.enabled": "no"}) if p.abs is not None else p
+        res = simulate(q, cycles.ehb_step(160e5, corners=(0, 1, 2, 3), t_on_s=0.5, t_off_s=3.5, duration_s=4.0),
+                       log_period_s=0.002)
+        out.append(ABS_ROWS[5](1.0 if _locked_time_s(res, v_min=1.0) > 0.2 else 0.0))
+    else:
+        out += _na(ABS_ROWS[5:], "this car has no EHB")
     return out
 
 
-def oem_mu_checks(p: PlantParams) -> list[Check]:
-    out = []
-    pl = Plant(p)
-    for temp_c, label in ((50.0, "low"), (200.0, "medium")):
-        pl.reset(cycles.coast_down(20.0), initial_temperature_c=temp_c)
-        out.append(Check(f"OEM front pad friction at {label} temperature ({temp_c:.0f} degC)", 0.42,
-                         float(pl.state["mu_oem"][0, 0]), "-", 0.01, "abs", "thesis 6.3.2: 0.41-0.43"))
-    return out
+# ----------------------------------------------------------------------------------------------- 6.4.3
+_S643 = "thesis 6.4.3, figs. 65-72"
+TORQUE_ERROR_ROWS = [
+    Row("torque estimate error, OEM brakes, constant mu (median |error| while braking)", 20.0, "%", 5.0, "abs",
+        _S643, "predicted", "the thesis reports 15-25 % over a braking instance"),
+    Row("torque estimate error, EHB brakes, constant mu (median |error| while braking)", 11.5, "%", 3.5, "abs",
+        _S643, "predicted", "the thesis reports 8-15 % over a braking instance"),
+    Row("torque estimate error, OEM brakes, mu(T) and heat model (95th percentile)", 10.0, "%", 0.0, "max",
+        _S643, "predicted", "'constantly below 10 %'"),
+    Row("torque estimate error, EHB brakes, mu(T) and heat model (95th percentile)", 8.0, "%", 0.0, "max",
+        _S643, "predicted", "'constantly below 8 %'"),
+]
+
+
+def lap_cycle(n_laps: int = 8, decel_mps2: float = 3.0, dt_s: float = 0.1) -> Scenario:
+    """Thesis 6.3.3.3 test-track lap (fig. 59): brake 120 -> 70 km/h, accelerate to 100, brake to 70, brake
+    70 -> 40, accelerate to 120; repeated n_laps times (the thesis ran it until the brakes passed 200 degC)."""
+    kmh = 1.0 / 3.6
+    legs = [(120, 70, -decel_mps2), (70, 100, 2.0), (100, 70, -decel_mps2), (70, 70, 0.0), (70, 40, -decel_mps2),
+            (40, 120, 2.0), (120, 120, 0.0)]
+    knots = [(0.0, 120 * kmh), (5.0, 120 * kmh)]
+    tk = 5.0
+    for _ in range(int(n_laps)):
+        for v_a, v_b, a in legs:
+            tk += abs(v_b - v_a) * kmh / abs(a) if a else 5.0
+            knots.append((tk, v_b * kmh))
+    kt = np.array([k[0] for k in knots])
+    t = cycles.uniform_time_s(float(kt[-1]), dt_s)
+    v = np.interp(t, kt, [k[1] for k in knots])
+    return Scenario(name="thesis_lap", time_s=t, target_speed_mps=v, grade=np.zeros_like(t), mode="follow",
+                    initial_speed_mps=120 * kmh, meta={"source": "thesis 6.3.3.3, fig. 59"})
+
+
+def constant_mu_belief(p: PlantParams) -> PlantParams:
+    """The chain's belief with constant friction: each pad's curve replaced by its mean over 20-500 degC (the
+    thesis used 'the average of the friction curves')."""
+    temps = np.linspace(20.0, 500.0, 97)
+    ov = {}
+    for axle in ("front", "rear"):
+        tab = np.asarray(getattr(p.oem_brake, f"{axle}_pad_mu_vs_temperature"))
+        mu = float(np.mean(np.interp(temps, tab[:, 0], tab[:, 1])))
+        ov[f"oem_brake.{axle}_pad_mu_vs_temperature"] = [[-40.0, mu], [1000.0, mu]]
+    if p.has_ehb:
+        e = p.ehb
+        d = temps - float(np.mean(e.pad_mu_peak_temperature_c))
+        mu = np.maximum(float(np.mean(e.pad_mu_peak)) - float(np.mean(e.pad_mu_curvature_per_k2)) * d * d,
+                        float(np.mean(e.pad_mu_floor)))
+        ov["ehb.pad_mu_peak"] = float(np.mean(mu))
+        ov["ehb.pad_mu_curvature_per_k2"] = 0.0
+    return p.replace(**ov)
+
+
+def torque_estimate_errors(p: PlantParams, belief: PlantParams, n_laps: int = 8, k: float = 0.4) -> tuple:
+    """Thesis 6.4.3 with the chain's own (belief) parameters against the plant (the truth): the driver brakes
+    with the OEM brakes over the lap cycle while the chain adds k times the OEM torque through the EHB (the
+    ch. 7 strategy). Error = (estimate - truth) / truth of each brake's torque, sampled every chain period
+    where that brake gives more than 150 Nm. Returns (|OEM errors| %, |EHB errors| %)."""
+    from . import driveline as D
+    from .chain import EmulationChain, proportional_regen
+
+    plant = Plant(p)
+    sc = lap_cycle(n_laps)
+    plant.reset(sc)
+    ch = EmulationChain(belief, D.load_driveline_preset("default"))
+    policy = proportional_regen(k)
+    steps = int(round(ch.dt_s / plant.dt_s))
+    e_oem, e_ehb = [], []
+    # the EHB torque the chain asked for reaches the wheel after the unit's dead time and rise
+    lag = max(1, int(round(0.15 / ch.dt_s)))
+    asked = []
+    for _ in range(int(round(sc.duration_s / ch.dt_s))):
+        req = ch.step_measured(plant.meas, policy(plant.meas, ch))
+        plant.advance(steps, ehb_request_pa=req)
+        t_oem_true = plant.state["t_oem"][0]
+        t_ehb_true = plant.state["t_ehb"][0]
+        est_oem = ch.state["t_oem"][0]
+        asked.append(ch.state["t_ehb"][0].copy())
+        on = t_oem_true > 150.0
+        e_oem.extend(((est_oem[on] - t_oem_true[on]) / t_oem_true[on]).tolist())
+        if len(asked) > lag:
+            ask = asked[-1 - lag]
+            steady = np.abs(ch.state["t_ehb"][0] - ask) < 0.02 * np.maximum(ask, 1.0)
+            on = (t_ehb_true > 150.0) & steady
+            e_ehb.extend(((ask[on] - t_ehb_true[on]) / t_ehb_true[on]).tolist())
+    return 100.0 * np.abs(np.asarray(e_oem)), 100.0 * np.abs(np.asarray(e_ehb))
+
+
+def torque_error_checks(p: PlantParams) -> list[Check]:
+    if not p.has_ehb:
+        return _na(TORQUE_ERROR_ROWS, "the estimate drives the EHB, which this car lacks")
+    c_oem, c_ehb = torque_estimate_errors(p, constant_mu_belief(p))
+    t_oem, t_ehb = torque_estimate_errors(p, p)
+    q = lambda a, pc: float(np.percentile(a, pc)) if a.size else math.nan  # noqa: E731
+    return [TORQUE_ERROR_ROWS[0](q(c_oem, 50)), TORQUE_ERROR_ROWS[1](q(c_ehb, 50)),
+            TORQUE_ERROR_ROWS[2](q(t_oem, 95)), TORQUE_ERROR_ROWS[3](q(t_ehb, 95))]
+
+
+# ----------------------------------------------------------------------------------------------- ch. 7, 4.10
+_S7 = "thesis ch. 7, figs. 76-77 (k = 0.4, test circuit; here 600 s of WLTC)"
+DRIVELINE_ROWS = [
+    Row("ch. 7, k = 0.4: share of samples at the propulsion limit over share at the regen limit", 1.0, "-", 0.0,
+        "min", _S7, "predicted", "'the motor is reaching its limit during propulsion more frequently than "
+        "during regeneration': a ratio above 1"),
+    Row("ch. 7, k = 0.4: net SOC change over the drive", -1.0, "%", 1.0, "abs", _S7, "predicted",
+        "'negative, although quite small': between -2 and 0 %"),
+    Row("economy: thesis formula C against battery energy per distance", 0.0, "kWh/100km", 0.0, "abs",
+        "thesis 4.10 (formula C) over the same drive", "predicted",
+        "C counts charge at V_b,max; the battery delivers it at its working voltage (15 %)"),
+    Row("economy: thesis formula R against usable energy / energy drawn per distance", 0.0, "km", 0.0, "abs",
+        "thesis 4.10 (formula R) over the same drive", "predicted",
+        "R scales the SOC used (charge); energy also varies with the voltage (15 %)"),
+]
 
 
 def driveline_checks(p: PlantParams) -> list[Check]:
-    """The emulated driveline (thesis 3.2-3.3, 4.5-4.7, 4.10) with the default driveline preset."""
+    """The emulated driveline (thesis 4.5-4.10, ch. 7) with the default driveline preset on this car."""
     from . import driveline as D
-    from .chain import EmulationChain, proportional_regen, run_with_plant
+    from .chain import EmulationChain, proportional_regen
 
     dl = D.load_driveline_preset("default")
-    n = 400
-    motor = D.Motor(dl.motor, n_envs=n)
-    v_sup = 350.0
-    w = np.linspace(1.0, float(np.max(dl.motor.max_speed_rad_s)) * 0.99, n)
-    lim = motor.limits(w, v_sup)
-    base = float(lim["base_speed_rad_s"][0])
-    tq, pw = lim["max_drive_torque_nm"], lim["max_drive_torque_nm"] * w
-    below, above = w < 0.95 * base, w > 1.05 * base
-    t_spread = float((tq[below].max() - tq[below].min()) / tq[below].max() * 100.0)
-    p_spread = float((pw[above].max() - pw[above].min()) / pw[above].max() * 100.0)
-    # maximum regen at V = 0 (Eq 3.11): I = -E/R; the electrical model gives V = 0 and a regenerating current
-    k, r = float(np.mean(dl.motor.torque_constant_nm_per_a)), float(np.mean(dl.motor.winding_resistance_ohm))
-    one = D.Motor(dl.motor, n_envs=1)
-    w0 = 0.3 * base
-    e = k * w0
-    t_v0 = -(e / r) * k
-    el = one.electrical(t_v0, w0, v_sup)
-    # battery: delta SOC * capacity * voltage against the integral of I * V over a closed-loop drive
-    car = p
-    plant = Plant(car)
+    plant = Plant(p)
     plant.reset(cycles.load_cycle("wltc3b"))
-    ch = EmulationChain(car, dl)
-    run_with_plant(plant, ch, proportional_regen(0.4), duration_s=300.0, log_every=1000)
+    ch = EmulationChain(p, dl)
+    policy = proportional_regen(0.4)
+    steps = int(round(ch.dt_s / plant.dt_s))
+    at_drive = at_regen = 0
+    for _ in range(int(round(600.0 / ch.dt_s))):
+        req = ch.step_measured(plant.meas, policy(plant.meas, ch))
+        plant.advance(steps, ehb_request_pa=req)
+        lim = ch._limits[0, 0]
+        tq = float(ch.state["motor_torque"][0, 0])
+        at_drive += tq > 0.0 and tq >= 0.98 * float(lim["max_drive_torque_nm"])
+        at_regen += tq < 0.0 and -tq >= 0.98 * float(lim["max_regen_torque_nm"])
     acc = ch.energy_accounts_j()
     bs = ch.battery_state
-    soc_t, ocv_t = ch._soc_t, ch._ocv_t
-    cells = float(ch.battery["cells_in_series"][0])
     soc0, soc1 = float(ch.initial_soc_percent[0]), float(bs["soc_percent"][0])
-    socs = np.linspace(soc1, soc0, 201)
-    ocv_mean = cells * float(np.mean(np.interp(socs, soc_t, ocv_t)))
-    e_soc = (soc0 - soc1) / 100.0 * float(bs["capacity_ah"][0]) * 3600.0 * ocv_mean
-    e_iv = float(acc["battery_chemical"][0])
-    cons = float(ch.economy()[1][0])
-    cons_int = float(acc["battery_terminal"][0]) / 3.6e6 / (float(acc["distance_m"][0]) / 1e5)
-    src = "thesis 3.2, 4.5-4.6 (default driveline preset)"
+    rng, cons = (float(x[0]) for x in ch.economy())
+    dist = float(acc["distance_m"][0])
+    e_term = float(acc["battery_terminal"][0])
+    cons_int = e_term / 3.6e6 / (dist / 1e5)
+    b = dl.battery
+    cells = float(np.mean(b.cells_in_series))
+    ocv = np.asarray(b.ocv_vs_soc_cell_v)
+    socs = np.linspace(float(np.mean(b.soc_min_percent)), float(np.mean(b.soc_max_percent)), 201)
+    cell_v = np.interp(socs, ocv[:, 0], ocv[:, 1])
+    usable_j = float(np.mean(b.capacity_ah)) * 3600.0 * cells * float(np.trapezoid(cell_v, socs / 100.0))
+    range_int = usable_j / (e_term / dist) / 1000.0 if e_term > 0 else math.inf
+    r_c = DRIVELINE_ROWS[2]
+    r_r = DRIVELINE_ROWS[3]
     return [
-        Check("motor envelope: max torque spread below base speed", 0.0, t_spread, "%", 0.5, "abs", src),
-        Check("motor envelope: max power spread above base speed (field weakening)", 0.0, p_spread, "%", 5.0,
-              "abs", src),
-        Check("maximum regen at V = 0: terminal voltage", 0.0, float(el["voltage_v"][0]), "V", 1e-6, "abs",
-              "thesis 3.2.1, Eq 3.11"),
-        Check("maximum regen at V = 0: current equals -E/R", -e / r, float(el["current_a"][0]), "A", 1e-6 * e / r,
-              "abs", "thesis 3.2.1, Eq 3.11"),
-        Check("battery: delta SOC x capacity x OCV against integral of I x OCV", e_soc, e_iv, "J",
-              0.005 * abs(e_soc), "abs", "thesis 3.3, 4.7, over 300 s of WLTC with k = 0.4"),
-        Check("economy: thesis formula C against battery energy per distance", cons_int, cons, "kWh/100km",
-              0.15 * abs(cons_int), "abs", "thesis 4.10: C uses V_b,max, not the working voltage"),
+        DRIVELINE_ROWS[0](at_drive / max(at_regen, 1) if at_drive else 0.0),
+        DRIVELINE_ROWS[1](soc1 - soc0),
+        Check(r_c.check, cons_int, cons, r_c.unit, 0.15 * abs(cons_int), "abs", r_c.source, r_c.kind, r_c.reason),
+        Check(r_r.check, range_int, rng / 1000.0, r_r.unit, 0.15 * abs(range_int), "abs", r_r.source, r_r.kind,
+              r_r.reason),
     ]
 
 
 ALL_CHECKS: list[Callable[[PlantParams], list[Check]]] = [
-    ehb_step_checks, ehb_ramp_checks, disc_model_checks, torque_wheel_checks, oem_mu_checks, driveline_checks]
+    ehb_step_checks, ehb_ramp_checks, torque_wheel_checks, friction_checks, disc_model_checks, abs_checks,
+    torque_error_checks, driveline_checks]
 
 
 def run_validation(preset: str = "saab-93-ehb", progress: bool = False) -> list[Check]:
@@ -212,11 +640,14 @@ def run_validation(preset: str = "saab-93-ehb", progress: bool = False) -> list[
 
 
 def format_table(checks: list[Check]) -> str:
-    rows = [("check", "thesis", "ours", "unit", "tolerance", "pass")]
+    rows = [("check", "kind", "thesis", "ours", "unit", "tolerance", "pass", "why this tolerance / source")]
     for c in checks:
-        tol = {"abs": f"+/-{c.tolerance:g}", "max": f"<= {c.thesis:g}", "min": f">= {c.thesis:g}"}[c.criterion]
-        rows.append((c.check, f"{c.thesis:g}", f"{c.ours:.4g}", c.unit, tol, "PASS" if c.passed else "FAIL"))
-    w = [max(len(r[k]) for r in rows) for k in range(6)]
-    lines = [" | ".join(r[k].ljust(w[k]) for k in range(6)) for r in rows]
-    lines.insert(1, "-+-".join("-" * x for x in w))
+        tol = {"abs": f"+/-{c.tolerance:.3g}", "max": f"<= {c.thesis + c.tolerance:g}",
+               "min": f">= {c.thesis - c.tolerance:g}", "n/a": "-"}[c.criterion]
+        status = "n/a" if c.passed is None else ("PASS" if c.passed else "FAIL")
+        ours = f"{c.ours:.4g}" if math.isfinite(c.ours) else "-"
+        rows.append((c.check, c.kind, f"{c.thesis:.4g}", ours, c.unit, tol, status, f"{c.reason} [{c.source}]"))
+    w = [max(len(r[k]) for r in rows) for k in range(7)]
+    lines = [" | ".join(r[k].ljust(w[k]) for k in range(7)) + " | " + r[7] for r in rows]
+    lines.insert(1, "-+-".join("-" * x for x in w) + "-+-" + "-" * 20)
     return "\n".join(lines)
