@@ -302,7 +302,7 @@ def _constant_pressure_runs(p: PlantParams, system: str, pressure_pa: float, tem
         sc = Scenario(name="mu_procedure_oem", time_s=t, target_speed_mps=np.full_like(t, 25.0), grade=z,
                       mode="replay", pedal_travel_m=np.where(on, pedal, 0.0), throttle=z.copy(),
                       initial_speed_mps=25.0, neutral=True)
-    res = simulate(p, [sc] * n, log_period_s=dt, initial_temperature_c=list(temps_c))
+    res = simulate(p, [sc] * n, n_envs=n, log_period_s=dt, initial_temperature_c=list(temps_c))
     tt = res.signal("time_s")[0]
     delay = float(np.mean(p.sensors.torque_wheel_delay_s))
     k = int(round(delay / dt))
