@@ -96,7 +96,8 @@ def test_the_ehb_stays_outside_the_abs(car):
     res = simulate(car, sc, road="ice", log_period_s=0.002)
     tt = res.signal("time_s")[0]
     late = tt > 1.0
-    np.testing.assert_allclose(res.signal("ehb_pressure_rl_pa")[0][late], 40e5, rtol=0.01)
+    # the EHB keeps its request, up to its own regulation ripple (thesis 6.4.2: below 0.75 bar)
+    np.testing.assert_allclose(res.signal("ehb_pressure_rl_pa")[0][late], 40e5, rtol=0, atol=0.76e5)
     assert res.signal("abs_active_rl")[0][late].max() == 1.0
     v = res.signal("speed_mps")[0]
     w_rl = res.signal("wheel_speed_rl_rad_s")[0] * 0.3168
