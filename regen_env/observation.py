@@ -66,7 +66,7 @@ _M_ABS = MEASURED_INDEX["abs_active"]
 N_FIXED = 18  # observation signals besides the three per motor
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def observe_env(i, meas, cs, mot_th, bat, radius, slip_floor, prev_pedal, inv_dt, measured_driveline, net, low,
                 high, out):
     """Fill row i of out (N, n_obs) float32 from the sensors and the chain (order of observation_signals)."""
