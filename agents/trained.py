@@ -95,13 +95,16 @@ class TrainedPolicy:
 
         n_envs = _check_spec(spec, n_envs)
         names = self.meta.get("observation_names")
-        if names is not None and tuple(names) != tuple(spec.observation_names):
-            raise ValueError(f"{self.name}: trained on observations {names}, this env has "
-                             f"{list(spec.observation_names)}")
         n_obs = int(np.prod(self.model.observation_space.shape))
-        if n_obs != len(spec.observation_names):
-            raise ValueError(f"{self.name}: the model takes {n_obs} observations, this env gives "
-                             f"{len(spec.observation_names)}")
+        have = list(spec.observation_names)
+        if (names is not None and tuple(names) != tuple(have)) or n_obs != len(have):
+            diff = ""
+            if names is not None:
+                diff = (f" (the env adds {[n for n in have if n not in names]}, lacks "
+                        f"{[n for n in names if n not in have]}; trained on {list(names)})")
+            what = "observation size mismatch" if n_obs != len(have) else "observation names differ"
+            raise ValueError(f"{self.name}: {what}: the model takes {n_obs} observations, this "
+                             f"env gives {len(have)}{diff}; retrain it on this env (regen train)")
         if self._low.size != spec.n_motors:
             raise ValueError(f"{self.name}: the model gives {self._low.size} action(s), this env has "
                              f"{spec.n_motors} motor(s)")

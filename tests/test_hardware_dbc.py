@@ -84,7 +84,7 @@ def test_sensor_values_outside_the_range_saturate():
 
 def test_checksum_catches_every_single_bit_flip():
     sp = CDC.spec("BRAKE")
-    good = CDC.encode("BRAKE", [0.05, 30e5, 20e5], 7)
+    good = CDC.encode("BRAKE", [0.05, 30e5, 20e5, 1.0], 7)
     for bit in range(64):
         bad = bytearray(good)
         bad[bit // 8] ^= 1 << (bit % 8)
