@@ -93,9 +93,11 @@ def _cmd_validate(a: argparse.Namespace) -> int:
         print(json.dumps([c.as_dict() for c in checks]))
     else:
         print(format_table(checks))
-        n_pass = sum(c.passed for c in checks)
-        print(f"\n{n_pass} of {len(checks)} checks pass")
-    return 0 if all(c.passed for c in checks) else 1
+        n_pass = sum(c.passed is True for c in checks)
+        n_na = sum(c.passed is None for c in checks)
+        print(f"\n{n_pass} of {len(checks) - n_na} checks pass" + (f" ({n_na} do not apply to this car)"
+                                                                     if n_na else ""))
+    return 1 if any(c.passed is False for c in checks) else 0
 
 
 def _cmd_replay(a: argparse.Namespace) -> int:

@@ -107,10 +107,15 @@ def test_the_ehb_stays_outside_the_abs(car):
 def test_ramp_out_wrappers_matter_on_ice():
     """Thesis 2.2 / 2.3: with additive regen on the EHB (outside the ABS) a panic stop on ice locks the rear
     wheels; the slip wrapper (rear slip or the ABS flag) and the panic wrapper (pedal rate or the ABS flag)
-    take the regen away and the wheels turn again."""
+    take the regen away and the wheels turn again. Rear-axle regen (layout rwd1): the default emulated layout
+    of the front-driven thesis car regenerates on the front axle, which the rear slips do not see."""
+    from regen_env.core import car_setup
+    from vehicle.chain import ChainParams
+
     sc = cycles.panic_stop(20.0, pedal_travel_m=0.11, pedal_rate_mps=1.0, hold_s=0.5)
     names = ["proportional-0.4", "proportional-0.4+slip", "proportional-0.4+panic"]
-    traces, _ = rollout(names, suite=[Drive(sc, roads=("ice",))], control_period_s=0.02)
+    setup = car_setup("saab-93-ehb", chain=ChainParams(layout="rwd1"))
+    traces, _ = rollout(names, suite=[Drive(sc, roads=("ice",))], car=setup, control_period_s=0.02)
     locked = {}
     for n in names:
         tr = traces[n][0]

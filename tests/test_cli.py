@@ -1,4 +1,5 @@
-"""The command line: validate passes every thesis row; simulate writes its table and plot."""
+"""The command line: validate passes every thesis row but those docs/plant.md explains; simulate writes its table
+and plot."""
 
 import json
 
@@ -8,7 +9,7 @@ import pyarrow.parquet as pq
 from regen_env.cli import main
 
 
-def test_validate_json_rows_all_pass(capsys):
+def test_validate_json_rows_pass_but_the_documented_ones(capsys):
     rc = main(["validate", "--json"])
     rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert all({"check", "thesis", "ours", "unit", "tolerance", "pass", "kind", "source", "reason"} <= set(r)
@@ -22,11 +23,14 @@ def test_validate_json_rows_all_pass(capsys):
         assert needle in names
     # the thesis car: every row applies
     assert all(r["pass"] is not None for r in rows)
+    # with ABS no wheel stays locked, on any surface (thesis 2.2)
+    locked = [r for r in rows if "stays locked" in r["check"]]
+    assert len(locked) == 4 and all(r["pass"] for r in locked), locked
     # only rows docs/plant.md explains may fail (the model honestly differs there)
     failed = [r for r in rows if r["pass"] is False]
     assert all(any(k in r["check"] for k in (
-        "measured torque", "constant mu", "stopping distance", "split:dry:ice", "20 bar minus at 50 bar",
-        "mu(T) and heat model", "ch. 7")) for r in failed), failed
+        "constant mu", "stopping distance", "20 bar minus at 50 bar", "EHB brakes, mu(T) and heat model",
+        "ch. 7")) for r in failed), failed
     assert rc == (1 if failed else 0)
 
 

@@ -130,7 +130,7 @@ def kernel_param_dtype(n_gears: int) -> np.dtype:
         ("mu_pad_w", f),
         # OEM ABS modulator (abs_on 0: none)
         ("abs_on", "i8"), ("abs_period_steps", "i8"), ("abs_dump_slip", f), ("abs_hold_slip", f), ("abs_dump_dt", f),
-        ("abs_build_dt", f), ("abs_v_min", f), ("abs_margin", f),
+        ("abs_build_dt", f), ("abs_v_min", f), ("abs_margin", f), ("abs_msr", "i8"),
     ]
     return np.dtype(fields, align=True)
 
@@ -766,6 +766,8 @@ def _propulsion(i, st, kp, t, is_motor, neutral, srow, sdt, scn, sc_aux, regen_r
             w_e = w_e_wh
             te = st.throttle * engine_full_torque(w_e, kp, torque_rpm, torque_nm) \
                 - (1.0 - st.throttle) * engine_drag(w_e, kp)
+            if te < 0.0 and kp.abs_msr == 1 and (st.abs_mode[2 * ax] != ABS_OFF or st.abs_mode[2 * ax + 1] != ABS_OFF):
+                te = 0.0  # engine drag torque control (MSR): the ESC cancels drag while ABS acts on the driven axle
         elif st.throttle > 0.0:  # slipping clutch at launch
             st.clutch = 0.5
             w_e = kp.w_idle * 1.5

@@ -58,6 +58,7 @@ def _abs_params(kp: np.ndarray, p: PlantParams, E, dt: np.ndarray) -> None:
     kp["abs_build_dt"] = E("abs", "build_rate_pa_per_s") * dt
     kp["abs_v_min"] = E("abs", "min_speed_mps")
     kp["abs_margin"] = E("abs", "reference_decel_margin_mps2")
+    kp["abs_msr"] = 1 if p.abs.engine_drag_control == "yes" else 0
 
 
 def _propulsion_params(kp: np.ndarray, p: PlantParams, n: int, E) -> None:
