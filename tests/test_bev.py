@@ -150,7 +150,8 @@ def test_saab_loads_unchanged_as_an_engine_car(saab: PlantParams) -> None:
     assert saab.propulsion is None and saab.propulsion_kind == "engine" and saab.has_ehb
     assert saab.effective_propulsion.driven_axle == "front"
     assert saab.motor is None and saab.battery is None and saab.power_electronics is None
-    assert set(saab.sections()) == set(SECTIONS)
+    assert set(saab.sections()) == set(SECTIONS) | {"abs"}  # the OEM ABS, the one optional section it has
+    assert saab.abs.enabled == "yes"
 
 
 def _edit(data: dict, path: str, value) -> dict:

@@ -317,7 +317,9 @@ def test_constant_pedal_stop_matches_analytic_distance(analytic_stops, env: int)
 @pytest.fixture(scope="module")
 def ice_and_dry(preset: PlantParams) -> tuple[Scenario, SimResult]:
     sc = cycles.constant_pedal_stop(20.0, 0.055)  # ~39 bar front, ~41 bar rear circuit demand
-    return sc, simulate(preset, [sc, sc], n_envs=2, road=["ice", "dry"], log_period_s=0.01, duration_s=5.0)
+    # the brakes without ABS (tests/test_abs.py has the ABS): the tyre and wheel physics of a locked wheel
+    no_abs = preset.replace(**{"abs.enabled": "no"})
+    return sc, simulate(no_abs, [sc, sc], n_envs=2, road=["ice", "dry"], log_period_s=0.01, duration_s=5.0)
 
 
 def test_moderate_pedal_pressure(preset: PlantParams, ice_and_dry) -> None:
