@@ -101,7 +101,7 @@ class TrainedPolicy:
             diff = ""
             if names is not None:
                 diff = (f" (the env adds {[n for n in have if n not in names]}, lacks "
-                        f"{[n for n in names if n not in have]}; trained on {list(names)})")
+                        f"{[n for n in names if n not in have]})")
             what = "observation size mismatch" if n_obs != len(have) else "observation names differ"
             raise ValueError(f"{self.name}: {what}: the model takes {n_obs} observations, this "
                              f"env gives {len(have)}{diff}; retrain it on this env (regen train)")
