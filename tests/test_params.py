@@ -13,6 +13,7 @@ from conftest import check_range_bounds
 
 from vehicle.params import (
     SECTIONS,
+    all_sections,
     ParameterError,
     PlantParams,
     load_preset,
@@ -33,7 +34,7 @@ UNIT_SUFFIXES = (
 # Endings of quantities that are dimensionless by design (ratios, fractions, counts, friction coefficients).
 DIMENSIONLESS_SUFFIXES = (
     "_fraction", "_coefficient", "_ratio", "_ratios", "_efficiency", "_slope_above_knee", "_pistons_per_pad",
-    "_mu_peak", "_mu_floor", "_mu_vs_temperature",
+    "_mu_peak", "_mu_floor", "_mu_vs_temperature", "_mu_manufacturer", "_temperature_weight",
 )
 
 
@@ -89,8 +90,8 @@ def test_preset_is_shipped_and_loads(p: PlantParams) -> None:
     assert PRESET in preset_names()
     assert p.name == PRESET
     assert p.n_envs == 1
-    assert set(p.sections()) == set(SECTIONS)
-    for name, cls in SECTIONS.items():
+    assert set(p.sections()) == set(SECTIONS) | {"abs"}  # the optional section it has: the OEM ABS
+    for name, cls in {**SECTIONS, "abs": all_sections()["abs"]}.items():
         assert isinstance(getattr(p, name), cls)
 
 
@@ -151,7 +152,8 @@ def test_preset_sources_name_real_fields(p: PlantParams) -> None:
     assert len(p.sources) > 20
     for key, text in p.sources.items():
         sec, _, name = key.partition(".")
-        assert sec in SECTIONS and name in {f.name for f in dataclasses.fields(SECTIONS[sec])}, key
+        sections = all_sections()
+        assert sec in sections and name in {f.name for f in dataclasses.fields(sections[sec])}, key
         assert isinstance(text, str) and len(text) > 10, key
 
 
