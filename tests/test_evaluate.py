@@ -16,6 +16,7 @@ from regen_env.scenarios import Drive
 from vehicle import cycles
 from vehicle import kernels as K
 from vehicle.chain import ChainParams
+from vehicle.params import load_preset
 
 POLICIES = ("no-regen", "proportional-0.4", "proportional-0.2", "speed-scheduled", "random-toggle")
 
@@ -60,8 +61,10 @@ def test_trace_energy_matches_the_chain_bookkeeping(ranked):
 
 
 def test_slip_wrapper_lowers_peak_rear_slip_on_ice():
-    """Rear-axle regen (layout rwd1) on ice locks the rear wheels; ramping it out on slip keeps them turning."""
-    setup = car_setup("saab-93-ehb", chain=ChainParams(layout="rwd1"))
+    """Rear-axle regen (layout rwd1) on ice locks the rear wheels; ramping it out on slip keeps them turning. The
+    slip trigger alone: the thesis car without its ABS (with it, the ABS flag also ramps regen out while the ABS
+    acts: tests/test_abs.py)."""
+    setup = car_setup(load_preset("saab-93-ehb").replace(**{"abs.enabled": "no"}), chain=ChainParams(layout="rwd1"))
     drive = [Drive(cycles.constant_pedal_stop(v0_mps=12.0, pedal_travel_m=0.013, dt_s=0.01, min_decel_mps2=0.2),
                    ("ice",))]
     pols = [ProportionalRegen(0.0), ProportionalRegen(1.0), SlipRampOut(ProportionalRegen(1.0))]
