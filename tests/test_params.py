@@ -13,9 +13,9 @@ from conftest import check_range_bounds
 
 from vehicle.params import (
     SECTIONS,
-    all_sections,
     ParameterError,
     PlantParams,
+    all_sections,
     load_preset,
     params_from_dict,
     per_env,

@@ -14,8 +14,9 @@ from vehicle.params import load_preset
 
 ROW_TABLES = (V.EHB_STEP_ROWS, V.EHB_RAMP_ROWS, V.TORQUE_WHEEL_ROWS, V.FRICTION_ROWS, V.DISC_ROWS, V.ABS_ROWS,
               V.TORQUE_ERROR_ROWS, V.DRIVELINE_ROWS)
-# the checks that need an EHB or an ABS: on a car without either they list their rows as n/a without simulating
-EHB_OR_ABS_CHECKS = (V.ehb_step_checks, V.ehb_ramp_checks, V.torque_wheel_checks, V.abs_checks,
+# the checks that need an EHB or an ABS, or the thesis car's pads: on a car without them they list their rows as
+# n/a without simulating
+EHB_OR_ABS_CHECKS = (V.ehb_step_checks, V.ehb_ramp_checks, V.torque_wheel_checks, V.friction_checks, V.abs_checks,
                      V.torque_error_checks)
 
 

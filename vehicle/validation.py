@@ -335,6 +335,8 @@ def friction_checks(p: PlantParams) -> list[Check]:
                 rows_ehb[3](diff)]
     else:
         out += _na(rows_ehb, "this car has no EHB")
+    if not p.has_ehb:  # the thesis test car is the one with the EHB
+        return out + _na(rows_oem, "the thesis measured the test car's OEM pads (TMD T4139); this car's are its own")
     temps, mu = _constant_pressure_runs(p, "oem", 30e5, PROCEDURE_TEMPS_C)
     out += [rows_oem[0](mu[0]), rows_oem[1](mu[PROCEDURE_TEMPS_C.index(200.0)]),
             rows_oem[2](float(np.max(np.diff(mu))))]
