@@ -146,8 +146,8 @@ def _bus_off(h, k0):
 
 
 class _FaultyPolicy:
-    def __init__(self, inner, mode: str, k0: int, sleep_s: float) -> None:
-        self.inner, self.mode, self.k0, self.sleep_s = inner, mode, k0, sleep_s
+    def __init__(self, inner, mode: str, k0: int, sleep_s: float, clock=time.thread_time) -> None:
+        self.inner, self.mode, self.k0, self.sleep_s, self.clock = inner, mode, k0, sleep_s, clock
         self.name = f"{inner.name}+{mode}"
         self.calls = 0
 
@@ -166,16 +166,17 @@ class _FaultyPolicy:
             raise RuntimeError("policy failure (injected)")
         if k >= self.k0 and self.mode == "nan":
             return np.full_like(np.asarray(a, dtype=float), np.nan)
-        if k == self.k0 and self.mode == "overrun":  # busy: the policy's own work overruns (CPU time)
-            t_end = time.thread_time() + self.sleep_s
-            while time.thread_time() < t_end:
+        if k == self.k0 and self.mode == "overrun":  # busy: the policy's own work overruns, on the runner's clock
+            t_end = self.clock() + self.sleep_s
+            while self.clock() < t_end:
                 pass
         return a
 
 
 def _policy(mode: str):
     def install(h, k0):
-        h.runner.policy = _FaultyPolicy(h.runner.policy, mode, k0, 1.5 * h.runner.config.period_s)
+        h.runner.policy = _FaultyPolicy(h.runner.policy, mode, k0, 1.5 * h.runner.config.period_s,
+                                        clock=h.runner.policy_clock)
 
     return install
 

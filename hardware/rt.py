@@ -96,3 +96,42 @@ def exit(st: RealtimeState) -> None:
         gc.unfreeze()
     if st._old_switch is not None:
         sys.setswitchinterval(st._old_switch)
+
+
+class StealCorrectedThreadClock:
+    """This thread's CPU time (s) less the time the hypervisor stole from the machine's CPUs.
+
+    Description:
+        A guest kernel counts the time its virtual CPU is taken away by the host ("steal", /proc/stat) as the
+        running thread's CPU time, so on a VM `time.thread_time` reads a 100 ms steal as 100 ms of the
+        policy's own work. The lock-step SIL judges a policy by its own work (it is a simulation, not the
+        car), so it reads this clock. Steal is counted over all CPUs (the thread may move between them) in
+        clock ticks (USER_HZ), with one tick more whenever the counter moved: the clock may run slow, never
+        fast, so a steal is never read as an overrun. A policy that overruns by its own work still does
+        (measured on this same clock, as the injected `policy_overrun` fault does). Where /proc/stat cannot
+        be read, it is `time.thread_time`.
+    """
+
+    def __init__(self) -> None:
+        import time
+
+        self._thread_time = time.thread_time
+        self._tick_s = 1.0 / os.sysconf("SC_CLK_TCK")
+        self._last_steal = self._steal_ticks()
+        self._credit_s = 0.0
+
+    @staticmethod
+    def _steal_ticks() -> int | None:
+        try:
+            with open("/proc/stat", "rb") as f:
+                cpu_line = f.readline().split()  # the aggregate "cpu" line: steal is the 8th value
+            return int(cpu_line[8])
+        except (OSError, IndexError, ValueError):
+            return None
+
+    def __call__(self) -> float:
+        s = self._steal_ticks()
+        if s is not None and self._last_steal is not None and s > self._last_steal:
+            self._credit_s += (s - self._last_steal + 1) * self._tick_s
+        self._last_steal = s
+        return self._thread_time() - self._credit_s

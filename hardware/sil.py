@@ -30,6 +30,7 @@ from regen_env.scenarios import Drive
 from vehicle import kernels as K
 from vehicle.cycles import scenario_by_name
 
+from . import rt
 from .dbc import CMD, Codec, FrameError, codec
 from .gate import GateConfig, GateState
 from .runner import Runner, RunnerConfig, policy_name
@@ -258,7 +259,7 @@ def run_sil(policy, preset: str | CarSetup = "saab-93-ehb", cycle="wltc3b", road
                            period_s=period, n_log_rows=n_max + 1, sbc=sbc)
         runner = runner_factory(runner_bus, policy, setup, cfg, out_dir=out_dir, stem="sil")
         # a simulation, not the car: a policy overruns by its own work, not when other processes preempt this one
-        runner.policy_clock = time.thread_time
+        runner.policy_clock = rt.StealCorrectedThreadClock()  # the VM's steal is not the policy's work
         runner.chain.kp["ambient"][:] = car.plant.kp["ambient"]
         runner.chain.reset()
         runner.obs.reset(car.plant.meas)

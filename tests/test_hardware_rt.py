@@ -6,6 +6,8 @@ import gc
 import os
 import threading
 
+import pytest
+
 from hardware import rt
 
 
@@ -47,3 +49,28 @@ def test_refusals_are_warnings_not_errors(monkeypatch):
     rt.exit(st)
     assert st.applied == [] and len(st.warnings) == 2
     assert "normal priority" in st.warnings[0] and "migrate" in st.warnings[1]
+
+
+def test_steal_corrected_clock_never_reads_a_steal_as_work(monkeypatch):
+    """A 90 ms steal during a call is not the policy's work; busy work with no steal still counts in full."""
+    import time
+
+    from hardware import rt
+
+    steal = [1000]
+    thread = [5.0]
+    monkeypatch.setattr(rt.StealCorrectedThreadClock, "_steal_ticks", staticmethod(lambda: steal[0]))
+    clock = rt.StealCorrectedThreadClock()
+    clock._thread_time = lambda: thread[0]
+    tick = clock._tick_s
+    t0 = clock()
+    thread[0] += 0.0901  # the host takes the vCPU for 90.1 ms (9 ticks of 10 ms counted) during a 0.1 ms call
+    steal[0] += round(0.09 / tick)
+    assert clock() - t0 <= 0.0001 + 1e-12
+    t1 = clock()
+    thread[0] += 0.015  # 15 ms of the policy's own work, no steal
+    assert clock() - t1 == pytest.approx(0.015)
+    real = rt.StealCorrectedThreadClock()  # on this machine: never ahead of the thread's own CPU time
+    a, b = real(), time.thread_time()
+    sum(range(200_000))
+    assert real() - a <= time.thread_time() - b + 1e-4
