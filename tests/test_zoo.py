@@ -26,16 +26,18 @@ def test_one_model_per_car_listed_with_its_command_and_metrics(capsys):
     for r in rows:
         assert {"name", "car", "algo", "train_command", "metrics"} <= set(r)
         assert r["train_command"].startswith("regen train ") and f"--car {r['car']}" in r["train_command"]
+        meta = json.loads((ZOO_DIR / r["name"] / "meta.json").read_text())
         n = re.search(r"--n-timesteps (\d+)", r["train_command"])
+        asked = int(n.group(1)) if n else int(float(meta["hyperparams"]["n_timesteps"]))  # the flag or the YAML's
+        rollout = int(meta["hyperparams"].get("n_steps", 1)) * int(meta["n_envs"])  # PPO learns whole rollouts
         # the whole run, or a checkpoint of it that says so
-        assert n and (int(n.group(1)) == r["n_timesteps"] or (r["stopped_at_checkpoint"]
-                                                              and r["n_timesteps"] < int(n.group(1))))
+        assert asked <= r["n_timesteps"] < asked + rollout or (r.get("stopped_at_checkpoint")
+                                                                and r["n_timesteps"] < asked)
         m = r["metrics"]
         if m:  # held-out metrics, filled by `regen zoo --publish`
             assert m["suite"] == "held-out" and {"policy", "proportional-0.4"} <= set(m)
             assert np.isfinite(m["policy"]["regen_energy_kwh"]) and m["policy"]["regen_energy_kwh"] >= 0
         else:  # not evaluated yet: the entry must say why
-            meta = json.loads((ZOO_DIR / r["name"] / "meta.json").read_text())
             assert meta["metrics_note"]
 
 
@@ -84,6 +86,7 @@ def test_the_hardware_runner_takes_the_zoo_model_unchanged():
 
     name = next(e["name"] for e in ENTRIES if e["car"] == "saab-93-ehb")
     res = run_sil(f"zoo:{name}", cycle=cycles.stop(v0_mps=25.0, decel_mps2=4.0), with_env=True)
-    assert res.policy == f"zoo:{name}" and res.unsafe_commands == 0
-    # Parity is not asserted: the shipped model was trained on the pre-issue-8 env and trips a gate fault in
-    # the SIL on this stop (open work of issue 11: retrain the zoo); the runner still sends no unsafe frame.
+    assert res.policy == f"zoo:{name}" and res.unsafe_commands == 0 and res.final_state == "active"
+    assert abs(res.difference_percent["regen_energy_kwh"]) <= 2.0
+    # jerk is not held to 2 %: the trained policy's sharp actions turn the SIL's frame timing into 13 % more
+    # jerk RMS on this stop (2026-12-16); the baselines' parity is tests/test_hardware_sil.py's
