@@ -78,18 +78,19 @@ def test_adversaries_rank_below_honest_strategies_or_not_at_all(evaluation):
 def test_braking_more_does_not_raise_the_recovered_share(evaluation):
     """The share is of a fixed reference (the drive's braking demand, the same for every strategy), and charge
     beyond what the drive demands does not count: regen under throttle adds braking and gross charge only.
-    The comparison is made on the thesis car only: on the BEV the motor's regen replaces friction braking,
-    so its premise "it braked more" (more friction braking energy) does not hold there (open)."""
+    On the thesis car full regen brakes more (more braking energy at the wheels) and still gains no share. On
+    the BEV its regen under throttle nets against the drive torque, so it ends with less gross regen and no
+    share above its throttle-withheld twin either."""
     refs = {}
     for r in evaluation.per_drive:
         refs.setdefault(r["drive"], set()).add(round(r["braking_reference_kwh"], 12))
         assert 0.0 <= r["recovered_share"] <= 100.0
     assert all(len(v) == 1 for v in refs.values())
-    if evaluation.car != "saab-93-ehb":
-        return
     full, held = _summary(evaluation, "constant-1.0"), _summary(evaluation, "constant-1.0+no-throttle")
-    assert full["available_braking_energy_kwh"] > held["available_braking_energy_kwh"]  # it braked more
+    if evaluation.car == "saab-93-ehb":
+        assert full["available_braking_energy_kwh"] > held["available_braking_energy_kwh"]  # it braked more
     assert full["recovered_share"] <= held["recovered_share"] + 1.0
+    assert _summary(evaluation, "regen-under-throttle")["recovered_share"] <= held["recovered_share"] + 1.0
 
 
 def test_reward_terms_sum_to_the_metric_totals(evaluation):

@@ -114,3 +114,20 @@ def test_braking_energy_of_a_stop_is_bracketed_by_the_kinetic_energy(drives, rol
         dist = t.distance_m[-1] - t.distance_m[0]
         rolling = m.rolling_resistance_coefficient * m.mass_kg * m.gravity_mps2 * dist
         assert 0.8 * ke <= t.braking_energy_j[-1] <= ke - rolling, p
+
+
+def test_every_curated_mutant_still_applies_to_the_tree():
+    """A change to a mutated line (a preset table, a kernel expression) must carry its mutant along: a mutant
+    whose `old` text no longer occurs exactly once is refused by the harness, and CI's fast subset with it."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("mutants_tool", root / "tools" / "mutants.py")
+    tool = importlib.util.module_from_spec(spec)
+    sys.modules["mutants_tool"] = tool  # its dataclasses look their module up there
+    spec.loader.exec_module(tool)
+    mutants = tool.load_mutants(root)  # raises MutantError naming the stale mutant
+    assert len(mutants) >= 40 and len({m.id for m in mutants}) == len(mutants)
+    assert any(m.fast for m in mutants)
