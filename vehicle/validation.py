@@ -119,6 +119,8 @@ def _step_times(t: np.ndarray, p: np.ndarray, t_on: float, t_off: float, p_step:
 # ----------------------------------------------------------------------------------------------- EHB (6.4.1)
 _S641 = "thesis 6.4.1, fig. 61"
 _R_READ = "the thesis gives the figure to 0.01 s"
+_S641_CORNERS = "thesis 6.4.1 (steps at FL, RR and all four corners were run; one response is reported)"
+_S641_AMPLITUDES = "thesis 6.4.1 (10, 30 and 60 bar steps were run; one response is reported)"
 EHB_STEP_ROWS = [
     Row("EHB reaction time, 60 bar step at four corners", 0.05, "s", 0.01, "abs", _S641, "fitted", _R_READ),
     Row("EHB rise time 10-90 %, 60 bar step at four corners", 0.06, "s", 0.01, "abs", _S641, "fitted", _R_READ),
@@ -126,18 +128,12 @@ EHB_STEP_ROWS = [
         _R_READ),
     Row("EHB release time (switch-off to zero), 60 bar, four corners", 0.18, "s", 0.02, "abs", _S641, "fitted",
         "the thesis says 'close to double the rise time, at 0.18 s'"),
-    Row("EHB total response, 60 bar step at FL only (nearest the unit)", 0.11, "s", 0.02, "abs",
-        "thesis 6.4.1 (steps at FL, RR and all four corners were run; one response is reported)", "predicted",
-        "read from a 60 bar four-corner figure: +-0.02 s allows for the unreported differences"),
-    Row("EHB total response, 60 bar step at RR only (farthest from the unit)", 0.11, "s", 0.02, "abs",
-        "thesis 6.4.1 (steps at FL, RR and all four corners were run; one response is reported)", "predicted",
-        "read from a 60 bar four-corner figure: +-0.02 s allows for the unreported differences"),
-    Row("EHB total response, 10 bar step at four corners", 0.11, "s", 0.02, "abs",
-        "thesis 6.4.1 (10, 30 and 60 bar steps were run; one response is reported)", "predicted",
-        "read from the 60 bar figure: +-0.02 s allows for the unreported amplitude dependence"),
-    Row("EHB total response, 30 bar step at four corners", 0.11, "s", 0.02, "abs",
-        "thesis 6.4.1 (10, 30 and 60 bar steps were run; one response is reported)", "predicted",
-        "read from the 60 bar figure: +-0.02 s allows for the unreported amplitude dependence"),
+    *(Row(f"EHB total response, 60 bar step at {where}", 0.11, "s", 0.02, "abs", _S641_CORNERS, "predicted",
+          "read from a 60 bar four-corner figure: +-0.02 s allows for the unreported differences")
+      for where in ("FL only (nearest the unit)", "RR only (farthest from the unit)")),
+    *(Row(f"EHB total response, {bar} bar step at four corners", 0.11, "s", 0.02, "abs", _S641_AMPLITUDES,
+          "predicted", "read from the 60 bar figure: +-0.02 s allows for the unreported amplitude dependence")
+      for bar in (10, 30)),
     Row("vehicle deceleration rise 10-90 % minus EHB pressure rise, 60 bar at four corners", 0.0, "s", 0.01,
         "abs", "thesis 6.4.1, fig. 62: 'very close in magnitude to the pressure response'", "predicted",
         "the thesis reads both responses off one figure to about 0.01 s"),
