@@ -52,12 +52,17 @@ def _crc8_table() -> list[int]:
 _CRC8 = _crc8_table()
 
 
-def checksum(frame_id: int, data: bytes | bytearray) -> int:
-    """CRC-8 SAE J1850 (poly 0x1D, init 0xFF, xor-out 0xFF) over the ID (2 bytes, little-endian) and data[0:7]."""
+def crc8_sae_j1850(data) -> int:
+    """CRC-8 SAE J1850: poly 0x1D, init 0xFF, xor-out 0xFF, not reflected (catalogue check value 0x4B)."""
     c = 0xFF
-    for b in (frame_id & 0xFF, (frame_id >> 8) & 0xFF, *data[:CHECKSUM_BYTE]):
+    for b in data:
         c = _CRC8[c ^ b]
     return c ^ 0xFF
+
+
+def checksum(frame_id: int, data: bytes | bytearray) -> int:
+    """CRC-8 SAE J1850 over the ID (2 bytes, little-endian) and data[0:7]."""
+    return crc8_sae_j1850((frame_id & 0xFF, (frame_id >> 8) & 0xFF, *data[:CHECKSUM_BYTE]))
 
 
 class FrameError(ValueError):

@@ -82,6 +82,18 @@ def test_sensor_values_outside_the_range_saturate():
     assert v[0] == pytest.approx(sp.phys_max[0]) and v[1] == pytest.approx(sp.phys_min[1]) and v[2] == 0.0
 
 
+def test_crc8_is_sae_j1850_by_its_catalogue_check_value():
+    """CRC-8/SAE-J1850 against the CRC catalogue's check value (b"123456789" -> 0x4B) and the empty input
+    (init 0xFF xor-out 0xFF -> 0x00): an independent reference, not the code's own table."""
+    from hardware.dbc import crc8_sae_j1850
+
+    assert crc8_sae_j1850(b"123456789") == 0x4B
+    assert crc8_sae_j1850(b"") == 0x00
+    # the frame checksum is that CRC over the ID's two bytes (little-endian) and the first seven data bytes
+    data = bytes(range(1, 9))
+    assert checksum(0x123, data) == crc8_sae_j1850(bytes([0x23, 0x01, 1, 2, 3, 4, 5, 6, 7]))
+
+
 def test_checksum_catches_every_single_bit_flip():
     sp = CDC.spec("BRAKE")
     good = CDC.encode("BRAKE", [0.05, 30e5, 20e5, 1.0], 7)
@@ -125,3 +137,27 @@ def test_fuzz_input_monitor_random_frames_never_crash_and_never_pass_garbage(fra
             assert all(np.array_equal(before[n], mon.values[n]) for n in before)  # garbage never lands
         for v in mon.values.values():
             assert np.all(np.isfinite(v))
+
+
+def test_a_frame_out_of_sequence_is_faulted_and_its_payload_never_used():
+    """panda's rx check: a skipped or repeated counter faults, and the last valid payload stays in use."""
+    from hardware.runner import InputMonitor
+
+    mon = InputMonitor(CDC, ("BRAKE",), 0.01, 3)
+    fid = CDC.spec("BRAKE").frame_id
+    frame = lambda vals, ctr: can.Message(arbitration_id=fid, data=bytes(CDC.encode("BRAKE", vals, ctr)),  # noqa: E731
+                                          is_extended_id=False)
+    mon.begin_cycle()
+    assert mon.accept(frame([0.05, 30e5, 20e5, 1.0], 3)) is None
+    kept = mon.values["BRAKE"].copy()
+    assert kept[1] == pytest.approx(30e5, rel=1e-3)
+    mon.updated.clear()
+    # a skip to 5, then 5 again: the monitor follows the last counter it saw (as panda's rx checks do)
+    for ctr, kind in ((5, "skipped"), (5, "repeated")):
+        mon.begin_cycle()
+        bad = mon.accept(frame([0.08, 90e5, 60e5, 1.0], ctr))
+        assert bad is not None and bad[0] == "counter" and kind in bad[1], bad
+        assert np.array_equal(mon.values["BRAKE"], kept) and not mon.updated
+    mon.begin_cycle()
+    assert mon.accept(frame([0.08, 90e5, 60e5, 1.0], 6)) is None
+    assert mon.values["BRAKE"][1] == pytest.approx(90e5, rel=1e-3) and mon.updated == {"BRAKE"}
