@@ -72,6 +72,45 @@ def test_inverter_power_on_a_drive_and_a_regen_step():
     np.testing.assert_allclose(pe.battery_power_w([9e3, -9e3]), [1e4, -8.1e3], rtol=1e-12)
 
 
+def test_inverter_conduction_loss_is_v0_times_current_both_ways():
+    """SEMIKRON application manual 3.3.2: conduction loss V0 |I| on top of the constant efficiency, drawn from
+    the battery whether the motor drives or regenerates (worked by hand: 2 V x 50 A = 100 W)."""
+    dl = load_driveline_preset("default", **{"power_electronics.efficiency": 0.9,
+                                             "power_electronics.conduction_drop_v": 2.0})
+    pe = PowerElectronics(dl.power_electronics, n_envs=3)
+    np.testing.assert_allclose(pe.battery_power_w([9e3, -9e3, 0.0], [50.0, -50.0, 0.0]),
+                               [1e4 + 100.0, -8.1e3 + 100.0, 0.0], rtol=1e-12)
+
+
+def test_inverter_conduction_loss_reaches_the_bev_energy_account():
+    """The plant's BEV books V0 |I| as inverter loss: at 10 m/s under part throttle (below base speed, field
+    factor 1, so I = T / k), a 3 V drop adds 3 V x the integral of |T| / k over the 500 physics steps to the
+    inverter account and nothing to the motor's electrical energy."""
+    from vehicle import cycles
+    from vehicle.plant import Plant
+    from vehicle.signals import LOG_NAMES
+
+    car = load_preset("bev-compact")
+    t = cycles.uniform_time_s(5.0, 0.01)
+    sc = Scenario(name="replay", time_s=t, target_speed_mps=np.full_like(t, 10.0), grade=np.zeros_like(t),
+                  mode="replay", throttle=np.full_like(t, 0.3), pedal_travel_m=np.zeros_like(t),
+                  initial_speed_mps=10.0)
+    acc, torque = {}, None
+    for vd in (0.0, 3.0):
+        plant = Plant(car.replace(**{"power_electronics.conduction_drop_v": vd}))
+        plant.reset(sc)
+        log = plant.new_log(500)
+        plant.advance(500, log=log, log_stride=1)
+        acc[vd] = plant.energy_accounts_j()
+        torque = log[0, :, LOG_NAMES.index("motor_torque_nm")]
+    assert np.all(np.abs(torque) > 10.0)  # the motor drives throughout
+    dt = float(np.max(car.sim.physics_dt_s))  # one log row per physics step
+    i_abs_as = float(np.sum(np.abs(torque)) * dt / car.motor.torque_constant_nm_per_a)
+    d_inv = acc[3.0]["inverter_loss"][0] - acc[0.0]["inverter_loss"][0]
+    assert d_inv == pytest.approx(3.0 * i_abs_as, rel=0.01)
+    assert acc[3.0]["motor_electrical"][0] == pytest.approx(acc[0.0]["motor_electrical"][0], rel=1e-6)
+
+
 # ------------------------------------------------------------------------------------------ chain inverter
 def chain_signals(v_mps: float, radius_m: float, t_engine_nm: float = 0.0, w_engine: float = 200.0) -> dict:
     s = {"vehicle_speed_mps": v_mps, "oem_pressure_front_pa": 0.0, "oem_pressure_rear_pa": 0.0,

@@ -118,6 +118,7 @@ class EmulationChain:
         ck["aux_w"] = per_env(cp.auxiliary_power_w, n, "chain.auxiliary_power_w")
         ck["w_min"] = per_env(cp.min_wheel_speed_rad_s, n, "chain.min_wheel_speed_rad_s")
         ck["eta"] = per_env(driveline.power_electronics.efficiency, n, "power_electronics.efficiency")
+        ck["inv_vd"] = per_env(driveline.power_electronics.conduction_drop_v, n, "power_electronics.conduction_drop_v")
         ck["book_eta"] = per_env(cp.booked_propulsion_efficiency, n, "chain.booked_propulsion_efficiency")
         ck["ehb_actuates"] = int(car.has_ehb and car.propulsion_kind != "motor")
         ck["n_motors"] = self.n_motors

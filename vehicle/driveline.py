@@ -6,8 +6,8 @@ Models, one implementation each, with a leading batch axis N and one parameter r
   field weakening above base speed, the torque envelope from the current limits (`motor_limits`), the
   voltage and current drawn for a torque (`motor_electrical`) and a three-node winding/rotor/housing thermal
   network with current derating (`motor_thermal_step`);
-* power electronics (thesis 3.4, 4.6.3): one user-defined efficiency in both directions
-  (`inverter_battery_power`, `inverter_motor_power_limits`);
+* power electronics (thesis 3.4, 4.6.3): one user-defined efficiency in both directions plus an optional
+  conduction loss V0 |I| (`inverter_battery_power`, `inverter_motor_power_limits`);
 * battery (thesis 3.3, 4.7): OCV(SOC) table, internal resistance, C-rate limits, an SOC window, linear
   capacity fade in equivalent full cycles, coulomb counting and energy bookkeeping (`battery_step`,
   `battery_limits`);
@@ -383,23 +383,27 @@ def motor_thermal_limits(mp, ms):
 
 # ---------------------------------------------------------------------------- power electronics kernels
 @nb.njit(cache=True)
-def inverter_battery_power_env(efficiency, motor_electrical_power_w):
-    """Battery power = motor electrical power / eta when motoring, * eta when regenerating (thesis 4.6.3)."""
+def inverter_battery_power_env(efficiency, conduction_drop_v, motor_electrical_power_w, motor_current_a):
+    """Battery power = motor electrical power / eta when motoring, * eta when regenerating (thesis 4.6.3),
+    plus the conduction loss V0 |I| in both directions (SEMIKRON application manual 3.3.2)."""
     pm = motor_electrical_power_w
-    return pm / efficiency if pm > 0.0 else pm * efficiency
+    return (pm / efficiency if pm > 0.0 else pm * efficiency) + conduction_drop_v * abs(motor_current_a)
 
 
 @nb.njit(cache=True)
-def inverter_battery_power(efficiency, motor_electrical_power_w, out_battery_power_w):
-    """Battery power = motor electrical power / eta when motoring, * eta when regenerating (thesis 4.6.3)."""
+def inverter_battery_power(efficiency, conduction_drop_v, motor_electrical_power_w, motor_current_a,
+                           out_battery_power_w):
+    """Battery power per env (inverter_battery_power_env)."""
     for i in range(efficiency.shape[0]):
-        out_battery_power_w[i] = inverter_battery_power_env(efficiency[i], motor_electrical_power_w[i])
+        out_battery_power_w[i] = inverter_battery_power_env(efficiency[i], conduction_drop_v[i],
+                                                            motor_electrical_power_w[i], motor_current_a[i])
 
 
 @nb.njit(cache=True)
 def inverter_motor_power_limits(efficiency, battery_discharge_power_limit_w, battery_charge_power_limit_w,
                                 out_drive_power_limit_w, out_regen_power_limit_w):
-    """Battery power limits seen at the motor terminals through the inverter efficiency (thesis 4.6.3)."""
+    """Battery power limits seen at the motor terminals through the inverter efficiency (thesis 4.6.3); the
+    conduction loss is not in the limit (a draw beyond it is booked as unserved by the battery step)."""
     for i in range(efficiency.shape[0]):
         out_drive_power_limit_w[i] = battery_discharge_power_limit_w[i] * efficiency[i]
         out_regen_power_limit_w[i] = battery_charge_power_limit_w[i] / efficiency[i]
@@ -610,17 +614,21 @@ class Motor:
 
 
 class PowerElectronics:
-    """Batched inverter with one efficiency per env (thesis 4.6.3)."""
+    """Batched inverter with one efficiency and conduction drop per env (thesis 4.6.3)."""
 
     def __init__(self, params: PowerElectronicsParams, n_envs: int | None = None):
         self.params = params
         self.n = _n_envs(params, n_envs=n_envs)
         self.efficiency = per_env(params.efficiency, self.n, "power_electronics.efficiency")
+        self.conduction_drop_v = per_env(params.conduction_drop_v, self.n, "power_electronics.conduction_drop_v")
 
-    def battery_power_w(self, motor_electrical_power_w: Any) -> np.ndarray:
+    def battery_power_w(self, motor_electrical_power_w: Any, motor_current_a: Any = 0.0) -> np.ndarray:
+        """Battery power for the motor's electrical power and current (the current only feeds the conduction
+        loss: it may be left out where conduction_drop_v is 0)."""
         out = np.zeros(self.n)
-        inverter_battery_power(self.efficiency, _arr(motor_electrical_power_w, self.n, "motor_electrical_power_w"),
-                               out)
+        inverter_battery_power(self.efficiency, self.conduction_drop_v,
+                               _arr(motor_electrical_power_w, self.n, "motor_electrical_power_w"),
+                               _arr(motor_current_a, self.n, "motor_current_a"), out)
         return out
 
     def motor_power_limits_w(self, battery_discharge_power_limit_w: Any,

@@ -379,10 +379,15 @@ class MotorParams(_Validated):
 
 @dataclass(frozen=True, kw_only=True)
 class PowerElectronicsParams(_Validated):
-    """Inverter as one constant efficiency in both directions (thesis 3.4, 4.6.3)."""
+    """Inverter: one constant efficiency in both directions (thesis 3.4, 4.6.3) plus an optional conduction loss
+    V0 |I| (semiconductor threshold voltage times motor current: Wintrich et al., Application Manual Power
+    Semiconductors, SEMIKRON 2015, 3.3.2 P_cond = V_CE0 I + r_CE I^2), a loss that is a large share at low
+    speed and small at high power (a part-load loss the constant efficiency cannot give)."""
 
     SECTION = "power_electronics"
     efficiency: Scalar = _f(0.5, 1.0, "battery power = motor power / eta motoring, * eta regenerating")
+    conduction_drop_v: Scalar = _f(0.0, 20.0, "conduction loss = this * |motor current|, on top of the efficiency "
+                                              "(W per A); 0: constant efficiency only", default=0.0)
 
 
 @dataclass(frozen=True, kw_only=True)
