@@ -34,7 +34,24 @@ class RealtimeState:
     _old_policy: tuple | None = None
     _old_affinity: set[int] | None = None
     _old_switch: float | None = None
-    _gc_was_enabled: bool = True
+    _gc_was_enabled: bool | None = None  # None: the collector was left alone
+
+
+def gc_off() -> bool:
+    """Collect once, freeze the survivors and disable the collector (a full collection of a heap holding torch
+    and SB3 takes tens of ms: it must not fall inside a control period); returns whether it was enabled."""
+    was = gc.isenabled()
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    return was
+
+
+def gc_restore(was_enabled: bool) -> None:
+    """Undo `gc_off`."""
+    gc.unfreeze()
+    if was_enabled:
+        gc.enable()
 
 
 def enter(settings: RealtimeSettings | None = None) -> RealtimeState:
@@ -69,10 +86,7 @@ def enter(settings: RealtimeSettings | None = None) -> RealtimeState:
             st.warnings.append(f"mlockall unavailable ({e}): page faults can stall the loop (raise RLIMIT_MEMLOCK "
                                "or run as root)")
     if s.gc_off:
-        st._gc_was_enabled = gc.isenabled()
-        gc.collect()
-        gc.freeze()
-        gc.disable()
+        st._gc_was_enabled = gc_off()
         st.applied.append("garbage collector off in the loop")
     st._old_switch = sys.getswitchinterval()
     sys.setswitchinterval(s.switch_interval_s)
@@ -91,9 +105,8 @@ def exit(st: RealtimeState) -> None:
             os.sched_setaffinity(0, st._old_affinity)
         except OSError:
             pass
-    if st._gc_was_enabled:
-        gc.enable()
-        gc.unfreeze()
+    if st._gc_was_enabled is not None:
+        gc_restore(st._gc_was_enabled)
     if st._old_switch is not None:
         sys.setswitchinterval(st._old_switch)
 

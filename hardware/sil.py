@@ -271,8 +271,14 @@ def run_sil(policy, preset: str | CarSetup = "saab-93-ehb", cycle="wltc3b", road
         host = _Host(car.plant, runner.chain, setup, period)
         rec = _Recorder(host, n_max + 1)
         t0 = 1000.0  # the runner's loop clock in lock step
-        k_end = _lockstep(h, rec, n_max, t0, arm_at_cycle, progress) if not realtime else \
-            _realtime(h, rec, n_max, arm_at_cycle)
+        if realtime:
+            k_end = _realtime(h, rec, n_max, arm_at_cycle)
+        else:  # the collector off as in the car's loop (rt.enter): a full collection reads as a policy overrun
+            was = rt.gc_off()
+            try:
+                k_end = _lockstep(h, rec, n_max, t0, arm_at_cycle, progress)
+            finally:
+                rt.gc_restore(was)
         trace = rec.trace(0, min(k_end, car.plant.log_rows[0] - 1) + 1, car.log)
         sil_metrics = episode_metrics(trace, MetricSettings())
         runner.close()
@@ -346,27 +352,40 @@ def _realtime(h: Harness, rec, n_max: int, arm_at: int) -> int:
     car, runner, period = h.car, h.runner, h.runner.config.period_s
     stop = threading.Event()
     k_done = [0]
+    # the operator's arm windows count from the EHB unit's first valid command (as in serve_car): a runner that
+    # starts late drops the frames queued before its first cycle, an arm press among them
+    windows, h.arm_windows = list(h.arm_windows), []
+    first_cmd = None
+
+    def car_cycle(k: int) -> bool:
+        nonlocal first_cmd
+        for hook in h.hooks:
+            hook(h, k)
+        car.receive()
+        if first_cmd is None and car.ehb.last_valid_cycle >= 0:
+            first_cmd = k
+            h.arm_windows = [(a + k, b + k) for a, b in windows] + h.arm_windows
+        car.advance()
+        rec.record(k)
+        car.publish()
+        h.operator_step(k)
+        h.monitor.observe(k)
+        k_done[0] = k
+        return car.done()
 
     def car_loop() -> None:
         nxt = time.monotonic()
-        for k in range(n_max):
-            for hook in h.hooks:
-                hook(h, k)
-            car.receive()
-            car.advance()
-            rec.record(k)
-            car.publish()
-            h.operator_step(k)
-            h.monitor.observe(k)
-            k_done[0] = k
-            if car.done():
+        for k in range(1, n_max):
+            if car_cycle(k):
                 break
             nxt += period
             time.sleep(max(0.0, nxt - time.monotonic()))
         stop.set()
 
-    th = threading.Thread(target=car_loop, name="sil-car", daemon=True)
-    car.publish()
+    # cycle 0 before either loop starts: its first calls of the compiled plant (loading the kernels, holding
+    # the GIL for hundreds of ms) would otherwise stall the runner's loop into a clock_jump fault
+    done = car_cycle(0)
+    th = threading.Thread(target=car_loop if not done else stop.set, name="sil-car", daemon=True)
     th.start()
     time.sleep(period / 2)
     runner.run(should_stop=stop.is_set)
