@@ -43,6 +43,21 @@ def test_pressure_is_eq_3_1_of_the_motor_brake_torque(car, dl):
     assert p[0, 0] == pytest.approx(p[0, 1])
 
 
+def test_oem_torque_estimate_follows_each_axles_own_pressure(car, dl):
+    """Eq 3.1 per corner with its own circuit's pressure: doubling the rear pressure doubles both rear estimates
+    and leaves the fronts alone (fresh chains, so the pad temperature and friction are the same)."""
+    est = []
+    for p_rear in (10e5, 20e5):
+        ch = EmulationChain(car, dl, ChainParams(layout="fwd1", hybrid_share=0.0))
+        ch.step(signals(p_front_pa=30e5, p_rear_pa=p_rear), regen_request_nm=[[0.0]])
+        est.append(np.array([ch.outputs()[f"chain_oem_torque_{c}_nm"][0] for c in CORNERS]))
+    a, b = est
+    assert np.all(a > 0.0)
+    np.testing.assert_allclose(b[:2], a[:2], rtol=1e-12)
+    np.testing.assert_allclose(b[2:], 2.0 * a[2:], rtol=1e-9)
+    assert a[0] == pytest.approx(a[1], rel=1e-12) and a[2] == pytest.approx(a[3], rel=1e-12)
+
+
 def test_rwd2_puts_each_motor_on_its_own_rear_corner(car, dl):
     ch = EmulationChain(car, dl, ChainParams(layout="rwd2", hybrid_share=0.0))
     p = ch.step(signals(), regen_request_nm=[[100.0, 300.0]])
