@@ -465,22 +465,27 @@ def abs_checks(p: PlantParams) -> list[Check]:
 
 
 # ----------------------------------------------------------------------------------------------- 6.4.3
-_S643 = "thesis 6.4.3, figs. 65-72"
+_S643 = ("thesis 6.4.3, figs. 65-72, over the 6.3.3.3 lap (fig. 59) repeated until disc and pad pass 200 degC, "
+         "OEM braking only and EHB braking")
+_R643 = ("the estimator is the thesis software with the friction it measured by the 6.3.1/6.3.2 procedure on the "
+         "plant; the plant's friction follows the pad-disc contact temperature, which the estimator lacks")
 TORQUE_ERROR_ROWS = [
     Row("torque estimate error, OEM brakes, constant mu (median |error| while braking)", 20.0, "%", 5.0, "abs",
-        _S643, "predicted", "the thesis reports 15-25 % over a braking instance"),
+        _S643, "predicted", "the thesis reports 15-25 % over a braking instance; " + _R643),
     Row("torque estimate error, EHB brakes, constant mu (median |error| while braking)", 11.5, "%", 3.5, "abs",
-        _S643, "predicted", "the thesis reports 8-15 % over a braking instance"),
+        _S643, "predicted", "the thesis reports 8-15 % over a braking instance; " + _R643),
     Row("torque estimate error, OEM brakes, mu(T) and heat model (95th percentile)", 10.0, "%", 0.0, "max",
-        _S643, "predicted", "'constantly below 10 %'"),
+        _S643, "predicted", "'constantly below 10 %'; " + _R643),
     Row("torque estimate error, EHB brakes, mu(T) and heat model (95th percentile)", 8.0, "%", 0.0, "max",
-        _S643, "predicted", "'constantly below 8 %'"),
+        _S643, "predicted", "'constantly below 8 %'; " + _R643),
 ]
+HOT_C = 200.0  # thesis 6.3.3.3: 'repeated until both pad and disc temps were exceeding 200 degC'
 
 
 def lap_cycle(n_laps: int = 8, decel_mps2: float = 3.0, dt_s: float = 0.1) -> Scenario:
     """Thesis 6.3.3.3 test-track lap (fig. 59): brake 120 -> 70 km/h, accelerate to 100, brake to 70, brake
-    70 -> 40, accelerate to 120; repeated n_laps times (the thesis ran it until the brakes passed 200 degC)."""
+    70 -> 40, accelerate to 120; repeated n_laps times (the thesis ran it until the brakes passed 200 degC).
+    meta["lap_s"]: one lap's duration (the first lap starts at 5 s)."""
     kmh = 1.0 / 3.6
     legs = [(120, 70, -decel_mps2), (70, 100, 2.0), (100, 70, -decel_mps2), (70, 70, 0.0), (70, 40, -decel_mps2),
             (40, 120, 2.0), (120, 120, 0.0)]
@@ -494,71 +499,101 @@ def lap_cycle(n_laps: int = 8, decel_mps2: float = 3.0, dt_s: float = 0.1) -> Sc
     t = cycles.uniform_time_s(float(kt[-1]), dt_s)
     v = np.interp(t, kt, [k[1] for k in knots])
     return Scenario(name="thesis_lap", time_s=t, target_speed_mps=v, grade=np.zeros_like(t), mode="follow",
-                    initial_speed_mps=120 * kmh, meta={"source": "thesis 6.3.3.3, fig. 59"})
+                    initial_speed_mps=120 * kmh,
+                    meta={"source": "thesis 6.3.3.3, fig. 59", "lap_s": (float(kt[-1]) - 5.0) / int(n_laps)})
 
 
-def constant_mu_belief(p: PlantParams) -> PlantParams:
-    """The chain's belief with constant friction: each pad's curve replaced by its mean over 20-500 degC (the
-    thesis used 'the average of the friction curves')."""
-    temps = np.linspace(20.0, 500.0, 97)
-    ov = {}
-    for axle in ("front", "rear"):
-        tab = np.asarray(getattr(p.oem_brake, f"{axle}_pad_mu_vs_temperature"))
-        mu = float(np.mean(np.interp(temps, tab[:, 0], tab[:, 1])))
-        ov[f"oem_brake.{axle}_pad_mu_vs_temperature"] = [[-40.0, mu], [1000.0, mu]]
-    if p.has_ehb:
-        e = p.ehb
-        d = temps - float(np.mean(e.pad_mu_peak_temperature_c))
-        mu = np.maximum(float(np.mean(e.pad_mu_peak)) - float(np.mean(e.pad_mu_curvature_per_k2)) * d * d,
-                        float(np.mean(e.pad_mu_floor)))
-        ov["ehb.pad_mu_peak"] = float(np.mean(mu))
-        ov["ehb.pad_mu_curvature_per_k2"] = 0.0
-    return p.replace(**ov)
+def measured_friction(p: PlantParams) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The friction curves the thesis's procedure (6.3.1 / 6.3.2, fig. 52: constant 30 bar from 25 m/s, mu from
+    the torque wheel by Eq 3.1, averaged over the brake against the disc temperature) measures on this plant:
+    {"ehb": (disc temperatures degC, mu), "oem": (...)} for the front pads."""
+    return {s: _constant_pressure_runs(p, s, 30e5, PROCEDURE_TEMPS_C) for s in ("ehb", "oem")}
 
 
-def torque_estimate_errors(p: PlantParams, belief: PlantParams, n_laps: int = 8, k: float = 0.4) -> tuple:
-    """Thesis 6.4.3 with the chain's own (belief) parameters against the plant (the truth): the driver brakes
-    with the OEM brakes over the lap cycle while the chain adds k times the OEM torque through the EHB (the
-    ch. 7 strategy). Error = (estimate - truth) / truth of each brake's torque, sampled every chain period
-    where that brake gives more than 150 Nm. Returns (|OEM errors| %, |EHB errors| %)."""
+def estimator_belief(p: PlantParams, constant: bool, curves: dict | None = None) -> PlantParams:
+    """The thesis software's friction parameters, set from the curves its procedure measured (measured_friction):
+    the EHB parabola fitted through the runs and the OEM front table through them (mu(T)), or, with constant,
+    each curve's average over its runs ('the average of friction curves', 6.4.3). Rear OEM pads stay constant
+    as the thesis assumes (6.3.2). Everything else is the plant's preset (the calibrated heat model)."""
+    curves = curves or measured_friction(p)
+    te, me = curves["ehb"]
+    to, mo = curves["oem"]
+    if constant:
+        ov = {"ehb.pad_mu_peak": float(np.mean(me)), "ehb.pad_mu_curvature_per_k2": 0.0,
+              "oem_brake.front_pad_mu_vs_temperature": [[-40.0, float(np.mean(mo))], [1000.0, float(np.mean(mo))]]}
+    else:
+        q = np.polyfit(te, me, 2)
+        t_peak = float(np.clip(-q[1] / (2.0 * q[0]), 0.0, 800.0)) if q[0] < 0 else float(te[np.argmax(me)])
+        ov = {"ehb.pad_mu_peak": float(np.polyval(q, t_peak)), "ehb.pad_mu_peak_temperature_c": t_peak,
+              "ehb.pad_mu_curvature_per_k2": float(max(-q[0], 0.0)),
+              "oem_brake.front_pad_mu_vs_temperature": [[-40.0, float(mo[0])], *([float(a), float(b)] for a, b in
+                                                                                 zip(to, mo, strict=True)),
+                                                        [1000.0, float(mo[-1])]]}
+    return p.replace(**ov) if p.has_ehb else p
+
+
+def torque_estimate_errors(p: PlantParams, belief: PlantParams, system: str, max_laps: int = 12) -> np.ndarray:
+    """Thesis 6.4.3 on the front-left corner: the chain (the estimator, with `belief`) against the plant (the
+    truth) over the lap cycle from cold, lap after lap until the plant's disc surface and pad pass HOT_C.
+
+    system "oem": the driver brakes with the OEM brakes alone; error = (Eq 3.1 torque from the measured OEM
+    pressure with the chain's mu - true OEM torque) / true. "ehb": the chain asks the EHB for the lap's braking
+    torque (front axle, as much as the emulated motor's regen limit allows; the driver's OEM brakes give the
+    rest); error = (asked torque 0.15 s earlier, the unit's dead time and rise - true EHB torque) / true, on
+    samples where the ask is steady. Samples where that brake gives more than 150 Nm. Returns |errors| in %."""
     from . import driveline as D
-    from .chain import EmulationChain, proportional_regen
+    from .chain import EmulationChain
 
+    if system not in ("oem", "ehb"):
+        raise ValueError(f"system = {system!r}: expected 'oem' or 'ehb'")
+    sc = lap_cycle(max_laps)
     plant = Plant(p)
-    sc = lap_cycle(n_laps)
     plant.reset(sc)
     ch = EmulationChain(belief, D.load_driveline_preset("default"))
-    policy = proportional_regen(k)
     steps = int(round(ch.dt_s / plant.dt_s))
-    e_oem, e_ehb = [], []
-    # the EHB torque the chain asked for reaches the wheel after the unit's dead time and rise
+    acc = np.gradient(sc.target_speed_mps, sc.dt_s)
+    wheel_nm_per_mps2 = float(np.mean(p.chassis.mass_kg)) * float(np.mean(p.wheel.front_rolling_radius_m))
     lag = max(1, int(round(0.15 / ch.dt_s)))
-    asked = []
-    for _ in range(int(round(sc.duration_s / ch.dt_s))):
-        req = ch.step_measured(plant.meas, policy(plant.meas, ch))
-        plant.advance(steps, ehb_request_pa=req)
-        t_oem_true = plant.state["t_oem"][0]
-        t_ehb_true = plant.state["t_ehb"][0]
-        est_oem = ch.state["t_oem"][0]
-        asked.append(ch.state["t_ehb"][0].copy())
-        on = t_oem_true > 150.0
-        e_oem.extend(((est_oem[on] - t_oem_true[on]) / t_oem_true[on]).tolist())
-        if len(asked) > lag:
-            ask = asked[-1 - lag]
-            steady = np.abs(ch.state["t_ehb"][0] - ask) < 0.02 * np.maximum(ask, 1.0)
-            on = (t_ehb_true > 150.0) & steady
-            e_ehb.extend(((ask[on] - t_ehb_true[on]) / t_ehb_true[on]).tolist())
-    return 100.0 * np.abs(np.asarray(e_oem)), 100.0 * np.abs(np.asarray(e_ehb))
+    per_lap = int(round(sc.meta["lap_s"] / ch.dt_s))
+    first = int(round(5.0 / ch.dt_s))
+    surf, pad = LOG_INDEX["disc_surface_temperature_fl_c"], LOG_INDEX["oem_pad_temperature_fl_c"]
+    req = np.zeros((1, ch.n_motors))
+    asked: list[float] = []
+    err: list[float] = []
+    for k in range(int(round(sc.duration_s / ch.dt_s))):
+        if system == "ehb":
+            decel = -float(np.interp(plant.state["t"][0] + 0.15, sc.time_s, acc))
+            req[:] = decel * wheel_nm_per_mps2 / ch.n_motors if decel > 0.3 else 0.0
+        end_of_lap = k >= first and (k + 1 - first) % per_lap == 0
+        lg = plant.new_log(1) if end_of_lap else None
+        preq = ch.step_measured(plant.meas, req)
+        plant.advance(steps, ehb_request_pa=preq, log=lg, log_stride=steps if end_of_lap else 0)
+        if system == "oem":
+            true, est = float(plant.state["t_oem"][0, 0]), float(ch.state["t_oem"][0, 0])
+            if true > 150.0:
+                err.append((est - true) / true)
+        else:
+            asked.append(float(ch.state["t_ehb"][0, 0]))
+            true = float(plant.state["t_ehb"][0, 0])
+            if len(asked) > lag:
+                ask = asked[-1 - lag]
+                if true > 150.0 and abs(asked[-1] - ask) < 0.02 * max(ask, 1.0):
+                    err.append((ask - true) / true)
+        if end_of_lap and lg[0, 0, surf] > HOT_C and lg[0, 0, pad] > HOT_C:
+            break
+    return 100.0 * np.abs(np.asarray(err))
 
 
 def torque_error_checks(p: PlantParams) -> list[Check]:
     if not p.has_ehb:
         return _na(TORQUE_ERROR_ROWS, "the estimate drives the EHB, which this car lacks")
-    c_oem, c_ehb = torque_estimate_errors(p, constant_mu_belief(p))
-    t_oem, t_ehb = torque_estimate_errors(p, p)
+    curves = measured_friction(p)
+    const, mu_t = estimator_belief(p, True, curves), estimator_belief(p, False, curves)
     q = lambda a, pc: float(np.percentile(a, pc)) if a.size else math.nan  # noqa: E731
-    return [TORQUE_ERROR_ROWS[0](q(c_oem, 50)), TORQUE_ERROR_ROWS[1](q(c_ehb, 50)),
-            TORQUE_ERROR_ROWS[2](q(t_oem, 95)), TORQUE_ERROR_ROWS[3](q(t_ehb, 95))]
+    return [TORQUE_ERROR_ROWS[0](q(torque_estimate_errors(p, const, "oem"), 50)),
+            TORQUE_ERROR_ROWS[1](q(torque_estimate_errors(p, const, "ehb"), 50)),
+            TORQUE_ERROR_ROWS[2](q(torque_estimate_errors(p, mu_t, "oem"), 95)),
+            TORQUE_ERROR_ROWS[3](q(torque_estimate_errors(p, mu_t, "ehb"), 95))]
 
 
 # ----------------------------------------------------------------------------------------------- ch. 7, 4.10

@@ -40,6 +40,7 @@ from vehicle.signals import LOG_INDEX
 TARGETS = ("battery_energy", "torque_wheel")
 INPUT_KEYS = ("input.heating_gain", "input.grade_offset")
 TORQUE_WHEEL = tuple(f"torque_wheel_{c}_nm" for c in ("fl", "fr", "rl", "rr"))
+PEDALS = ("brake_pedal_travel_m", "throttle")  # a torque_wheel log with both replays them (_pedal_replay)
 BRAKING_FRACTION = 0.05  # torque_wheel error counts samples whose |measured torque| exceeds this share of the peak
 # plant signals recorded per target (log columns; "meas_*" are the sensor outputs)
 _RECORD = {
@@ -146,6 +147,8 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
         if miss:
             raise ValueError(f"log {lg.name!r}: target {target!r} needs signal(s) {miss}; it has {sorted(lg.names)}")
         sc = lg.to_scenario(dt_s, heating=heating)
+        if target == "torque_wheel" and all(n in lg.names for n in PEDALS):
+            sc = _pedal_replay(lg, sc)
         if target == "torque_wheel" and any(f"ehb_request_{c}_pa" in lg.names for c in ("fl", "fr", "rl", "rr")):
             t = lg.time_s - lg.time_s[0]
             req = np.stack([np.interp(sc.time_s, t, lg.signals.get(f"ehb_request_{c}_pa", np.zeros_like(t)))
@@ -184,6 +187,16 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
                             measured_energy_j=e_meas, signals=signals, conditions=cond, start=start,
                             heating_w=heat, other_aux_w=other))
     return drives
+
+
+def _pedal_replay(lg: MeasuredLog, sc: Scenario) -> Scenario:
+    """A brake-rig log with the measured pedals replays them (thesis car sensors: brake pedal travel and
+    accelerator, vehicle.signals): the OEM pressures then come from the pedal as in the car, and no driver
+    model's speed feedback answers a friction error with its own braking."""
+    t = lg.time_s - lg.time_s[0]
+    pedal = np.clip(np.interp(sc.time_s, t, lg.signal("brake_pedal_travel_m")), 0.0, 0.2)
+    throttle = np.clip(np.interp(sc.time_s, t, lg.signal("throttle")), 0.0, 1.0)
+    return dataclasses.replace(sc, mode="replay", pedal_travel_m=pedal, throttle=throttle)
 
 
 @dataclass(frozen=True)

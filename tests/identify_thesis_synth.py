@@ -1,0 +1,92 @@
+""""Measured" brake-rig drives of the thesis car for the friction-temperature case (thesis 6.3-6.4): the
+plant with the thesis's pad friction curves (OEM falling with temperature, 6.3.2; EHB parabolic, 6.3.1) runs
+the 6.3.3.3 test-track lap (fig. 59) from cold while the thesis software (the emulation chain, with constant
+friction) asks the EHB for the lap's braking; the logs carry what the car's sensors gave: torque wheels, EHB
+requests and pressures, OEM pressures, wheel-speed-derived vehicle speed, with sensor noise and quantisation.
+
+Decelerations, lap counts, ambient temperatures and the noise come from a seed the code under test
+(vehicle.identify) never sees.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vehicle.logs import MeasuredLog
+from vehicle.params import PlantParams, load_preset
+from vehicle.plant import Plant
+from vehicle.signals import CORNERS, LOG_INDEX
+from vehicle.validation import lap_cycle
+
+TORQUE_NOISE_NM = 8.0  # torque-wheel noise (1 sigma) and 1 Nm quantisation
+PRESSURE_NOISE_PA = 0.2e5
+BRAKE_SHARE = np.array([0.33, 0.33, 0.17, 0.17])  # of the lap's braking torque per corner (FL FR RL RR)
+
+
+def constant_friction(p: PlantParams) -> PlantParams:
+    """The nominal preset with constant EHB pad friction: the parabola replaced by its mean over 20-500 degC (the
+    OEM table is one table for all envs, not a per-env parameter the library can fit, so it stays as it is)."""
+    temps = np.linspace(20.0, 500.0, 97)
+    d = temps - float(np.mean(p.ehb.pad_mu_peak_temperature_c))
+    mu_ehb = float(np.mean(np.maximum(float(np.mean(p.ehb.pad_mu_peak))
+                                      - float(np.mean(p.ehb.pad_mu_curvature_per_k2)) * d * d,
+                                      float(np.mean(p.ehb.pad_mu_floor)))))
+    return p.replace(**{"ehb.pad_mu_peak": mu_ehb, "ehb.pad_mu_curvature_per_k2": 0.0})
+
+
+def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3)) -> tuple[list[MeasuredLog], dict]:
+    """n_drives logs of the thesis lap on the plant with the thesis friction; the truth {"effect", "value"}."""
+    rng = np.random.default_rng([seed, 6433])
+    truth_p = load_preset("saab-93-ehb")
+    decel = rng.uniform(2.5, 3.5, n_drives)
+    n_laps = rng.integers(laps[0], laps[1] + 1, n_drives)
+    amb = rng.uniform(5.0, 30.0, n_drives)
+    scen = [lap_cycle(int(k), decel_mps2=float(a)) for k, a in zip(n_laps, decel, strict=True)]
+    dur = max(s.duration_s for s in scen)
+    n = n_drives
+    plant = Plant(truth_p.replace(**{"sim.ambient_temperature_c": tuple(float(a) for a in amb)}), n_envs=n,
+                  seeds=[seed * 100 + k for k in range(n)])
+    plant.reset(scen, initial_temperature_c=list(amb))
+    nominal = constant_friction(truth_p)
+    mu_belief = float(np.mean(nominal.ehb.pad_mu_peak))
+    gain = plant.kp["ehb_gain"]  # Eq 3.1 without mu, per env and corner
+    m_r = float(np.mean(truth_p.chassis.mass_kg)) * float(np.mean(truth_p.wheel.front_rolling_radius_m))
+    accs = [np.gradient(s.target_speed_mps, s.dt_s) for s in scen]
+    cols = {"speed_mps": LOG_INDEX["meas_vehicle_speed_mps"],
+            "oem_pressure_front_pa": LOG_INDEX["meas_oem_pressure_front_pa"],
+            "brake_pedal_travel_m": LOG_INDEX["meas_brake_pedal_travel_m"], "throttle": LOG_INDEX["meas_throttle"],
+            **{f"torque_wheel_{c}_nm": LOG_INDEX[f"meas_torque_wheel_{c}_nm"] for c in ("fl", "fr")},
+            **{f"ehb_pressure_{c}_pa": LOG_INDEX[f"meas_ehb_pressure_{c}_pa"] for c in ("fl", "rl")}}
+    period_s, steps = 0.01, int(round(0.01 / plant.dt_s))
+    n_per = int(round(dur / period_s))
+    rec = np.zeros((n, n_per, len(cols) + 4))
+    preq = np.zeros((n, 4))
+    for k in range(n_per):
+        t = plant.state["t"]
+        for i in range(n):
+            # the thesis software with constant friction: the lap's braking torque through the EHB by Eq 3.1
+            a = -float(np.interp(t[i] + 0.15, scen[i].time_s, accs[i]))
+            preq[i] = a * m_r * BRAKE_SHARE / (gain[i] * mu_belief) if a > 0.3 else 0.0
+        lg = plant.new_log(1)
+        plant.advance(steps, ehb_request_pa=preq, log=lg, log_stride=steps)
+        rec[:, k, : len(cols)] = lg[:, 0, list(cols.values())]
+        rec[:, k, len(cols):] = preq
+    logs = []
+    t_all = (np.arange(n_per) + 1) * period_s
+    for i in range(n):
+        keep = t_all <= scen[i].duration_s + 1e-9
+        t = t_all[keep]
+        sig = {}
+        for j, name in enumerate(cols):
+            y = rec[i, keep, j]
+            if name.startswith("torque_wheel"):
+                y = np.round(y + rng.normal(0.0, TORQUE_NOISE_NM, y.shape))
+            elif name.endswith("_pa"):
+                y = np.maximum(y + rng.normal(0.0, PRESSURE_NOISE_PA, y.shape), 0.0)
+            sig[name] = y
+        for c, name in enumerate(CORNERS):
+            sig[f"ehb_request_{name}_pa"] = rec[i, keep, len(cols) + c]
+        sig["ambient_temperature_c"] = np.full(t.size, amb[i])
+        logs.append(MeasuredLog(name=f"lap{i}", time_s=t, signals=sig, meta={"format": "table"}))
+    return logs, {"effect": "ehb_pad_friction_vs_temperature",
+                  "value": float(np.mean(truth_p.ehb.pad_mu_curvature_per_k2))}

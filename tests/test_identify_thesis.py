@@ -1,0 +1,59 @@
+"""The thesis's central finding (6.3-6.4.3), reproduced by the calibration pipeline and by the estimator rows.
+
+Brake-rig logs come from the plant with the thesis's friction curves (tests/identify_thesis_synth.py: the
+6.3.3.3 lap from cold, EHB braking asked by the thesis software with constant friction, sensor noise; a seed the
+code under test never sees). The pipeline gets the preset with constant EHB pad friction and must name the
+friction-temperature dependence and cut the held-out torque error as the thesis did (8-15 % -> below 8 %).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from identify_thesis_synth import constant_friction, make_lap_drives  # noqa: E402
+
+from vehicle import validation as V  # noqa: E402
+from vehicle.identify import calibrate  # noqa: E402
+from vehicle.params import load_preset  # noqa: E402
+
+SEED = 7
+
+
+@pytest.fixture(scope="module")
+def thesis_car():
+    return load_preset("saab-93-ehb")
+
+
+def test_calibrate_names_the_friction_temperature_dependence(thesis_car):
+    logs, truth = make_lap_drives(SEED)
+    j = calibrate(constant_friction(thesis_car), logs).as_json()
+    assert j["findings"], j["candidates"]
+    top = j["findings"][0]
+    assert top["effect"] == truth["effect"], (top["effect"], j["candidates"])
+    before, after = j["baseline"]["median_held_out_error"], j["final"]["median_held_out_error"]
+    assert 8.0 <= before <= 20.0, before  # constant friction: the thesis's 8-15 %, give or take the lap's noise
+    assert after < 8.0, after  # thesis 6.4.3: 'constantly below 8 %' with mu(T) and the heat model
+    curv = top["parameters"][0]
+    assert curv["ci"][0] > 0.0  # the dependence is there, not a zero within the interval
+    # the nominal keeps its peak at the constant mean, so one curvature parameter compromises: within 3x
+    assert truth["value"] / 3.0 <= curv["value"] <= 1.5 * truth["value"], (curv, truth)
+
+
+def test_the_estimator_friction_is_measured_by_the_thesis_procedure(thesis_car):
+    curves = V.measured_friction(thesis_car)
+    mu_t = V.estimator_belief(thesis_car, False, curves)
+    const = V.estimator_belief(thesis_car, True, curves)
+    # the EHB parabola the procedure reads lies near the plant's (peak 0.35 at 250 degC) but is not a copy of it
+    assert abs(float(mu_t.ehb.pad_mu_peak) - float(thesis_car.ehb.pad_mu_peak)) < 0.03
+    assert float(mu_t.ehb.pad_mu_peak) != float(thesis_car.ehb.pad_mu_peak)
+    assert 150.0 < float(mu_t.ehb.pad_mu_peak_temperature_c) < 350.0
+    # constant: the average of the measured curve, 'the average of friction curves' (6.4.3)
+    assert float(const.ehb.pad_mu_peak) == pytest.approx(float(np.mean(curves["ehb"][1])))
+    assert float(const.ehb.pad_mu_curvature_per_k2) == 0.0
+    # the OEM curve falls continuously with temperature (6.3.2) as measured, too
+    assert np.all(np.diff(curves["oem"][1]) < 0.0)
