@@ -20,7 +20,8 @@ from vehicle.validation import lap_cycle
 
 TORQUE_NOISE_NM = 8.0  # torque-wheel noise (1 sigma) and 1 Nm quantisation
 PRESSURE_NOISE_PA = 0.2e5
-BRAKE_SHARE = np.array([0.33, 0.33, 0.17, 0.17])  # of the lap's braking torque per corner (FL FR RL RR)
+TORQUE_WHEELS = ("rl", "rr")  # undriven corners: no engine torque at the hub (see docs/calibration.md)
+BRAKE_SHARE = np.array([0.3, 0.3, 0.15, 0.15])  # of the lap's braking torque per corner; the driver adds the rest
 
 
 def constant_friction(p: PlantParams) -> PlantParams:
@@ -55,7 +56,7 @@ def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3)
     cols = {"speed_mps": LOG_INDEX["meas_vehicle_speed_mps"],
             "oem_pressure_front_pa": LOG_INDEX["meas_oem_pressure_front_pa"],
             "brake_pedal_travel_m": LOG_INDEX["meas_brake_pedal_travel_m"], "throttle": LOG_INDEX["meas_throttle"],
-            **{f"torque_wheel_{c}_nm": LOG_INDEX[f"meas_torque_wheel_{c}_nm"] for c in ("fl", "fr")},
+            **{f"torque_wheel_{c}_nm": LOG_INDEX[f"meas_torque_wheel_{c}_nm"] for c in TORQUE_WHEELS},
             **{f"ehb_pressure_{c}_pa": LOG_INDEX[f"meas_ehb_pressure_{c}_pa"] for c in ("fl", "rl")}}
     period_s, steps = 0.01, int(round(0.01 / plant.dt_s))
     n_per = int(round(dur / period_s))
@@ -71,6 +72,8 @@ def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3)
         plant.advance(steps, ehb_request_pa=preq, log=lg, log_stride=steps)
         rec[:, k, : len(cols)] = lg[:, 0, list(cols.values())]
         rec[:, k, len(cols):] = preq
+    # a request is logged when it is sent, at the start of the period it holds for (the other signals at its end)
+    rec[:, :-1, len(cols):] = rec[:, 1:, len(cols):].copy()
     logs = []
     t_all = (np.arange(n_per) + 1) * period_s
     for i in range(n):

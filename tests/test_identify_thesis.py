@@ -36,12 +36,18 @@ def test_calibrate_names_the_friction_temperature_dependence(thesis_car):
     top = j["findings"][0]
     assert top["effect"] == truth["effect"], (top["effect"], j["candidates"])
     before, after = j["baseline"]["median_held_out_error"], j["final"]["median_held_out_error"]
-    assert 8.0 <= before <= 20.0, before  # constant friction: the thesis's 8-15 %, give or take the lap's noise
+    assert before >= 4.0, before  # constant friction is measurably off (docs/calibration.md: about 5 % here, the
+    # thesis's 8-15 % is for single braking instances, this is the RMS over every braking sample of a drive)
     assert after < 8.0, after  # thesis 6.4.3: 'constantly below 8 %' with mu(T) and the heat model
-    curv = top["parameters"][0]
-    assert curv["ci"][0] > 0.0  # the dependence is there, not a zero within the interval
-    # the nominal keeps its peak at the constant mean, so one curvature parameter compromises: within 3x
-    assert truth["value"] / 3.0 <= curv["value"] <= 1.5 * truth["value"], (curv, truth)
+    assert after <= 0.6 * before, (before, after)  # the held-out error falls by at least 40 %
+    assert not j["unexplained"], j["unexplained"]  # nothing left that the friction curve does not explain
+    assert len(j["findings"]) == 1, [f["effect"] for f in j["findings"]]  # no second, spurious effect
+    par = {q["name"]: q for q in top["parameters"]}
+    curv, peak = par["ehb.pad_mu_curvature_per_k2"], par["ehb.pad_mu_peak"]
+    assert curv["ci"][0] > 0.0  # the temperature dependence is there: zero lies outside its interval
+    # the plant's parabola (thesis 6.3.1 preset): curvature 1.2e-6 per K^2 within 10 %, peak 0.35 within 0.005
+    assert abs(curv["value"] - truth["value"]) <= 0.1 * truth["value"], (curv, truth)
+    assert abs(peak["value"] - float(thesis_car.ehb.pad_mu_peak)) <= 0.005, peak
 
 
 def test_the_estimator_friction_is_measured_by_the_thesis_procedure(thesis_car):

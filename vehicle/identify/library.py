@@ -169,6 +169,21 @@ def _delay(d: Drive, y: np.ndarray, delay_s: float) -> np.ndarray:
     return np.interp(t - delay_s, t, y)
 
 
+def _ehb_friction_vs_temperature(params: PlantParams, t: str) -> Effect:
+    """The EHB pad's parabola mu = peak - curvature (T - T_peak)^2: its curvature and, with it, its peak level
+    (a constant friction is the parabola's mean, below its peak: the two are one shape)."""
+    keys = ("ehb.pad_mu_curvature_per_k2", "ehb.pad_mu_peak")
+    nom = [_scalar(params, k) for k in keys]
+    return Effect("ehb_pad_friction_vs_temperature", "plant", t,
+                  "how the EHB pad friction varies with temperature: curvature of its parabola and its peak level",
+                  "thesis 6.3.1 (figs. 53-54): mu = peak - curvature (T - T_peak)^2, no pressure dependence",
+                  (Param(keys[0], nom[0], 0.0, max(1e-5, nom[0]), "preset parameter"),
+                   Param(keys[1], nom[1], min(0.2, nom[1]), max(0.6, nom[1]), "preset parameter")),
+                  deltas=lambda th, d, p: {k: float(v) - n for k, v, n in zip(keys, th, nom, strict=True)},
+                  preset_keys=lambda th, p: {k: float(v) for k, v in zip(keys, th, strict=True)},
+                  signals=BRAKE_SIGNALS)
+
+
 def _brake_effects(params: PlantParams) -> list[Effect]:
     t = "torque_wheel"
     out = []
@@ -184,9 +199,7 @@ def _brake_effects(params: PlantParams) -> list[Effect]:
                       BRAKE_SIGNALS),
             _absolute("ehb_pad_friction_level", "ehb.pad_mu_peak", 0.2, 0.6, t, "EHB pad friction coefficient level",
                       "thesis 6.3.1 parabolic mu(T)", params, BRAKE_SIGNALS),
-            _absolute("ehb_pad_friction_vs_temperature", "ehb.pad_mu_curvature_per_k2", 0.0, 1e-5, t,
-                      "how fast the EHB pad friction falls away from its peak temperature",
-                      "thesis 6.3.1: mu = peak - curvature (T - T_peak)^2 (Fig 45)", params, BRAKE_SIGNALS),
+            _ehb_friction_vs_temperature(params, t),
         ]
     conv_keys = [f"{ax}_disc.{f}" for ax in ("front", "rear")
                  for f in ("face_convection_x_w_per_m2_k", "face_convection_y_w_s05_per_m25_k")]

@@ -41,7 +41,8 @@ TARGETS = ("battery_energy", "torque_wheel")
 INPUT_KEYS = ("input.heating_gain", "input.grade_offset")
 TORQUE_WHEEL = tuple(f"torque_wheel_{c}_nm" for c in ("fl", "fr", "rl", "rr"))
 PEDALS = ("brake_pedal_travel_m", "throttle")  # a torque_wheel log with both replays them (_pedal_replay)
-BRAKING_FRACTION = 0.05  # torque_wheel error counts samples whose |measured torque| exceeds this share of the peak
+SELECT_WINDOWS = 9  # torque_wheel: windows (0.45 s at 0.05 s) the braking selection averages over
+BRAKING_FRACTION = 0.05  # torque_wheel error counts braking samples above this share of the peak braking torque
 # plant signals recorded per target (log columns; "meas_*" are the sensor outputs)
 _RECORD = {
     "battery_energy": ("speed_mps", "meas_battery_voltage_v", "meas_battery_current_a", "soc_percent",
@@ -110,8 +111,11 @@ class Drive:
         """(W,) mask of the windows that count for the torque_wheel error (all windows for battery_energy)."""
         if self.target != "torque_wheel":
             return np.ones(self.measured.shape, dtype=bool)
-        m = np.abs(self.measured)
-        return m > BRAKING_FRACTION * max(float(np.max(m)), 1e-9)
+        # the torque wheels read a braking hub torque as negative; the selection uses the measured torque averaged
+        # over SELECT_WINDOWS windows, so that sensor noise does not pick the samples it pushed over the threshold
+        k = min(SELECT_WINDOWS, self.measured.size)
+        brake = -np.convolve(self.measured, np.ones(k) / k, mode="same")
+        return brake > BRAKING_FRACTION * max(float(np.max(brake)), 1e-9)
 
 
 def _window_values(log: MeasuredLog, t_rec: np.ndarray, mean: bool) -> dict[str, np.ndarray]:
@@ -128,9 +132,11 @@ def _window_values(log: MeasuredLog, t_rec: np.ndarray, mean: bool) -> dict[str,
 
 
 def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str | None = None,
-                   record_period_s: float | None = None, heating: str = "can", dt_s: float = 0.1) -> list[Drive]:
+                   record_period_s: float | None = None, heating: str = "can",
+                   dt_s: float | None = None) -> list[Drive]:
     """Drives of the logs for `target` (default: default_target(params)); record_period_s defaults to 2 s
-    (battery_energy) or 0.05 s (torque_wheel). A log without the target's signals raises ValueError."""
+    (battery_energy) or 0.05 s (torque_wheel), dt_s (the scenario grid) 0.1 s or 0.01 s. A log without the
+    target's signals raises ValueError."""
     target = target or default_target(params)
     if target not in TARGETS:
         raise ValueError(f"target = {target!r}: expected one of {list(TARGETS)}")
@@ -138,6 +144,8 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
         raise ValueError(f"target 'battery_energy' needs a battery-electric preset; {params.name!r} has "
                          f"propulsion.kind {params.propulsion_kind!r}")
     period = record_period_s or (2.0 if target == "battery_energy" else 0.05)
+    # scenario grid: 0.1 s for energy; a brake rig's EHB requests and pedals change within the actuator's 20 ms
+    dt_s = dt_s or (0.1 if target == "battery_energy" else 0.01)
     drives = []
     for lg in logs:
         need = ("battery_voltage_v", "battery_current_a") if target == "battery_energy" else ()
