@@ -51,17 +51,19 @@ def main(argv: list[str] | None = None) -> int:
     f = float(np.mean(e.pad_mu_floor))
     temps = np.linspace(0.0, 450.0, 181)
     fit = {p["name"]: p for fd in res.as_json()["findings"] for p in fd["parameters"]}
-    curv = fit.get("ehb.pad_mu_curvature_per_k2")
+    curv, peak = fit.get("ehb.pad_mu_curvature_per_k2"), fit.get("ehb.pad_mu_peak")
+    t_peak = float(np.mean(n.pad_mu_peak_temperature_c))
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     ax[0].plot(temps, _mu(float(np.mean(e.pad_mu_peak)), float(np.mean(e.pad_mu_peak_temperature_c)),
-                          float(np.mean(e.pad_mu_curvature_per_k2)), temps, f), "k", label="plant (thesis 6.3.1)")
+                          float(np.mean(e.pad_mu_curvature_per_k2)), temps, f), "k", lw=3, alpha=0.4,
+               label="plant (thesis 6.3.1)")
     ax[0].plot(temps, np.full_like(temps, float(np.mean(n.pad_mu_peak))), "C0--", label="nominal: constant")
-    if curv is not None:
-        for v, style, lab in ((curv["value"], "C1", "fitted curvature"), (curv["ci"][0], "C1:", "95 % interval"),
-                              (curv["ci"][1], "C1:", None)):
-            ax[0].plot(temps, _mu(float(np.mean(n.pad_mu_peak)), float(np.mean(n.pad_mu_peak_temperature_c)), v,
-                                  temps, f), style, label=lab)
-    ax[0].set_xlabel("pad-disc temperature (degC)")
+    if curv is not None and peak is not None:
+        ax[0].plot(temps, _mu(peak["value"], t_peak, curv["value"], temps, f), "C1", label="calibrated (fitted)")
+        lo = _mu(peak["ci"][0], t_peak, curv["ci"][1], temps, f)
+        hi = _mu(peak["ci"][1], t_peak, curv["ci"][0], temps, f)
+        ax[0].fill_between(temps, lo, hi, color="C1", alpha=0.25, label="95 % intervals")
+    ax[0].set_xlabel("pad-disc contact temperature (degC)")
     ax[0].set_ylabel("EHB pad friction coefficient")
     ax[0].legend(fontsize=8)
     ax[0].set_title("EHB pad friction vs temperature")
