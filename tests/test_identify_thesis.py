@@ -63,3 +63,23 @@ def test_the_estimator_friction_is_measured_by_the_thesis_procedure(thesis_car):
     assert float(const.ehb.pad_mu_curvature_per_k2) == 0.0
     # the OEM curve falls continuously with temperature (6.3.2) as measured, too
     assert np.all(np.diff(curves["oem"][1]) < 0.0)
+
+
+def test_torque_wheel_replay_scores_braking_and_replays_the_pedals(thesis_car):
+    from vehicle.identify.replay import prepare_drives
+    from vehicle.logs import MeasuredLog
+
+    t = np.arange(0.0, 20.0, 0.01)
+    drive = (t >= 2.0) & (t < 8.0)
+    brake = (t >= 10.0) & (t < 16.0)
+    tw = np.where(drive, 400.0, 0.0) - np.where(brake, 300.0, 0.0)  # braking reads negative at the hub
+    sig = {"speed_mps": np.full_like(t, 20.0), "torque_wheel_rl_nm": tw,
+           "brake_pedal_travel_m": np.where(brake, 0.03, 0.0), "throttle": np.where(drive, 0.4, 0.0)}
+    d = prepare_drives(thesis_car, [MeasuredLog(name="rig", time_s=t, signals=sig)], "torque_wheel")[0]
+    at = d.t_s[1:]
+    assert np.all(d.braking[(at > 10.5) & (at < 15.5)]) and not np.any(d.braking[at < 9.0])
+    assert d.scenario.mode == "replay" and d.scenario.dt_s == pytest.approx(0.01)
+    assert np.max(d.scenario.pedal_travel_m) == pytest.approx(0.03)
+    sig.pop("throttle")  # without both pedals the driver model follows the measured speed
+    d = prepare_drives(thesis_car, [MeasuredLog(name="rig", time_s=t, signals=sig)], "torque_wheel")[0]
+    assert d.scenario.mode == "follow"
