@@ -40,7 +40,9 @@ from vehicle.signals import LOG_INDEX
 TARGETS = ("battery_energy", "torque_wheel")
 INPUT_KEYS = ("input.heating_gain", "input.grade_offset")
 TORQUE_WHEEL = tuple(f"torque_wheel_{c}_nm" for c in ("fl", "fr", "rl", "rr"))
-BRAKING_FRACTION = 0.05  # torque_wheel error counts samples whose |measured torque| exceeds this share of the peak
+PEDALS = ("brake_pedal_travel_m", "throttle")  # a torque_wheel log with both replays them (_pedal_replay)
+SELECT_WINDOWS = 9  # torque_wheel: windows (0.45 s at 0.05 s) the braking selection averages over
+BRAKING_FRACTION = 0.05  # torque_wheel error counts braking samples above this share of the peak braking torque
 # plant signals recorded per target (log columns; "meas_*" are the sensor outputs)
 _RECORD = {
     "battery_energy": ("speed_mps", "meas_battery_voltage_v", "meas_battery_current_a", "soc_percent",
@@ -109,8 +111,11 @@ class Drive:
         """(W,) mask of the windows that count for the torque_wheel error (all windows for battery_energy)."""
         if self.target != "torque_wheel":
             return np.ones(self.measured.shape, dtype=bool)
-        m = np.abs(self.measured)
-        return m > BRAKING_FRACTION * max(float(np.max(m)), 1e-9)
+        # the torque wheels read a braking hub torque as negative; the selection uses the measured torque averaged
+        # over SELECT_WINDOWS windows, so that sensor noise does not pick the samples it pushed over the threshold
+        k = min(SELECT_WINDOWS, self.measured.size)
+        brake = -np.convolve(self.measured, np.ones(k) / k, mode="same")
+        return brake > BRAKING_FRACTION * max(float(np.max(brake)), 1e-9)
 
 
 def _window_values(log: MeasuredLog, t_rec: np.ndarray, mean: bool) -> dict[str, np.ndarray]:
@@ -127,9 +132,11 @@ def _window_values(log: MeasuredLog, t_rec: np.ndarray, mean: bool) -> dict[str,
 
 
 def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str | None = None,
-                   record_period_s: float | None = None, heating: str = "can", dt_s: float = 0.1) -> list[Drive]:
+                   record_period_s: float | None = None, heating: str = "can",
+                   dt_s: float | None = None) -> list[Drive]:
     """Drives of the logs for `target` (default: default_target(params)); record_period_s defaults to 2 s
-    (battery_energy) or 0.05 s (torque_wheel). A log without the target's signals raises ValueError."""
+    (battery_energy) or 0.05 s (torque_wheel), dt_s (the scenario grid) 0.1 s or 0.01 s. A log without the
+    target's signals raises ValueError."""
     target = target or default_target(params)
     if target not in TARGETS:
         raise ValueError(f"target = {target!r}: expected one of {list(TARGETS)}")
@@ -137,6 +144,8 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
         raise ValueError(f"target 'battery_energy' needs a battery-electric preset; {params.name!r} has "
                          f"propulsion.kind {params.propulsion_kind!r}")
     period = record_period_s or (2.0 if target == "battery_energy" else 0.05)
+    # scenario grid: 0.1 s for energy; a brake rig's EHB requests and pedals change within the actuator's 20 ms
+    dt_s = dt_s or (0.1 if target == "battery_energy" else 0.01)
     drives = []
     for lg in logs:
         need = ("battery_voltage_v", "battery_current_a") if target == "battery_energy" else ()
@@ -146,6 +155,8 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
         if miss:
             raise ValueError(f"log {lg.name!r}: target {target!r} needs signal(s) {miss}; it has {sorted(lg.names)}")
         sc = lg.to_scenario(dt_s, heating=heating)
+        if target == "torque_wheel" and all(n in lg.names for n in PEDALS):
+            sc = _pedal_replay(lg, sc)
         if target == "torque_wheel" and any(f"ehb_request_{c}_pa" in lg.names for c in ("fl", "fr", "rl", "rr")):
             t = lg.time_s - lg.time_s[0]
             req = np.stack([np.interp(sc.time_s, t, lg.signals.get(f"ehb_request_{c}_pa", np.zeros_like(t)))
@@ -184,6 +195,16 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
                             measured_energy_j=e_meas, signals=signals, conditions=cond, start=start,
                             heating_w=heat, other_aux_w=other))
     return drives
+
+
+def _pedal_replay(lg: MeasuredLog, sc: Scenario) -> Scenario:
+    """A brake-rig log with the measured pedals replays them (thesis car sensors: brake pedal travel and
+    accelerator, vehicle.signals): the OEM pressures then come from the pedal as in the car, and no driver
+    model's speed feedback answers a friction error with its own braking."""
+    t = lg.time_s - lg.time_s[0]
+    pedal = np.clip(np.interp(sc.time_s, t, lg.signal("brake_pedal_travel_m")), 0.0, 0.2)
+    throttle = np.clip(np.interp(sc.time_s, t, lg.signal("throttle")), 0.0, 1.0)
+    return dataclasses.replace(sc, mode="replay", pedal_travel_m=pedal, throttle=throttle)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,85 @@
+"""The thesis's central finding (6.3-6.4.3), reproduced by the calibration pipeline and by the estimator rows.
+
+Brake-rig logs come from the plant with the thesis's friction curves (tests/identify_thesis_synth.py: the
+6.3.3.3 lap from cold, EHB braking asked by the thesis software with constant friction, sensor noise; a seed the
+code under test never sees). The pipeline gets the preset with constant EHB pad friction and must name the
+friction-temperature dependence and cut the held-out torque error as the thesis did (8-15 % -> below 8 %).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from identify_thesis_synth import constant_friction, make_lap_drives  # noqa: E402
+
+from vehicle import validation as V  # noqa: E402
+from vehicle.identify import calibrate  # noqa: E402
+from vehicle.params import load_preset  # noqa: E402
+
+SEED = 7
+
+
+@pytest.fixture(scope="module")
+def thesis_car():
+    return load_preset("saab-93-ehb")
+
+
+def test_calibrate_names_the_friction_temperature_dependence(thesis_car):
+    logs, truth = make_lap_drives(SEED)
+    j = calibrate(constant_friction(thesis_car), logs).as_json()
+    assert j["findings"], j["candidates"]
+    top = j["findings"][0]
+    assert top["effect"] == truth["effect"], (top["effect"], j["candidates"])
+    before, after = j["baseline"]["median_held_out_error"], j["final"]["median_held_out_error"]
+    assert before >= 4.0, before  # constant friction is measurably off (docs/calibration.md: about 5 % here, the
+    # thesis's 8-15 % is for single braking instances, this is the RMS over every braking sample of a drive)
+    assert after < 8.0, after  # thesis 6.4.3: 'constantly below 8 %' with mu(T) and the heat model
+    assert after <= 0.6 * before, (before, after)  # the held-out error falls by at least 40 %
+    assert not j["unexplained"], j["unexplained"]  # nothing left that the friction curve does not explain
+    assert len(j["findings"]) == 1, [f["effect"] for f in j["findings"]]  # no second, spurious effect
+    par = {q["name"]: q for q in top["parameters"]}
+    curv, peak = par["ehb.pad_mu_curvature_per_k2"], par["ehb.pad_mu_peak"]
+    assert curv["ci"][0] > 0.0  # the temperature dependence is there: zero lies outside its interval
+    # the plant's parabola (thesis 6.3.1 preset): curvature 1.2e-6 per K^2 within 10 %, peak 0.35 within 0.005
+    assert abs(curv["value"] - truth["value"]) <= 0.1 * truth["value"], (curv, truth)
+    assert abs(peak["value"] - float(thesis_car.ehb.pad_mu_peak)) <= 0.005, peak
+
+
+def test_the_estimator_friction_is_measured_by_the_thesis_procedure(thesis_car):
+    curves = V.measured_friction(thesis_car)
+    mu_t = V.estimator_belief(thesis_car, False, curves)
+    const = V.estimator_belief(thesis_car, True, curves)
+    # the EHB parabola the procedure reads lies near the plant's (peak 0.35 at 250 degC) but is not a copy of it
+    assert abs(float(mu_t.ehb.pad_mu_peak) - float(thesis_car.ehb.pad_mu_peak)) < 0.03
+    assert float(mu_t.ehb.pad_mu_peak) != float(thesis_car.ehb.pad_mu_peak)
+    assert 150.0 < float(mu_t.ehb.pad_mu_peak_temperature_c) < 350.0
+    # constant: the average of the measured curve, 'the average of friction curves' (6.4.3)
+    assert float(const.ehb.pad_mu_peak) == pytest.approx(float(np.mean(curves["ehb"][1])))
+    assert float(const.ehb.pad_mu_curvature_per_k2) == 0.0
+    # the OEM curve falls continuously with temperature (6.3.2) as measured, too
+    assert np.all(np.diff(curves["oem"][1]) < 0.0)
+
+
+def test_torque_wheel_replay_scores_braking_and_replays_the_pedals(thesis_car):
+    from vehicle.identify.replay import prepare_drives
+    from vehicle.logs import MeasuredLog
+
+    t = np.arange(0.0, 20.0, 0.01)
+    drive = (t >= 2.0) & (t < 8.0)
+    brake = (t >= 10.0) & (t < 16.0)
+    tw = np.where(drive, 400.0, 0.0) - np.where(brake, 300.0, 0.0)  # braking reads negative at the hub
+    sig = {"speed_mps": np.full_like(t, 20.0), "torque_wheel_rl_nm": tw,
+           "brake_pedal_travel_m": np.where(brake, 0.03, 0.0), "throttle": np.where(drive, 0.4, 0.0)}
+    d = prepare_drives(thesis_car, [MeasuredLog(name="rig", time_s=t, signals=sig)], "torque_wheel")[0]
+    at = d.t_s[1:]
+    assert np.all(d.braking[(at > 10.5) & (at < 15.5)]) and not np.any(d.braking[at < 9.0])
+    assert d.scenario.mode == "replay" and d.scenario.dt_s == pytest.approx(0.01)
+    assert np.max(d.scenario.pedal_travel_m) == pytest.approx(0.03)
+    sig.pop("throttle")  # without both pedals the driver model follows the measured speed
+    d = prepare_drives(thesis_car, [MeasuredLog(name="rig", time_s=t, signals=sig)], "torque_wheel")[0]
+    assert d.scenario.mode == "follow"
