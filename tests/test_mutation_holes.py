@@ -116,6 +116,45 @@ def test_braking_energy_of_a_stop_is_bracketed_by_the_kinetic_energy(drives, rol
         assert 0.8 * ke <= t.braking_energy_j[-1] <= ke - rolling, p
 
 
+def _reward_once(core: RegenCore, **state) -> np.ndarray:
+    """The compiled reward of env 0 after setting plant state fields by hand (a scripted period)."""
+    from regen_env.reward import reward_env
+
+    p = core.plant
+    st = p.state
+    for k, v in state.items():
+        st[k][0] = v
+    p_, bev, w, period, sc_grade, px, py, prev_e, prev_a, band, terms, out_band, reward = core._loop_args[5]
+    reward_env(0, st, p_, core.chain.state, bev, w, period, p.sc_row, sc_grade, p.sc_dt, p.sc_len, px, py, prev_e,
+               prev_a, band, 1, terms, out_band, reward)
+    return terms[0].copy()
+
+
+@pytest.mark.parametrize("car", ["saab-93-ehb", "bev-compact"])
+def test_each_reward_term_alone_on_a_scripted_period(car):
+    """Each term w x^2 dt by hand: rear braking slip 0.25 (threshold 0.10) costs slip_per_s x 0.15 x period;
+    the same slip on the front wheels costs nothing; a jump of 2 m/s^2 within the jerk window, pedal released,
+    costs jerk_per_mps3_sq_s x (2 / window)^2 x period and no deceleration-error term."""
+    from regen_env.reward import JERK_WINDOW_S, RewardWeights
+
+    core = RegenCore(car_setup(car), 1, control_period_s=0.05)
+    core.reset_envs()
+    w = RewardWeights()
+    period = core.control_period_s
+    window = max(core._prev_a.shape[1] * period, period)
+    assert window == pytest.approx(max(JERK_WINDOW_S, period))
+    core._prev_a[:] = 0.0
+    rear = _reward_once(core, slip=np.array([0.0, 0.0, -0.25, -0.05]), a=0.0, pedal=0.0)
+    assert rear[2] == pytest.approx(w.slip_per_s * 0.15 * period, rel=1e-12)
+    assert rear[1] == 0.0
+    front = _reward_once(core, slip=np.array([-0.25, -0.25, 0.0, 0.0]), a=0.0, pedal=0.0)
+    assert front[2] == 0.0
+    core._prev_a[:] = 0.0
+    jerk = _reward_once(core, slip=np.zeros(4), a=-2.0, pedal=0.0)
+    assert jerk[1] == pytest.approx(w.jerk_per_mps3_sq_s * (2.0 / window) ** 2 * period, rel=1e-12)
+    assert jerk[2] == 0.0
+
+
 def test_every_curated_mutant_still_applies_to_the_tree():
     """A change to a mutated line (a preset table, a kernel expression) must carry its mutant along: a mutant
     whose `old` text no longer occurs exactly once is refused by the harness, and CI's fast subset with it."""

@@ -111,6 +111,37 @@ def test_inverter_conduction_loss_reaches_the_bev_energy_account():
     assert acc[3.0]["motor_electrical"][0] == pytest.approx(acc[0.0]["motor_electrical"][0], rel=1e-6)
 
 
+def test_rear_circuit_follows_the_front_below_the_proportioning_knee():
+    """Brake-force proportioning (the rear valve or EBD acts only above its switching pressure; Breuer & Bill,
+    Brake Technology Handbook, 2008, 6.4): a light pedal holding the front circuit near 20 bar, below the
+    SAAB's 40 bar knee, gives the rear circuit the same pressure; a hard pedal (about 100 bar) gives it less."""
+    from vehicle import cycles
+    from vehicle.plant import Plant
+    from vehicle.signals import LOG_NAMES
+
+    car = load_preset(SAAB)
+    tab = np.asarray(car.oem_brake.pedal_map_front_pa)
+    out = {}
+    for p_target in (20e5, 100e5):
+        pedal = float(np.interp(p_target, tab[:, 1], tab[:, 0]))
+        t = cycles.uniform_time_s(2.0, 0.01)
+        sc = Scenario(name="replay", time_s=t, target_speed_mps=np.full_like(t, 20.0), grade=np.zeros_like(t),
+                      mode="replay", throttle=np.zeros_like(t), pedal_travel_m=np.full_like(t, pedal),
+                      initial_speed_mps=20.0)
+        plant = Plant(car)
+        plant.reset(sc)
+        n = int(round(1.0 / float(np.max(car.sim.physics_dt_s))))
+        log = plant.new_log(n)
+        plant.advance(n, log=log, log_stride=1)
+        out[p_target] = (log[0, -1, LOG_NAMES.index("oem_pressure_front_pa")],
+                         log[0, -1, LOG_NAMES.index("oem_pressure_rear_pa")])
+    front, rear = out[20e5]
+    assert front == pytest.approx(20e5, rel=0.02)  # the line lag has settled after 1 s
+    assert rear == pytest.approx(front, rel=1e-6)
+    front, rear = out[100e5]
+    assert front == pytest.approx(100e5, rel=0.02) and rear < 0.9 * front
+
+
 # ------------------------------------------------------------------------------------------ chain inverter
 def chain_signals(v_mps: float, radius_m: float, t_engine_nm: float = 0.0, w_engine: float = 200.0) -> dict:
     s = {"vehicle_speed_mps": v_mps, "oem_pressure_front_pa": 0.0, "oem_pressure_rear_pa": 0.0,

@@ -321,9 +321,13 @@ def related_tests(root: Path, m: Mutant) -> list[str]:
     return first + [f for f in rest if f not in first]
 
 
+# checks the mutant list against the pristine tree: in a mutated copy it always fails, which is no kill
+META_TEST = "tests/test_mutation_holes.py::test_every_curated_mutant_still_applies_to_the_tree"
+
+
 def pytest_cmd(tests: Iterable[str]) -> list[str]:
     return [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-W", "ignore::DeprecationWarning",
-            *(tests or ["tests"])]
+            "--deselect", META_TEST, *(tests or ["tests"])]
 
 
 def _env(cwd: Path) -> dict[str, str]:
