@@ -17,8 +17,11 @@ from vehicle.logs import MeasuredLog
 from vehicle.params import load_preset
 from vehicle.sim import simulate
 
-SEGMENT_S = 100.0
-CYCLES = (("udds", 180.0), ("hwfet", 200.0), ("us06", 120.0), ("wltc3b", 1400.0), ("udds", 700.0), ("nedc", 850.0))
+SEGMENT_S = 30.0
+# twelve 30 s stretches of seven cycles, each with an acceleration and a deceleration from >= 45 km/h (every
+# real drive starts and ends somewhere): (cycle, start s)
+CYCLES = (("udds", 385.0), ("hwfet", 615.0), ("us06", 560.0), ("wltc3b", 770.0), ("nedc", 1100.0), ("tsdc", 235.0),
+          ("udds", 585.0), ("hwfet", 135.0), ("us06", 115.0), ("wltc3b", 1365.0), ("tsdc", 80.0), ("wltc3a", 900.0))
 # library name -> (how the generator injects it, low, high); sizes chosen to move drive energy by >= ~5 %
 TRUTH = {
     "auxiliary_base_load": ("propulsion.auxiliary_power_w+", 500.0, 900.0),
@@ -35,7 +38,8 @@ TRUTH = {
     "battery_current_sensor": ("current_gain", 1.07, 1.10),
 }
 DRIFT_W = 9000.0
-AMBIENT_C = (-5.0, 2.0, 10.0, 18.0, 27.0, 34.0)
+AMBIENT_C = (-7.0, -3.0, 1.0, 5.0, 9.0, 13.0, 17.0, 21.0, 25.0, 29.0, 33.0, 36.0)
+HEATING_BELOW_C, AIRCON_ABOVE_C = 15.0, 24.0  # heating logged in the cold drives, A/C in the hot ones
 
 
 def effect_of_seed(seed: int) -> str:
@@ -44,7 +48,7 @@ def effect_of_seed(seed: int) -> str:
     return names[int(np.random.default_rng(20261216).permutation(len(names))[seed % len(names)])]
 
 
-def make_drives(seed: int, effect: str | None, n_drives: int = 6) -> tuple[list[MeasuredLog], dict]:
+def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list[MeasuredLog], dict]:
     """n_drives measured logs and the truth {"effect", "value"}; effect None: no effect, "drift": a slow
     power disturbance in the battery current signal, one sine period over each drive (outside the library)."""
     rng = np.random.default_rng([seed, 991])
@@ -82,10 +86,10 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 6) -> tuple[list[
         v = cyc.target_speed_mps[i0:i0 + n]
         t = np.arange(len(v)) * 0.1
         g = np.full_like(v, float(rng.uniform(-0.01, 0.01)))
-        h_log = np.full_like(v, 2500.0 if amb[k] < 12.0 else 0.0)
-        a_c = np.full_like(v, 600.0 if amb[k] > 25.0 else 0.0)
+        h_log = np.full_like(v, 2500.0 if amb[k] < HEATING_BELOW_C else 0.0)
+        a_c = np.full_like(v, 600.0 if amb[k] > AIRCON_ABOVE_C else 0.0)
         h_true = h_log * (heating_gain if heating_gain else 1.0)
-        aux_extra = max(aux_per_k * (amb[k] - 20.0), -300.0)
+        aux_extra = aux_per_k * abs(amb[k] - 20.0)  # conditioning load, V-shaped around 20 degC
         sc = dataclasses.replace(cyc, name=f"{name}_{k}", time_s=t, target_speed_mps=v, grade=g + grade_offset,
                                  initial_speed_mps=float(v[0]),
                                  meta={"aux_power_w": np.maximum(h_true + a_c + aux_extra, 0.0)})

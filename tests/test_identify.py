@@ -2,8 +2,8 @@
 and the pipeline on a real-data excerpt.
 
 The "measured" drives come from tests/identify_synth.py: the plant with an effect drawn from a seed that the
-code under test never sees, sensor noise and quantisation, six 100 s drives of different cycles and ambient
-temperatures. The pipeline gets the nominal preset only.
+code under test never sees, sensor noise and quantisation, twelve 30 s drives of different cycles and ambient
+temperatures. The pipeline gets the nominal preset only. Every library effect is drawn (seeds 0..11).
 """
 
 from __future__ import annotations
@@ -40,13 +40,7 @@ def test_generator_covers_the_library(bev):
     assert {effect_of_seed(s) for s in range(len(TRUTH))} == set(TRUTH)
 
 
-# Seeds 3, 5, 6 and 9 (regen charge-power limit, heating-signal gain, drivetrain efficiency, auxiliary load vs
-# ambient) are not found on this data yet: their gains do not pass the Bonferroni-corrected bootstrap, or the
-# inverter and drivetrain efficiencies cannot be told apart (docs/calibration.md, open work of issue 10).
-FOUND_SEEDS = (0, 1, 2, 4, 7, 8, 10, 11)
-
-
-@pytest.mark.parametrize("seed", FOUND_SEEDS)
+@pytest.mark.parametrize("seed", range(len(TRUTH)))
 def test_hidden_effect_named_fitted_and_cut(bev, seed):
     logs, truth = make_drives(seed, effect_of_seed(seed))
     res = calibrate(bev, logs)
@@ -58,9 +52,25 @@ def test_hidden_effect_named_fitted_and_cut(bev, seed):
     before = j["baseline"]["median_held_out_error"]
     after = j["final"]["median_held_out_error"]
     assert after <= 0.4 * before, (seed, truth, before, after)  # held-out error cut by >= 60 %
-    if top == truth["effect"]:
-        est = j["findings"][0]["parameters"][0]["value"]  # auxiliary_base_load: the change the generator added
-        assert abs(est - truth["value"]) <= TOLERANCE[top], (seed, truth, est)
+    # the injected effect's own fit (the top finding's, or its row when it is the pick's not-separable partner)
+    # estimates the parameter (auxiliary_base_load: the change the generator added)
+    params = (j["findings"][0]["parameters"] if top == truth["effect"] else
+              next(c["parameters"] for c in j["candidates"] if c["effect"] == truth["effect"]))
+    assert abs(params[0]["value"] - truth["value"]) <= TOLERANCE[truth["effect"]], (seed, truth, params[0])
+
+
+CONTROL_SEEDS = range(20)
+
+
+def test_effect_free_drives_give_no_finding(bev):
+    """False-alarm control: 20 seeds of effect-free drives, at most one with any finding."""
+    alarms = {}
+    for seed in CONTROL_SEEDS:
+        logs, _ = make_drives(seed, None)
+        found = [f["effect"] for f in calibrate(bev, logs).as_json()["findings"]]
+        if found:
+            alarms[seed] = found
+    assert len(alarms) <= 1, alarms
 
 
 def test_out_of_library_drift_lands_in_unexplained(bev):

@@ -28,6 +28,9 @@ FD_FRACTION = 0.05  # finite-difference step: this share of a parameter's bound 
 BOOTSTRAP_SAMPLES = 4000
 ALPHA = 0.05
 MIN_RELATIVE_GAIN = 0.10  # a finding must cut the mean held-out error by at least this share
+MIN_GAIN_POINTS = 0.25  # ... and by at least this many percentage points (battery energy; see docs/calibration.md)
+GN_ITERATIONS = 5  # nonlinear (secant) iterations of a candidate at most, while its fit moves by more than
+STEP_TOL = 0.01  # this share of its bound range
 
 
 @dataclass
@@ -72,8 +75,21 @@ class Linear:
     jac: list[np.ndarray]
 
 
+_INPUT_NOMINAL = {"input.heating_gain": 1.0, "input.grade_offset": 0.0}
+
+
 def _spec(model: Model, d: Drive, di: int, params: PlantParams) -> EnvSpec:
-    return EnvSpec.of(di, env_values(model.effects, model.thetas, d, params))
+    """The env of a model on a drive; keys at their preset (or no-transform) value are left out, so every
+    model at its nominal point is one env, and so is a model extended by an effect at its nominal value."""
+    vals = env_values(model.effects, model.thetas, d, params)
+    keep = {k: v for k, v in vals.items()
+            if v != (_INPUT_NOMINAL[k] if k in _INPUT_NOMINAL else _nominal(params, k))}
+    return EnvSpec.of(di, keep)
+
+
+def _nominal(params: PlantParams, key: str) -> float:
+    sec, name = key.split(".", 1)
+    return float(np.mean(getattr(getattr(params, sec), name)))
 
 
 def _fd_steps(model: Model) -> np.ndarray:
@@ -91,6 +107,8 @@ def linearise(params: PlantParams, drives: Sequence[Drive], models: Sequence[Mod
         h = _fd_steps(m)
         lo, hi = m.bounds()
         kinds = [e.kind for e in m.effects for _ in e.params]
+        probes = [p.probe if p.probe is not None and x == p.nominal else None
+                  for p, x in zip([p for e in m.effects for p in e.params], x0, strict=True)]
         per_drive = []
         for di, d in enumerate(drives):
             ref = _spec(m, d, di, params)
@@ -98,6 +116,8 @@ def linearise(params: PlantParams, drives: Sequence[Drive], models: Sequence[Mod
             cols = []
             for j in range(len(x0)):
                 step = h[j] if x0[j] + h[j] <= hi[j] else -h[j]
+                if probes[j] is not None:  # a limit at its nominal value: the secant to its probe point
+                    step = probes[j] - x0[j]
                 if kinds[j] == "sensor":
                     cols.append((j, None, step))
                     continue
@@ -130,6 +150,47 @@ def linearise(params: PlantParams, drives: Sequence[Drive], models: Sequence[Mod
             jacs.append(jac)
         out.append(Linear(m, x0, y0s, jacs))
     return out
+
+
+def secant_update(params: PlantParams, drives: Sequence[Drive], lins: Sequence[Linear], xs: Sequence[np.ndarray],
+                  progress: bool = False) -> list[tuple[Linear, Linear]]:
+    """One plant run at x of every linearised model (one env per drive, all models batched) and Broyden's
+    secant update of its Jacobian from that point: J' = J + (dy - J dx) dx^T / (dx^T dx), so the linear model
+    passes through both plant points. Returns per model (anchored at x, anchored at the old point)."""
+    specs: dict[EnvSpec, int] = {}
+    plan = []
+    for lin, x in zip(lins, xs, strict=True):
+        mx = lin.model.with_flat(x)
+        per = []
+        for di, d in enumerate(drives):
+            sp = _spec(mx, d, di, params)
+            specs.setdefault(sp, len(specs))
+            per.append(sp)
+        plan.append((mx, per))
+    order = sorted(specs, key=specs.get)
+    by_spec = dict(zip(order, run_envs(params, drives, order, progress=progress), strict=True))
+    out = []
+    for lin, x, (mx, per) in zip(lins, xs, plan, strict=True):
+        dx = np.asarray(x, dtype=float) - lin.x0
+        y1s, jacs = [], []
+        for di, sp in enumerate(per):
+            pr = by_spec[sp]
+            y1 = apply_sensors(mx.effects, mx.thetas, drives[di], pr, pr.target)
+            jac = lin.jac[di]
+            jacs.append(jac + np.outer(y1 - lin.y0[di] - jac @ dx, dx) / float(dx @ dx))
+            y1s.append(y1)
+        out.append((Linear(mx, np.asarray(x, dtype=float).copy(), y1s, jacs),
+                    Linear(lin.model, lin.x0, lin.y0, jacs)))
+    return out
+
+
+def stack(current: Linear, screening: Linear) -> Linear:
+    """A linear model of the current model extended by one effect, without a plant run: the current model's
+    linearisation with the effect's columns from its screening linearisation (at the nominal model) appended."""
+    e = screening.model.effects[-1]
+    model = Model(current.model.effects + [e], current.model.thetas + [screening.x0.copy()])
+    return Linear(model, np.concatenate([current.x0, screening.x0]), current.y0,
+                  [np.hstack([a, b]) for a, b in zip(current.jac, screening.jac, strict=True)])
 
 
 def _scale(d: Drive) -> float:
@@ -250,15 +311,34 @@ def paired_bootstrap_p(before: np.ndarray, after: np.ndarray, seed: int = 0, n: 
     return float((1 + np.sum(means <= 0.0)) / (n + 1))
 
 
-def collinearity(a: Linear, b: Linear, drives: Sequence[Drive]) -> float:
-    """|correlation| of the prediction changes of two one-parameter-block candidates over all drives (the
-    first parameter of each), 1 when the data cannot tell them apart."""
-    ja = np.concatenate([a.jac[i][:, 0] / _scale(d) for i, d in enumerate(drives)])
-    jb = np.concatenate([b.jac[i][:, 0] / _scale(d) for i, d in enumerate(drives)])
-    na, nb = np.linalg.norm(ja), np.linalg.norm(jb)
-    if na == 0 or nb == 0:
-        return 0.0
-    return float(abs(ja @ jb) / (na * nb))
+def signature(lin: Linear, x: np.ndarray, drives: Sequence[Drive], base_y: Sequence[np.ndarray]) -> np.ndarray:
+    """A fitted model's prediction change from the nominal prediction on every drive, in the fit's residual
+    metric (the rows `residuals` stacks): what the data sees of the effect at its fitted size."""
+    parts = []
+    for i, d in enumerate(drives):
+        c = predicted(lin, x, i) - base_y[i]
+        m = d.braking
+        parts.append(c[m] / (_scale(d) * math.sqrt(max(int(m.sum()), 1))))
+        if d.target == "battery_energy":
+            parts.append(np.array([float(np.sum(c * np.diff(d.t_s))) / abs(d.measured_energy_j)]))
+    return np.concatenate(parts)
+
+
+def cosine(a: np.ndarray, b: np.ndarray) -> float:
+    """|cos| of the angle between two signatures: 1 when the data sees the same change."""
+    na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+    return float(abs(a @ b) / (na * nb)) if na > 0 and nb > 0 else 0.0
+
+
+def cost(lin: Linear, x: np.ndarray, drives: Sequence[Drive]) -> float:
+    """Sum of squared fit residuals over all drives (at x0 it is the plant's own, not a linearised, value)."""
+    return float(np.sum(residuals(lin, x, drives, range(len(drives))) ** 2))
+
+
+def moved(lin: Linear, x: np.ndarray) -> bool:
+    """Whether x left the linearisation point by more than STEP_TOL of a bound range in any parameter."""
+    lo, hi = lin.model.bounds()
+    return bool(np.any(np.abs(x - lin.x0) > STEP_TOL * (hi - lo)))
 
 
 def verify(params: PlantParams, drives: Sequence[Drive], cv: CVResult, folds: list[np.ndarray],

@@ -33,6 +33,7 @@ class Param:
     lo: float
     hi: float
     doc: str = ""
+    probe: float | None = None  # linearise at the nominal value by a secant to here (limits: see fit.linearise)
 
 
 @dataclass(frozen=True)
@@ -80,12 +81,14 @@ def _scalar(params: PlantParams, key: str) -> float:
 
 
 def _absolute(name: str, key: str, lo: float, hi: float, target: str, meaning: str, source: str,
-              params: PlantParams, signals: tuple[str, ...]) -> Effect:
-    """An effect that is one preset parameter, fitted as its absolute value (nominal: the preset's)."""
+              params: PlantParams, signals: tuple[str, ...], probe: str | None = None) -> Effect:
+    """An effect that is one preset parameter, fitted as its absolute value (nominal: the preset's).
+    probe "lo": a limit that acts only below the level a drive reaches; linearised at the preset's value by
+    the secant to the lower bound (a small step there sees no change)."""
     nom = _scalar(params, key)
     lo, hi = min(lo, nom), max(hi, nom)
     return Effect(name=name, kind="plant", target=target, meaning=meaning, source=source,
-                  params=(Param(key, nom, lo, hi, "preset parameter"),),
+                  params=(Param(key, nom, lo, hi, "preset parameter", lo if probe == "lo" else None),),
                   deltas=lambda th, d, p, k=key, n=nom: {k: float(th[0]) - n},
                   preset_keys=lambda th, p, k=key: {k: float(th[0])}, signals=signals)
 
@@ -113,11 +116,11 @@ def _bev_effects(params: PlantParams) -> list[Effect]:
         Effect("auxiliary_load_vs_ambient", "plant", t,
                "auxiliary load that grows as the ambient temperature leaves 20 degC (cabin and battery conditioning)",
                "Liu et al. 2018 (Applied Energy 227, 'EV energy vs ambient temperature'): HVAC/auxiliary power rises "
-               "away from ~20 degC",
-               (Param("auxiliary_power_per_k_w", 0.0, -150.0, 150.0,
-                      "W per K of (drive mean ambient - 20 degC)"),),
-               deltas=lambda th, d, p: {aux_key: float(th[0]) * (d.conditions["ambient_temperature_c"]
-                                                                 - REFERENCE_TEMPERATURE_C)},
+               "away from ~20 degC on both sides",
+               (Param("auxiliary_power_per_k_w", 0.0, 0.0, 150.0,
+                      "W per K of |drive mean ambient - 20 degC|"),),
+               deltas=lambda th, d, p: {aux_key: float(th[0]) * abs(d.conditions["ambient_temperature_c"]
+                                                                    - REFERENCE_TEMPERATURE_C)},
                signals=BEV_SIGNALS),
         Effect("heating_signal_gain", "input", t,
                "the logged heater power overstates (or understates) what the heater drew: drawn = gain * logged",
@@ -148,7 +151,7 @@ def _bev_effects(params: PlantParams) -> list[Effect]:
                   params, BEV_SIGNALS),
         _absolute("regen_charge_power_limit", "battery.max_charge_c_rate_per_h", 0.5, 5.0, t,
                   "regen power limit through the battery charge current limit", "BMS charge current limit",
-                  params, BEV_SIGNALS),
+                  params, BEV_SIGNALS, probe="lo"),
         Effect("battery_current_sensor", "sensor", t,
                "battery current sensor gain and offset: measured I = gain * I + offset",
                "current sensor calibration (BMS shunt / Hall sensor gain and offset error)",

@@ -17,7 +17,7 @@ from .library import Effect, by_name
 from .replay import TORQUE_WHEEL, Drive, default_target, prepare_drives
 
 MAX_EFFECTS = 3
-REFINE_TOP = 4  # candidates re-linearised at their fit (one Gauss-Newton step)
+REFINE_TOP = 3  # candidates refined further after the first nonlinear (secant) iteration
 SCREEN_P = 0.2  # candidates with a screening p-value below this are tried in forward selection
 COLLINEAR = 0.9  # |correlation| of prediction changes above which two candidates are not separable
 _TARGET_SIGNALS = {"battery_energy": ("battery_current_a", "battery_voltage_v", "soc_percent", "displayed_soc_percent",
@@ -150,15 +150,11 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
     excl = _TARGET_SIGNALS[target]
     diag_before = dg.diagnose(base_res, sel, seed=seed)
     corr_before = [c for c in diag_before["correlations"] if c["signal"] not in excl]
+    screen = list(lins)  # the screening linearisations (at the nominal model), kept for forward selection
     cvs = [F.cross_validate(lin, sel, fl) for lin in lins]
-    # refine the promising ones: re-linearise at the all-drive fit (one Gauss-Newton step)
-    order = sorted(range(len(lib)), key=lambda j: cvs[j].score)
-    refine = [j for j in order[:REFINE_TOP] if cvs[j].score < float(np.mean(np.abs(base_err)))]
-    if refine:
-        relin = F.linearise(params, sel, [cvs[j].model for j in refine], progress=progress)
-        for j, lin in zip(refine, relin, strict=True):
-            lins[j] = lin
-            cvs[j] = F.cross_validate(lin, sel, fl)
+    # refine the promising ones: Gauss-Newton at the all-drive fit, batched
+    refine = [j for j in range(len(lib)) if cvs[j].score < float(np.mean(np.abs(base_err)))]
+    _gauss_newton(params, sel, lins, cvs, refine, fl, progress)
     pvals = [F.paired_bootstrap_p(base_err, cv.errors, seed=seed) for cv in cvs]
     cand_rows = [{"effect": e.name, "held_out_error": _median_abs(cv.errors), "mean_held_out_error": cv.score,
                   "p_value": p, "parameters": _params_out(cv, len(sel))}
@@ -166,7 +162,8 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
 
     def significant(before: np.ndarray, cv: F.CVResult, p: float, n_tests: int) -> bool:
         b = float(np.mean(np.abs(before)))
-        return p < F.ALPHA / max(n_tests, 1) and cv.score <= (1.0 - F.MIN_RELATIVE_GAIN) * b
+        return (p < F.ALPHA / max(n_tests, 1) and cv.score <= (1.0 - F.MIN_RELATIVE_GAIN) * b
+                and b - cv.score >= F.MIN_GAIN_POINTS)
 
     findings: list[Finding] = []
     not_sep: list[list[str]] = []
@@ -178,8 +175,15 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
         thr = cvs[best].score + cvs[best].se
         within = [j for j in sig_idx if cvs[j].score <= thr]
         pick = min(within, key=lambda j: (len(lib[j].params), cvs[j].score))  # one-standard-error rule
-        for j in within:
-            if j != pick and F.collinearity(lins[pick], lins[j], sel) > COLLINEAR:
+        # not separable: another significant candidate whose fitted change the data sees alike (signatures on
+        # the training drives) and against which the pick would not itself be a finding
+        sig_pick = F.signature(lins[pick], cvs[pick].x_all, sel, base_y)
+        for j in sig_idx:
+            if j == pick:
+                continue
+            cos = F.cosine(sig_pick, F.signature(lins[j], cvs[j].x_all, sel, base_y))
+            p_apart = F.paired_bootstrap_p(cvs[j].errors, cvs[pick].errors, seed=seed)
+            if cos > COLLINEAR and not significant(cvs[j].errors, cvs[pick], p_apart, 1):
                 not_sep.append([lib[pick].name, lib[j].name])
         current_cv = cvs[pick]
         findings.append(Finding(lib[pick].name, list(lib[pick].signals), _params_out(cvs[pick], len(sel)),
@@ -190,25 +194,32 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
         used = {pick}
         pool = [j for j in range(len(lib)) if pvals[j] < SCREEN_P and j not in used
                 and lib[j].name not in {n for pair in not_sep for n in pair}]
-        # ---- forward selection
+        # ---- forward selection: a score step on the current model's linearisation stacked with each remaining
+        # candidate's screening columns (no plant run), then the two best confirmed on the plant
+        current_lin = lins[pick]
         while len(findings) < max_effects and pool:
-            models = [current_cv.model.extend(lib[j]) for j in pool]
-            flins = F.linearise(params, sel, models, progress=progress)
+            acvs = [F.cross_validate(F.stack(current_lin, screen[j]), sel, fl) for j in pool]
+            ap = [F.paired_bootstrap_p(current_err, cv.errors, seed=seed) for cv in acvs]
+            cand = sorted([i for i in range(len(pool)) if significant(current_err, acvs[i], ap[i], len(pool))],
+                          key=lambda i: acvs[i].score)[:2]
+            if not cand:
+                break
+            flins = F.linearise(params, sel, [acvs[i].model for i in cand], progress=progress)
             fcvs = [F.cross_validate(lin, sel, fl) for lin in flins]
+            _gauss_newton(params, sel, flins, fcvs, range(len(cand)), fl, progress)
             fp = [F.paired_bootstrap_p(current_err, cv.errors, seed=seed) for cv in fcvs]
-            ok = [i for i in range(len(pool)) if significant(current_err, fcvs[i], fp[i], len(pool))]
+            ok = [k for k in range(len(cand)) if significant(current_err, fcvs[k], fp[k], len(pool))]
             if not ok:
                 break
-            i = min(ok, key=lambda i: fcvs[i].score)
-            j = pool[i]
+            k = min(ok, key=lambda k: fcvs[k].score)
+            j = pool[cand[k]]
             n_prev = len(current_cv.x_all)
-            findings.append(Finding(lib[j].name, list(lib[j].signals), _params_out(fcvs[i], len(sel), start=n_prev),
-                                    _median_abs(current_err), _median_abs(fcvs[i].errors),
-                                    _gain(current_err, fcvs[i].errors), fp[i],
-                                    _evidence(flins[i], sel, [predicted - d.measured for predicted, d in zip(
-                                        [F.predicted(flins[i], flins[i].x0, q) for q in range(len(sel))], sel,
-                                        strict=True)], corr_before)))
-            current_cv, current_err = fcvs[i], fcvs[i].errors
+            findings.append(Finding(lib[j].name, list(lib[j].signals), _params_out(fcvs[k], len(sel), start=n_prev),
+                                    _median_abs(current_err), _median_abs(fcvs[k].errors),
+                                    _gain(current_err, fcvs[k].errors), fp[k],
+                                    _evidence(flins[k], sel, [F.predicted(current_lin, current_cv.x_all, q)
+                                                              - d.measured for q, d in enumerate(sel)], corr_before)))
+            current_cv, current_err, current_lin = fcvs[k], fcvs[k].errors, flins[k]
             pool = [q for q in pool if q != j]
 
     # ---- final model: a plain plant run of every held-out drive at its fold's parameters
@@ -252,6 +263,34 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
         final_model=final_model, diagnosis_before=diag_before, diagnosis_after=diag_after, candidates=cand_rows,
         split=split, extra={"sel_drives": sel, "test_drives": test, "base_y": base_y, "final_y": y_after,
                             "base_err": base_err, "sel_err": sel_err})
+
+
+def _gauss_newton(params: PlantParams, drives: Sequence[Drive], lins: list[F.Linear], cvs: list[F.CVResult],
+                  idx: Sequence[int], folds: list[np.ndarray], progress: bool, keep: int = REFINE_TOP) -> None:
+    """Nonlinear bounded least squares for candidates idx, in place (a secant quasi-Newton method): each
+    candidate whose all-drive fit left its linearisation point by more than a finite-difference step is run
+    by the plant there (one batched run per iteration, one env per drive and candidate) and its linear model
+    updated through both points (fit.secant_update); it moves to the new point when the plant's own cost falls
+    there, else stays and keeps the updated slope, and is cross-validated again. After the first iteration
+    only the `keep` best (held-out error) go on. Sensor-only candidates are exact already."""
+    active = [j for j in idx if F.moved(lins[j], cvs[j].x_all)
+              and any(e.kind != "sensor" for e in lins[j].model.effects)]
+    cost = {j: F.cost(lins[j], lins[j].x0, drives) for j in active}
+    for it in range(F.GN_ITERATIONS):
+        if not active:
+            break
+        new = F.secant_update(params, drives, [lins[j] for j in active], [cvs[j].x_all for j in active],
+                              progress=progress)
+        for j, (at_new, at_old) in zip(active, new, strict=True):
+            c = F.cost(at_new, at_new.x0, drives)
+            if c < cost[j]:
+                lins[j], cost[j] = at_new, c
+            else:
+                lins[j] = at_old
+            cvs[j] = F.cross_validate(lins[j], drives, folds)
+        active = [j for j in active if F.moved(lins[j], cvs[j].x_all)]
+        if it == 0:
+            active = sorted(active, key=lambda j: cvs[j].score)[:keep]
 
 
 def _sensors(model: F.Model, d: Drive, pr) -> np.ndarray:
