@@ -18,7 +18,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from identify_synth import TRUTH, effect_of_seed, make_drives  # noqa: E402
 
-from vehicle.identify import calibrate  # noqa: E402
+from vehicle.identify import calibrate, calibrate_many  # noqa: E402
 from vehicle.identify import fit as F  # noqa: E402
 from vehicle.identify.library import by_name, library_names  # noqa: E402
 from vehicle.params import load_preset  # noqa: E402
@@ -40,11 +40,17 @@ def test_generator_covers_the_library(bev):
     assert {effect_of_seed(s) for s in range(len(TRUTH))} == set(TRUTH)
 
 
+@pytest.fixture(scope="module")
+def hidden(bev):
+    """Per seed 0..11: (truth, result); the twelve calibrations share one batched screening run."""
+    made = [make_drives(seed, effect_of_seed(seed)) for seed in range(len(TRUTH))]
+    return [(truth, res.as_json()) for (_, truth), res in zip(made, calibrate_many(bev, [m[0] for m in made]),
+                                                                strict=True)]
+
+
 @pytest.mark.parametrize("seed", range(len(TRUTH)))
-def test_hidden_effect_named_fitted_and_cut(bev, seed):
-    logs, truth = make_drives(seed, effect_of_seed(seed))
-    res = calibrate(bev, logs)
-    j = res.as_json()
+def test_hidden_effect_named_fitted_and_cut(hidden, seed):
+    truth, j = hidden[seed]
     assert j["findings"], f"seed {seed}: {truth} not found; candidates {j['candidates']}"
     top = j["findings"][0]["effect"]
     partners = {n for pair in j["not_separable"] for n in pair if top in pair}
@@ -62,23 +68,33 @@ def test_hidden_effect_named_fitted_and_cut(bev, seed):
 CONTROL_SEEDS = range(20)
 
 
-def test_effect_free_drives_give_no_finding(bev):
+@pytest.fixture(scope="module")
+def effect_free_and_drift(bev):
+    """20 effect-free seeds and the out-of-library drift (seed 7): one batched screening run."""
+    sets = [make_drives(seed, None)[0] for seed in CONTROL_SEEDS] + [make_drives(7, "drift")[0]]
+    return [r.as_json() for r in calibrate_many(bev, sets)]
+
+
+def test_effect_free_drives_give_no_finding(effect_free_and_drift):
     """False-alarm control: 20 seeds of effect-free drives, at most one with any finding."""
-    alarms = {}
-    for seed in CONTROL_SEEDS:
-        logs, _ = make_drives(seed, None)
-        found = [f["effect"] for f in calibrate(bev, logs).as_json()["findings"]]
-        if found:
-            alarms[seed] = found
+    alarms = {seed: [f["effect"] for f in j["findings"]]
+              for seed, j in zip(CONTROL_SEEDS, effect_free_and_drift, strict=False) if j["findings"]}
     assert len(alarms) <= 1, alarms
 
 
-def test_out_of_library_drift_lands_in_unexplained(bev):
-    logs, truth = make_drives(7, "drift")
-    res = calibrate(bev, logs)
-    j = res.as_json()
+def test_out_of_library_drift_lands_in_unexplained(effect_free_and_drift):
+    j = effect_free_and_drift[-1]
     assert j["findings"] == [], j["findings"]
     assert "elapsed_time_s" in [u["signal"] for u in j["unexplained"]], j["unexplained"]
+
+
+def test_batched_sets_calibrate_as_one_set(bev):
+    """calibrate_many batches the screening runs only: each set's result is what calibrate gives it alone."""
+    a, b = make_drives(4, effect_of_seed(4), n_drives=4)[0], make_drives(5, None, n_drives=3)[0]
+    kw = {"candidates": ["auxiliary_base_load", "mass"]}
+    alone, batched = calibrate(bev, a, **kw).as_json(), calibrate_many(bev, [b, a], **kw)[1].as_json()
+    assert batched["baseline"] == alone["baseline"] and batched["candidates"] == alone["candidates"]
+    assert batched["findings"] == alone["findings"] and batched["final"] == alone["final"]
 
 
 def test_bootstrap_and_folds():

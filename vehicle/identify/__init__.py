@@ -11,10 +11,11 @@ Stages, one module each (DESIGN.md roadmap step 6):
 - `fit`: bounded least squares (scipy), cross-validation by drive, one-standard-error rule, paired
   bootstrap over drives, forward selection, not-separable flags, confidence intervals.
 - `report`: Markdown report with plots and the extended preset TOML.
-- `pipeline.calibrate`: the stages in order; `cli` adds `regen calibrate`.
+- `pipeline.calibrate`: the stages in order (`calibrate_many`: several independent sets of logs, their
+  screening runs batched); `cli` adds `regen calibrate`.
 """
 
-__all__ = ["CalibrationResult", "calibrate"]
+__all__ = ["CalibrationResult", "calibrate", "calibrate_many"]
 
 
 def __getattr__(name: str):

@@ -121,8 +121,35 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
             fitted on all of them and scored on the other (held-out) drives. None: every drive, cross-validated.
         seed: the analysis's own random seed (bootstrap, surrogates).
     """
+    return calibrate_many(params, [logs], target=target, candidates=candidates, folds=folds, train=train,
+                          heating=heating, progress=progress, max_effects=max_effects, seed=seed)[0]
+
+
+def calibrate_many(params: PlantParams, log_sets: Sequence[Sequence[MeasuredLog]], target: str | None = None,
+                   candidates: str | Sequence[str] = "all", folds: int | None = None,
+                   train: Sequence[str] | None = None, heating: str = "can", progress: bool = False,
+                   max_effects: int = MAX_EFFECTS, seed: int = 0) -> list[CalibrationResult]:
+    """`calibrate` of several independent sets of logs (each set selected, fitted and scored on its own; the
+    arguments as there, `train` naming drives of every set), with the screening runs of all sets batched into
+    one plant run (the screening is most of a calibration's plant time when nothing is found)."""
     target = target or default_target(params)
-    all_drives = prepare_drives(params, logs, target, heating=heating)
+    lib: list[Effect] = by_name(params, target, candidates if candidates == "all" else list(candidates))
+    splits = [_split(prepare_drives(params, logs, target, heating=heating), train) for logs in log_sets]
+    drives = [d for sel, _ in splits for d in sel]
+    # ---- screening: every candidate linearised at its nominal value, one batched run for all sets
+    empty = F.Model([], [])
+    lins = F.linearise(params, drives, [empty.extend(e) for e in lib], progress=progress)
+    out, a = [], 0
+    for sel, test in splits:
+        n = len(sel)
+        part = [F.Linear(lin.model, lin.x0, lin.y0[a:a + n], lin.jac[a:a + n]) for lin in lins]
+        a += n
+        out.append(_select(params, sel, test, part, lib, target, folds, progress, max_effects, seed))
+    return out
+
+
+def _split(all_drives: list[Drive], train: Sequence[str] | None) -> tuple[list[Drive], list[Drive]]:
+    """(selection drives, held-out drives) of one set."""
     if train is not None:
         names = [d.name for d in all_drives]
         unknown = sorted(set(train) - set(names))
@@ -136,14 +163,16 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
         sel, test = all_drives, []
     if len(sel) < 3:
         raise ValueError(f"calibrate: {len(sel)} drive(s); cross-validation by drive needs at least 3")
+    return sel, test
+
+
+def _select(params: PlantParams, sel: list[Drive], test: list[Drive], lins: list[F.Linear], lib: list[Effect],
+            target: str, folds: int | None, progress: bool, max_effects: int, seed: int) -> CalibrationResult:
+    """Everything after the screening run, for one set: diagnosis, fits, selection, verification."""
     k = folds if folds is not None else (None if len(sel) <= 12 else 8)
     fl = F.folds_of(len(sel), k)
-    lib: list[Effect] = by_name(params, target, candidates if candidates == "all" else list(candidates))
     empty = F.Model([], [])
     alpha_n = len(lib)
-
-    # ---- screening: every candidate linearised at its nominal value, one batched run
-    lins = F.linearise(params, sel, [empty.extend(e) for e in lib], progress=progress)
     base_y = [lins[0].y0[i] for i in range(len(sel))]  # nominal prediction (every model's reference)
     base_err = F.drive_errors(sel, base_y)
     base_res = [y - d.measured for y, d in zip(base_y, sel, strict=True)]
