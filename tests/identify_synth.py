@@ -124,3 +124,44 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list
                "motor_torque_nm": res.signal("meas_motor_torque_nm")[k][m]}
         logs.append(MeasuredLog(name=f"drive{k}", time_s=t, signals=sig, meta={"format": "table"}))
     return logs, truth
+
+
+def _table() -> None:
+    """Print what the pipeline finds per seed (docs/calibration.md): `python tests/identify_synth.py`."""
+    import time
+
+    from vehicle.identify import calibrate_many
+
+    bev = load_preset("bev-compact")
+    t0 = time.perf_counter()
+    made = [make_drives(s, effect_of_seed(s)) for s in range(len(TRUTH))]
+    res = calibrate_many(bev, [m[0] for m in made])
+    print("| seed | injected | value | top finding | estimate [95 % CI] | not separable | median held-out error "
+          "before -> after (%) | p |")
+    print("|---|---|---|---|---|---|---|---|")
+    for s, ((_, truth), r) in enumerate(zip(made, res, strict=True)):
+        j = r.as_json()
+        f = j["findings"][0] if j["findings"] else None
+        row = next(c for c in j["candidates"] if c["effect"] == truth["effect"])
+        p = (f["parameters"] if f and f["effect"] == truth["effect"] else row["parameters"])[0]
+        print(f"| {s} | {truth['effect']} | {truth['value']:.4g} | {f['effect'] if f else 'none'} | "
+              f"{p['value']:.4g} [{p['ci'][0]:.4g}, {p['ci'][1]:.4g}] | "
+              f"{'; '.join('/'.join(x) for x in j['not_separable']) or '-'} | "
+              f"{j['baseline']['median_held_out_error']:.2f} -> {j['final']['median_held_out_error']:.2f} | "
+              f"{f['p_value'] if f else row['p_value']:.4f} |")
+    t1 = time.perf_counter()
+    sets = [make_drives(s, None)[0] for s in range(20)] + [make_drives(7, "drift")[0]]
+    res = calibrate_many(bev, sets)
+    for s, r in enumerate(res):
+        j = r.as_json()
+        best = min(j["candidates"], key=lambda c: c["p_value"])
+        print(f"{'drift' if s == 20 else f'effect-free {s}'}: findings {[f['effect'] for f in j['findings']]}, "
+              f"median error {j['baseline']['median_held_out_error']:.2f} %, smallest screening p "
+              f"{best['p_value']:.4f} ({best['effect']}, mean error {best['mean_held_out_error']:.2f} % from "
+              f"{np.mean(np.abs(list(j['baseline']['per_drive'].values()))):.2f} %), unexplained "
+              f"{[u['signal'] for u in j['unexplained']]}")
+    print(f"wall: hidden {t1 - t0:.0f} s, effect-free + drift {time.perf_counter() - t1:.0f} s")
+
+
+if __name__ == "__main__":
+    _table()

@@ -24,10 +24,10 @@ from vehicle.identify.library import by_name, library_names  # noqa: E402
 from vehicle.params import load_preset  # noqa: E402
 
 # parameter tolerance per effect (absolute), stated here and in docs/calibration.md
-TOLERANCE = {"auxiliary_base_load": 80.0, "auxiliary_load_vs_ambient": 10.0, "heating_signal_gain": 0.08,
+TOLERANCE = {"auxiliary_base_load": 80.0, "auxiliary_load_vs_ambient": 10.0, "heating_signal_gain": 0.05,
              "mass": 60.0, "aero_drag": 0.06, "rolling_resistance": 0.0012, "grade_offset": 0.0012,
-             "inverter_efficiency": 0.015, "drivetrain_efficiency": 0.015, "regen_lift_off": 0.25,
-             "regen_charge_power_limit": 0.25, "battery_current_sensor": 0.015}
+             "inverter_efficiency": 0.015, "drivetrain_efficiency": 0.015, "regen_lift_off": 0.1,
+             "regen_charge_power_limit": 0.1, "battery_current_sensor": 0.015}
 
 
 @pytest.fixture(scope="module")
