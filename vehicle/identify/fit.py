@@ -84,6 +84,8 @@ def _spec(model: Model, d: Drive, di: int, params: PlantParams) -> EnvSpec:
     vals = env_values(model.effects, model.thetas, d, params)
     keep = {k: v for k, v in vals.items()
             if v != (_INPUT_NOMINAL[k] if k in _INPUT_NOMINAL else _nominal(params, k))}
+    if d.heating_w is None or not np.any(d.heating_w):
+        keep.pop("input.heating_gain", None)  # no logged heating: the gain changes nothing (one env less)
     return EnvSpec.of(di, keep)
 
 
