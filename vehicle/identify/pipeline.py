@@ -181,7 +181,7 @@ def _select(params: PlantParams, sel: list[Drive], test: list[Drive], lins: list
     corr_before = [c for c in diag_before["correlations"] if c["signal"] not in excl]
     screen = list(lins)  # the screening linearisations (at the nominal model), kept for forward selection
     cvs = [F.cross_validate(lin, sel, fl) for lin in lins]
-    # refine the promising ones: Gauss-Newton at the all-drive fit, batched
+    # refit the promising ones nonlinearly (secant quasi-Newton on the plant, batched)
     refine = [j for j in range(len(lib)) if cvs[j].score < float(np.mean(np.abs(base_err)))]
     _gauss_newton(params, sel, lins, cvs, refine, fl, progress)
     pvals = [F.paired_bootstrap_p(base_err, cv.errors, seed=seed) for cv in cvs]
@@ -237,18 +237,18 @@ def _select(params: PlantParams, sel: list[Drive], test: list[Drive], lins: list
             fcvs = [F.cross_validate(lin, sel, fl) for lin in flins]
             _gauss_newton(params, sel, flins, fcvs, range(len(cand)), fl, progress)
             fp = [F.paired_bootstrap_p(current_err, cv.errors, seed=seed) for cv in fcvs]
-            ok = [k for k in range(len(cand)) if significant(current_err, fcvs[k], fp[k], len(pool))]
+            ok = [c for c in range(len(cand)) if significant(current_err, fcvs[c], fp[c], len(pool))]
             if not ok:
                 break
-            k = min(ok, key=lambda k: fcvs[k].score)
-            j = pool[cand[k]]
+            c = min(ok, key=lambda c: fcvs[c].score)
+            j = pool[cand[c]]
             n_prev = len(current_cv.x_all)
-            findings.append(Finding(lib[j].name, list(lib[j].signals), _params_out(fcvs[k], len(sel), start=n_prev),
-                                    _median_abs(current_err), _median_abs(fcvs[k].errors),
-                                    _gain(current_err, fcvs[k].errors), fp[k],
-                                    _evidence(flins[k], sel, [F.predicted(current_lin, current_cv.x_all, q)
+            findings.append(Finding(lib[j].name, list(lib[j].signals), _params_out(fcvs[c], len(sel), start=n_prev),
+                                    _median_abs(current_err), _median_abs(fcvs[c].errors),
+                                    _gain(current_err, fcvs[c].errors), fp[c],
+                                    _evidence(flins[c], sel, [F.predicted(current_lin, current_cv.x_all, q)
                                                               - d.measured for q, d in enumerate(sel)], corr_before)))
-            current_cv, current_err, current_lin = fcvs[k], fcvs[k].errors, flins[k]
+            current_cv, current_err, current_lin = fcvs[c], fcvs[c].errors, flins[c]
             pool = [q for q in pool if q != j]
 
     # ---- final model: a plain plant run of every held-out drive at its fold's parameters
