@@ -2,8 +2,8 @@
 and the pipeline on a real-data excerpt.
 
 The "measured" drives come from tests/identify_synth.py: the plant with an effect drawn from a seed that the
-code under test never sees, sensor noise and quantisation, six 100 s drives of different cycles and ambient
-temperatures. The pipeline gets the nominal preset only.
+code under test never sees, sensor noise and quantisation, twelve 30 s drives of different cycles and ambient
+temperatures. The pipeline gets the nominal preset only. Every library effect is drawn (seeds 0..11).
 """
 
 from __future__ import annotations
@@ -18,16 +18,16 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from identify_synth import TRUTH, effect_of_seed, make_drives  # noqa: E402
 
-from vehicle.identify import calibrate  # noqa: E402
+from vehicle.identify import calibrate, calibrate_many  # noqa: E402
 from vehicle.identify import fit as F  # noqa: E402
 from vehicle.identify.library import by_name, library_names  # noqa: E402
 from vehicle.params import load_preset  # noqa: E402
 
 # parameter tolerance per effect (absolute), stated here and in docs/calibration.md
-TOLERANCE = {"auxiliary_base_load": 80.0, "auxiliary_load_vs_ambient": 10.0, "heating_signal_gain": 0.08,
+TOLERANCE = {"auxiliary_base_load": 80.0, "auxiliary_load_vs_ambient": 10.0, "heating_signal_gain": 0.05,
              "mass": 60.0, "aero_drag": 0.06, "rolling_resistance": 0.0012, "grade_offset": 0.0012,
-             "inverter_efficiency": 0.015, "drivetrain_efficiency": 0.015, "regen_lift_off": 0.25,
-             "regen_charge_power_limit": 0.25, "battery_current_sensor": 0.015}
+             "inverter_efficiency": 0.015, "drivetrain_efficiency": 0.015, "regen_lift_off": 0.1,
+             "regen_charge_power_limit": 0.1, "battery_current_sensor": 0.015}
 
 
 @pytest.fixture(scope="module")
@@ -40,17 +40,17 @@ def test_generator_covers_the_library(bev):
     assert {effect_of_seed(s) for s in range(len(TRUTH))} == set(TRUTH)
 
 
-# Seeds 3, 5, 6 and 9 (regen charge-power limit, heating-signal gain, drivetrain efficiency, auxiliary load vs
-# ambient) are not found on this data yet: their gains do not pass the Bonferroni-corrected bootstrap, or the
-# inverter and drivetrain efficiencies cannot be told apart (docs/calibration.md, open work of issue 10).
-FOUND_SEEDS = (0, 1, 2, 4, 7, 8, 10, 11)
+@pytest.fixture(scope="module")
+def hidden(bev):
+    """Per seed 0..11: (truth, result); the twelve calibrations share one batched screening run."""
+    made = [make_drives(seed, effect_of_seed(seed)) for seed in range(len(TRUTH))]
+    return [(truth, res.as_json()) for (_, truth), res in zip(made, calibrate_many(bev, [m[0] for m in made]),
+                                                                strict=True)]
 
 
-@pytest.mark.parametrize("seed", FOUND_SEEDS)
-def test_hidden_effect_named_fitted_and_cut(bev, seed):
-    logs, truth = make_drives(seed, effect_of_seed(seed))
-    res = calibrate(bev, logs)
-    j = res.as_json()
+@pytest.mark.parametrize("seed", range(len(TRUTH)))
+def test_hidden_effect_named_fitted_and_cut(hidden, seed):
+    truth, j = hidden[seed]
     assert j["findings"], f"seed {seed}: {truth} not found; candidates {j['candidates']}"
     top = j["findings"][0]["effect"]
     partners = {n for pair in j["not_separable"] for n in pair if top in pair}
@@ -58,17 +58,43 @@ def test_hidden_effect_named_fitted_and_cut(bev, seed):
     before = j["baseline"]["median_held_out_error"]
     after = j["final"]["median_held_out_error"]
     assert after <= 0.4 * before, (seed, truth, before, after)  # held-out error cut by >= 60 %
-    if top == truth["effect"]:
-        est = j["findings"][0]["parameters"][0]["value"]  # auxiliary_base_load: the change the generator added
-        assert abs(est - truth["value"]) <= TOLERANCE[top], (seed, truth, est)
+    # the injected effect's own fit (the top finding's, or its row when it is the pick's not-separable partner)
+    # estimates the parameter (auxiliary_base_load: the change the generator added)
+    params = (j["findings"][0]["parameters"] if top == truth["effect"] else
+              next(c["parameters"] for c in j["candidates"] if c["effect"] == truth["effect"]))
+    assert abs(params[0]["value"] - truth["value"]) <= TOLERANCE[truth["effect"]], (seed, truth, params[0])
 
 
-def test_out_of_library_drift_lands_in_unexplained(bev):
-    logs, truth = make_drives(7, "drift")
-    res = calibrate(bev, logs)
-    j = res.as_json()
+CONTROL_SEEDS = range(20)
+
+
+@pytest.fixture(scope="module")
+def effect_free_and_drift(bev):
+    """20 effect-free seeds and the out-of-library drift (seed 7): one batched screening run."""
+    sets = [make_drives(seed, None)[0] for seed in CONTROL_SEEDS] + [make_drives(7, "drift")[0]]
+    return [r.as_json() for r in calibrate_many(bev, sets)]
+
+
+def test_effect_free_drives_give_no_finding(effect_free_and_drift):
+    """False-alarm control: 20 seeds of effect-free drives, at most one with any finding."""
+    alarms = {seed: [f["effect"] for f in j["findings"]]
+              for seed, j in zip(CONTROL_SEEDS, effect_free_and_drift, strict=False) if j["findings"]}
+    assert len(alarms) <= 1, alarms
+
+
+def test_out_of_library_drift_lands_in_unexplained(effect_free_and_drift):
+    j = effect_free_and_drift[-1]
     assert j["findings"] == [], j["findings"]
     assert "elapsed_time_s" in [u["signal"] for u in j["unexplained"]], j["unexplained"]
+
+
+def test_batched_sets_calibrate_as_one_set(bev):
+    """calibrate_many batches the screening runs only: each set's result is what calibrate gives it alone."""
+    a, b = make_drives(4, effect_of_seed(4), n_drives=4)[0], make_drives(5, None, n_drives=3)[0]
+    kw = {"candidates": ["auxiliary_base_load", "mass"]}
+    alone, batched = calibrate(bev, a, **kw).as_json(), calibrate_many(bev, [b, a], **kw)[1].as_json()
+    assert batched["baseline"] == alone["baseline"] and batched["candidates"] == alone["candidates"]
+    assert batched["findings"] == alone["findings"] and batched["final"] == alone["final"]
 
 
 def test_bootstrap_and_folds():

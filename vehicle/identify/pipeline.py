@@ -17,7 +17,7 @@ from .library import Effect, by_name
 from .replay import TORQUE_WHEEL, Drive, default_target, prepare_drives
 
 MAX_EFFECTS = 3
-REFINE_TOP = 4  # candidates re-linearised at their fit (one Gauss-Newton step)
+REFINE_TOP = 3  # candidates refined further after the first nonlinear (secant) iteration
 SCREEN_P = 0.2  # candidates with a screening p-value below this are tried in forward selection
 COLLINEAR = 0.9  # |correlation| of prediction changes above which two candidates are not separable
 _TARGET_SIGNALS = {"battery_energy": ("battery_current_a", "battery_voltage_v", "soc_percent", "displayed_soc_percent",
@@ -121,8 +121,35 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
             fitted on all of them and scored on the other (held-out) drives. None: every drive, cross-validated.
         seed: the analysis's own random seed (bootstrap, surrogates).
     """
+    return calibrate_many(params, [logs], target=target, candidates=candidates, folds=folds, train=train,
+                          heating=heating, progress=progress, max_effects=max_effects, seed=seed)[0]
+
+
+def calibrate_many(params: PlantParams, log_sets: Sequence[Sequence[MeasuredLog]], target: str | None = None,
+                   candidates: str | Sequence[str] = "all", folds: int | None = None,
+                   train: Sequence[str] | None = None, heating: str = "can", progress: bool = False,
+                   max_effects: int = MAX_EFFECTS, seed: int = 0) -> list[CalibrationResult]:
+    """`calibrate` of several independent sets of logs (each set selected, fitted and scored on its own; the
+    arguments as there, `train` naming drives of every set), with the screening runs of all sets batched into
+    one plant run (the screening is most of a calibration's plant time when nothing is found)."""
     target = target or default_target(params)
-    all_drives = prepare_drives(params, logs, target, heating=heating)
+    lib: list[Effect] = by_name(params, target, candidates if candidates == "all" else list(candidates))
+    splits = [_split(prepare_drives(params, logs, target, heating=heating), train) for logs in log_sets]
+    drives = [d for sel, _ in splits for d in sel]
+    # ---- screening: every candidate linearised at its nominal value, one batched run for all sets
+    empty = F.Model([], [])
+    lins = F.linearise(params, drives, [empty.extend(e) for e in lib], progress=progress)
+    out, a = [], 0
+    for sel, test in splits:
+        n = len(sel)
+        part = [F.Linear(lin.model, lin.x0, lin.y0[a:a + n], lin.jac[a:a + n]) for lin in lins]
+        a += n
+        out.append(_select(params, sel, test, part, lib, target, folds, progress, max_effects, seed))
+    return out
+
+
+def _split(all_drives: list[Drive], train: Sequence[str] | None) -> tuple[list[Drive], list[Drive]]:
+    """(selection drives, held-out drives) of one set."""
     if train is not None:
         names = [d.name for d in all_drives]
         unknown = sorted(set(train) - set(names))
@@ -136,29 +163,27 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
         sel, test = all_drives, []
     if len(sel) < 3:
         raise ValueError(f"calibrate: {len(sel)} drive(s); cross-validation by drive needs at least 3")
+    return sel, test
+
+
+def _select(params: PlantParams, sel: list[Drive], test: list[Drive], lins: list[F.Linear], lib: list[Effect],
+            target: str, folds: int | None, progress: bool, max_effects: int, seed: int) -> CalibrationResult:
+    """Everything after the screening run, for one set: diagnosis, fits, selection, verification."""
     k = folds if folds is not None else (None if len(sel) <= 12 else 8)
     fl = F.folds_of(len(sel), k)
-    lib: list[Effect] = by_name(params, target, candidates if candidates == "all" else list(candidates))
     empty = F.Model([], [])
     alpha_n = len(lib)
-
-    # ---- screening: every candidate linearised at its nominal value, one batched run
-    lins = F.linearise(params, sel, [empty.extend(e) for e in lib], progress=progress)
     base_y = [lins[0].y0[i] for i in range(len(sel))]  # nominal prediction (every model's reference)
     base_err = F.drive_errors(sel, base_y)
     base_res = [y - d.measured for y, d in zip(base_y, sel, strict=True)]
     excl = _TARGET_SIGNALS[target]
     diag_before = dg.diagnose(base_res, sel, seed=seed)
     corr_before = [c for c in diag_before["correlations"] if c["signal"] not in excl]
+    screen = list(lins)  # the screening linearisations (at the nominal model), kept for forward selection
     cvs = [F.cross_validate(lin, sel, fl) for lin in lins]
-    # refine the promising ones: re-linearise at the all-drive fit (one Gauss-Newton step)
-    order = sorted(range(len(lib)), key=lambda j: cvs[j].score)
-    refine = [j for j in order[:REFINE_TOP] if cvs[j].score < float(np.mean(np.abs(base_err)))]
-    if refine:
-        relin = F.linearise(params, sel, [cvs[j].model for j in refine], progress=progress)
-        for j, lin in zip(refine, relin, strict=True):
-            lins[j] = lin
-            cvs[j] = F.cross_validate(lin, sel, fl)
+    # refit the promising ones nonlinearly (secant quasi-Newton on the plant, batched)
+    refine = [j for j in range(len(lib)) if cvs[j].score < float(np.mean(np.abs(base_err)))]
+    _gauss_newton(params, sel, lins, cvs, refine, fl, progress)
     pvals = [F.paired_bootstrap_p(base_err, cv.errors, seed=seed) for cv in cvs]
     cand_rows = [{"effect": e.name, "held_out_error": _median_abs(cv.errors), "mean_held_out_error": cv.score,
                   "p_value": p, "parameters": _params_out(cv, len(sel))}
@@ -166,7 +191,8 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
 
     def significant(before: np.ndarray, cv: F.CVResult, p: float, n_tests: int) -> bool:
         b = float(np.mean(np.abs(before)))
-        return p < F.ALPHA / max(n_tests, 1) and cv.score <= (1.0 - F.MIN_RELATIVE_GAIN) * b
+        return (p < F.ALPHA / max(n_tests, 1) and cv.score <= (1.0 - F.MIN_RELATIVE_GAIN) * b
+                and b - cv.score >= F.MIN_GAIN_POINTS)
 
     findings: list[Finding] = []
     not_sep: list[list[str]] = []
@@ -178,8 +204,15 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
         thr = cvs[best].score + cvs[best].se
         within = [j for j in sig_idx if cvs[j].score <= thr]
         pick = min(within, key=lambda j: (len(lib[j].params), cvs[j].score))  # one-standard-error rule
-        for j in within:
-            if j != pick and F.collinearity(lins[pick], lins[j], sel) > COLLINEAR:
+        # not separable: another significant candidate whose fitted change the data sees alike (signatures on
+        # the training drives) and against which the pick would not itself be a finding
+        sig_pick = F.signature(lins[pick], cvs[pick].x_all, sel, base_y)
+        for j in sig_idx:
+            if j == pick:
+                continue
+            cos = F.cosine(sig_pick, F.signature(lins[j], cvs[j].x_all, sel, base_y))
+            p_apart = F.paired_bootstrap_p(cvs[j].errors, cvs[pick].errors, seed=seed)
+            if cos > COLLINEAR and not significant(cvs[j].errors, cvs[pick], p_apart, 1):
                 not_sep.append([lib[pick].name, lib[j].name])
         current_cv = cvs[pick]
         findings.append(Finding(lib[pick].name, list(lib[pick].signals), _params_out(cvs[pick], len(sel)),
@@ -190,25 +223,32 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
         used = {pick}
         pool = [j for j in range(len(lib)) if pvals[j] < SCREEN_P and j not in used
                 and lib[j].name not in {n for pair in not_sep for n in pair}]
-        # ---- forward selection
+        # ---- forward selection: a score step on the current model's linearisation stacked with each remaining
+        # candidate's screening columns (no plant run), then the two best confirmed on the plant
+        current_lin = lins[pick]
         while len(findings) < max_effects and pool:
-            models = [current_cv.model.extend(lib[j]) for j in pool]
-            flins = F.linearise(params, sel, models, progress=progress)
+            acvs = [F.cross_validate(F.stack(current_lin, screen[j]), sel, fl) for j in pool]
+            ap = [F.paired_bootstrap_p(current_err, cv.errors, seed=seed) for cv in acvs]
+            cand = sorted([i for i in range(len(pool)) if significant(current_err, acvs[i], ap[i], len(pool))],
+                          key=lambda i: acvs[i].score)[:2]
+            if not cand:
+                break
+            flins = F.linearise(params, sel, [acvs[i].model for i in cand], progress=progress)
             fcvs = [F.cross_validate(lin, sel, fl) for lin in flins]
+            _gauss_newton(params, sel, flins, fcvs, range(len(cand)), fl, progress)
             fp = [F.paired_bootstrap_p(current_err, cv.errors, seed=seed) for cv in fcvs]
-            ok = [i for i in range(len(pool)) if significant(current_err, fcvs[i], fp[i], len(pool))]
+            ok = [c for c in range(len(cand)) if significant(current_err, fcvs[c], fp[c], len(pool))]
             if not ok:
                 break
-            i = min(ok, key=lambda i: fcvs[i].score)
-            j = pool[i]
+            c = min(ok, key=lambda c: fcvs[c].score)
+            j = pool[cand[c]]
             n_prev = len(current_cv.x_all)
-            findings.append(Finding(lib[j].name, list(lib[j].signals), _params_out(fcvs[i], len(sel), start=n_prev),
-                                    _median_abs(current_err), _median_abs(fcvs[i].errors),
-                                    _gain(current_err, fcvs[i].errors), fp[i],
-                                    _evidence(flins[i], sel, [predicted - d.measured for predicted, d in zip(
-                                        [F.predicted(flins[i], flins[i].x0, q) for q in range(len(sel))], sel,
-                                        strict=True)], corr_before)))
-            current_cv, current_err = fcvs[i], fcvs[i].errors
+            findings.append(Finding(lib[j].name, list(lib[j].signals), _params_out(fcvs[c], len(sel), start=n_prev),
+                                    _median_abs(current_err), _median_abs(fcvs[c].errors),
+                                    _gain(current_err, fcvs[c].errors), fp[c],
+                                    _evidence(flins[c], sel, [F.predicted(current_lin, current_cv.x_all, q)
+                                                              - d.measured for q, d in enumerate(sel)], corr_before)))
+            current_cv, current_err, current_lin = fcvs[c], fcvs[c].errors, flins[c]
             pool = [q for q in pool if q != j]
 
     # ---- final model: a plain plant run of every held-out drive at its fold's parameters
@@ -252,6 +292,34 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
         final_model=final_model, diagnosis_before=diag_before, diagnosis_after=diag_after, candidates=cand_rows,
         split=split, extra={"sel_drives": sel, "test_drives": test, "base_y": base_y, "final_y": y_after,
                             "base_err": base_err, "sel_err": sel_err})
+
+
+def _gauss_newton(params: PlantParams, drives: Sequence[Drive], lins: list[F.Linear], cvs: list[F.CVResult],
+                  idx: Sequence[int], folds: list[np.ndarray], progress: bool, keep: int = REFINE_TOP) -> None:
+    """Nonlinear bounded least squares for candidates idx, in place (a secant quasi-Newton method): each
+    candidate whose all-drive fit left its linearisation point by more than a finite-difference step is run
+    by the plant there (one batched run per iteration, one env per drive and candidate) and its linear model
+    updated through both points (fit.secant_update); it moves to the new point when the plant's own cost falls
+    there, else stays and keeps the updated slope, and is cross-validated again. After the first iteration
+    only the `keep` best (held-out error) go on. Sensor-only candidates are exact already."""
+    active = [j for j in idx if F.moved(lins[j], cvs[j].x_all)
+              and any(e.kind != "sensor" for e in lins[j].model.effects)]
+    cost = {j: F.cost(lins[j], lins[j].x0, drives) for j in active}
+    for it in range(F.GN_ITERATIONS):
+        if not active:
+            break
+        new = F.secant_update(params, drives, [lins[j] for j in active], [cvs[j].x_all for j in active],
+                              progress=progress)
+        for j, (at_new, at_old) in zip(active, new, strict=True):
+            c = F.cost(at_new, at_new.x0, drives)
+            if c < cost[j]:
+                lins[j], cost[j] = at_new, c
+            else:
+                lins[j] = at_old
+            cvs[j] = F.cross_validate(lins[j], drives, folds)
+        active = [j for j in active if F.moved(lins[j], cvs[j].x_all)]
+        if it == 0:
+            active = sorted(active, key=lambda j: cvs[j].score)[:keep]
 
 
 def _sensors(model: F.Model, d: Drive, pr) -> np.ndarray:
