@@ -154,3 +154,45 @@ def test_extended_preset_values_land_in_their_sections():
     p = params_from_dict(tomllib.loads(t))
     assert p.battery.max_charge_c_rate_per_h == 1.5 and p.propulsion.auxiliary_power_w == 812.5
     assert p.chassis.mass_kg == load_preset("bev-compact").chassis.mass_kg
+
+
+def _toy_drives(true_x, n_windows: int = 5):
+    """Battery-energy drives whose prediction is linear in one parameter: y = x (W) per window, 1 s windows."""
+    from types import SimpleNamespace
+
+    out = []
+    for x in true_x:
+        meas = np.full(n_windows, float(x))
+        out.append(SimpleNamespace(target="battery_energy", measured=meas, t_s=np.arange(n_windows + 1.0),
+                                   measured_energy_j=float(meas.sum()), braking=np.ones(n_windows, bool)))
+    return out
+
+
+def test_energy_error_is_signed_predicted_minus_measured():
+    from vehicle.identify.replay import drive_error_percent
+
+    (d,) = _toy_drives([2.0])
+    assert drive_error_percent(d, np.full(5, 2.2)) == pytest.approx(10.0)  # 10 % over-predicted: +10
+    assert drive_error_percent(d, np.full(5, 1.5)) == pytest.approx(-25.0)  # 25 % under-predicted: -25
+
+
+def test_cross_validation_scores_each_drive_on_a_fit_that_never_saw_it():
+    """Leave-one-drive-out on a model linear in x (y = x): the held-out error of each drive is that of the
+    least-squares fit on the other drives, worked by hand (their relative-error-weighted mean)."""
+    from vehicle.identify.library import Effect, Param
+
+    truth = np.array([1000.0, 1200.0, 900.0, 3000.0])  # W; the last drive is an outlier the others miss
+    drives = _toy_drives(truth)
+    eff = Effect("toy", "plant", "battery_energy", "", "", (Param("x", 1000.0, 0.0, 1e4),))
+    lin = F.Linear(F.Model([eff], [np.array([1000.0])]), np.array([1000.0]), [np.full(5, 1000.0) for _ in drives],
+                   [np.ones((5, 1)) for _ in drives])
+    cv = F.cross_validate(lin, drives, F.folds_of(len(drives), None))
+    for i, x_i in enumerate(truth):
+        others = np.delete(truth, i)
+        # each drive adds 5 window residuals (x - m) / (m sqrt 5) and its energy residual (x - m) / m: 2 (x - m)^2
+        # / m^2 in all, minimised by the mean of the others weighted by 1 / m^2
+        w = 1.0 / others**2
+        x_fit = float(np.sum(w * others) / np.sum(w))
+        assert cv.fold_x[i][0] == pytest.approx(x_fit, rel=1e-6)
+        assert cv.errors[i] == pytest.approx(100.0 * (x_fit - x_i) / x_i, rel=1e-6)
+    assert abs(cv.errors[3]) > 50.0  # the outlier is not predicted by the others
