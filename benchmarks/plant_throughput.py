@@ -48,6 +48,7 @@ if str(REPO) not in sys.path:  # run as a script from anywhere (appended: PYTHON
 
 CYCLE = "wltc3b"
 PRESET = "saab-93-ehb"
+OVERRIDES: dict[str, object] = {}  # --set KEY=VALUE: dotted preset parameters (e.g. abs.enabled=no)
 TARGETS = {"plant_n1_steps_per_s": 200_000.0, "plant_nlarge_steps_per_s": 3_000_000.0}
 
 
@@ -199,11 +200,12 @@ def bench_plant(case: Case, repeats: int, warmup_steps: int, stagger: bool = Fal
         progress(f"    note: {case.steps_per_env} steps run past the end of {CYCLE} ({cycle_steps} steps)")
     scenario = (staggered(cycle, case.n_envs, margin_s=(case.steps_per_env + warmup_steps) * 1e-3 + 1.0)
                 if stagger else cycle)
-    plant = Plant(load_preset(PRESET), n_envs=case.n_envs)
+    car = load_preset(PRESET).replace(**OVERRIDES) if OVERRIDES else load_preset(PRESET)
+    plant = Plant(car, n_envs=case.n_envs)
     chunk = case.chunk or case.steps_per_env
     n_chunks, rest = divmod(case.steps_per_env, chunk)
     if with_chain:
-        chain = EmulationChain(load_preset(PRESET), load_driveline_preset("default"), n_envs=case.n_envs)
+        chain = EmulationChain(car, load_driveline_preset("default"), n_envs=case.n_envs)
         regen = np.full((case.n_envs, 1), 50.0)
         per_period = int(round(chain.dt_s / 1e-3))
 
@@ -360,7 +362,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--wait-quiet", type=float, default=None, metavar="S",
                     help="before each repeat wait up to S s for other processes to leave the CPUs idle "
                          "(default 60 s in all per case; quick 0 = don't wait)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a dotted preset parameter for every case, e.g. --set abs.enabled=no (repeatable)")
     args = ap.parse_args(argv)
+    for kv in args.set:
+        key, sep, value = kv.partition("=")
+        if not sep or "." not in key:
+            ap.error(f"--set {kv!r}: expected section.field=VALUE")
+        try:
+            OVERRIDES[key] = float(value)
+        except ValueError:
+            OVERRIDES[key] = value
     if args.n_large < 1:
         ap.error("--n-large must be >= 1")
     repeats = args.repeats or (2 if args.quick else 5)
