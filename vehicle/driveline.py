@@ -622,9 +622,14 @@ class PowerElectronics:
         self.efficiency = per_env(params.efficiency, self.n, "power_electronics.efficiency")
         self.conduction_drop_v = per_env(params.conduction_drop_v, self.n, "power_electronics.conduction_drop_v")
 
-    def battery_power_w(self, motor_electrical_power_w: Any, motor_current_a: Any = 0.0) -> np.ndarray:
+    def battery_power_w(self, motor_electrical_power_w: Any, motor_current_a: Any = None) -> np.ndarray:
         """Battery power for the motor's electrical power and current (the current only feeds the conduction
-        loss: it may be left out where conduction_drop_v is 0)."""
+        loss: it may be left out where conduction_drop_v is 0, never silently dropped where it is not)."""
+        if motor_current_a is None:
+            if np.any(self.conduction_drop_v != 0.0):
+                raise ValueError("motor_current_a: required where power_electronics.conduction_drop_v = "
+                                 f"{self.conduction_drop_v.tolist()} is not 0 (the conduction loss is V0 |I|)")
+            motor_current_a = 0.0
         out = np.zeros(self.n)
         inverter_battery_power(self.efficiency, self.conduction_drop_v,
                                _arr(motor_electrical_power_w, self.n, "motor_electrical_power_w"),
