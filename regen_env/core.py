@@ -184,12 +184,14 @@ class RegenCore:
         reward_weights: RewardWeights.
         max_episode_steps: truncate after this many control periods (0: only at the drive's end).
         seed: seeds the plant's sensor noise and the episode draws.
+        noise_index: per env, the index of the sensor-noise stream it draws (default its own index; envs given
+            one index meet the same noise, as regen_env.evaluate.rollout gives every policy on a drive).
     """
 
     def __init__(self, setup: CarSetup, n_envs: int = 1, control_period_s: float = DEFAULT_CONTROL_PERIOD_S,
                  pool: Sequence[Drive] | None = None, randomisation: Randomisation | None = None,
                  reward_weights: RewardWeights | None = None, max_episode_steps: int = 0,
-                 seed: int | None = None) -> None:
+                 seed: int | None = None, noise_index: Sequence[int] | None = None) -> None:
         if not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
             raise ValueError(f"n_envs = {n_envs!r}: expected a positive integer")
         if not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 0:
@@ -212,7 +214,14 @@ class RegenCore:
         self.sampler = EpisodeSampler(pool if pool is not None else training_pool(0), randomisation)
         self.rng = np.random.default_rng(seed)
         base_seed = int(self.rng.integers(0, 2**31)) if seed is not None else 0
-        self.plant = Plant(car, n, seed=base_seed)
+        if noise_index is None:
+            seeds = None
+        else:
+            idx = np.asarray(noise_index)
+            if idx.shape != (n,) or idx.dtype.kind not in "iu" or (idx.size and idx.min() < 0):
+                raise ValueError(f"noise_index: expected {n} integers >= 0 (one per env), got {noise_index!r}")
+            seeds = base_seed + idx.astype(np.int64)
+        self.plant = Plant(car, n, seed=base_seed, seeds=seeds)
         self.plant.set_scenarios(self.sampler.scenarios)
         self.chain = EmulationChain(car, setup.driveline, setup.chain, n)
         self.n_motors = self.chain.n_motors

@@ -121,9 +121,11 @@ def rollout(policies: Sequence[str | Policy], suite: str | Sequence[Drive] = "st
     n_d = len(drives)
     n = n_d * len(pols)
     setup = car if isinstance(car, CarSetup) else car_setup(car)
+    rows = np.tile(np.arange(n_d), len(pols))
+    # every policy meets the same sensor noise on a drive: a comparison, not a draw of noise per policy
     core = RegenCore(setup, n, control_period_s, pool=drives, randomisation=Randomisation.none(),
-                     reward_weights=reward_weights, max_episode_steps=0, seed=seed)
-    core.reset_envs(rows=np.tile(np.arange(n_d), len(pols)))
+                     reward_weights=reward_weights, max_episode_steps=0, seed=seed, noise_index=rows)
+    core.reset_envs(rows=rows)
     for p in pols:
         p.bind(core.spec, n_d)
         p.reset()

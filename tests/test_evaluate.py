@@ -125,3 +125,19 @@ def test_bev_rollout_regen_goes_through_its_motor():
     assert more["regen_energy_kwh"] > 1.1 * base["regen_energy_kwh"]
     assert np.all(np.asarray(traces["proportional-0.4"][0].brake_force_rear_n) >= 0)
     assert K.E_WHEEL_REGEN > 0
+
+
+def test_a_policy_scores_the_same_whichever_policies_share_its_rollout():
+    """Every policy meets the same sensor noise on a drive: before, env i drew noise stream i, so a policy's
+    figures moved with its place in the batch (coast on held-out: 36.1 % recovered alone, 37.0 % second)."""
+    drive = [Drive(cycles.synthetic_cycle(seed=5, duration_s=240.0))]
+    alone, _ = rollout(["coast"], drive, control_period_s=0.02)
+    second, _ = rollout(["no-regen", "coast"], drive, control_period_s=0.02)
+    a, b = alone["coast"][0], second["coast"][0]
+    np.testing.assert_array_equal(a.speed_mps, b.speed_mps)
+    np.testing.assert_array_equal(a.regen_wheel_torque_nm, b.regen_wheel_torque_nm)
+    assert suite_metrics([a]) == suite_metrics([b])
+    from regen_env.core import RegenCore
+
+    with pytest.raises(ValueError, match=r"noise_index: expected 2 integers >= 0 \(one per env\), got \[0\]"):
+        RegenCore(car_setup("saab-93-ehb"), 2, noise_index=[0])
