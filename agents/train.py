@@ -11,6 +11,7 @@ curve.png (the evaluation callback on held-out drives). Why SB3 directly and not
 from __future__ import annotations
 
 import json
+import math
 import shlex
 import sys
 import time
@@ -26,7 +27,8 @@ ALGOS = ("ppo", "sac", "td3", "tqc")
 ENV_IDS = {"saab-93-ehb": "RegenBraking-v0", "bev-compact": "RegenBrakingBEV-v0"}
 CARS = {v: k for k, v in ENV_IDS.items()}
 # keys of a hyper-parameter entry that are not arguments of the algorithm's constructor (rl-zoo3's own)
-_ZOO_KEYS = ("n_timesteps", "policy", "n_envs", "normalize", "env_kwargs", "noise_type", "noise_std")
+_ZOO_KEYS = ("n_timesteps", "policy", "n_envs", "normalize", "env_kwargs", "noise_type", "noise_std",
+             "initial_action")
 HELD_OUT_WINDOW_S = 120.0
 
 
@@ -145,6 +147,31 @@ def _normalize_kwargs(hp: dict[str, Any]) -> dict[str, Any] | None:
     return dict(norm)
 
 
+def set_initial_action(model, fraction: float) -> None:
+    """Start a fresh model's deterministic action at `fraction` of peak regen torque (the env's [0, 1]) in
+    every state, instead of the symmetric box's 0, which is half of peak: the output layer's bias is set
+    (through atanh for tanh-squashed actors), its weights are left as initialised (SB3's orthogonal init
+    makes the PPO action layer's weights ~0.01, so the mean starts at the bias everywhere)."""
+    import torch
+
+    f = float(fraction)
+    if not (math.isfinite(f) and 0.0 <= f <= 1.0):
+        raise ValueError(f"initial_action = {fraction!r}: expected a fraction of peak regen torque in [0, 1]")
+    a = 2.0 * f - 1.0  # the symmetric box SB3VecEnv(symmetric_actions=True) gives the model
+    policy = model.policy
+    with torch.no_grad():
+        if hasattr(policy, "action_net"):  # PPO / A2C: an unsquashed Gaussian mean; the env clips
+            policy.action_net.bias.fill_(a)
+            return
+        actors = [getattr(policy, n) for n in ("actor", "actor_target") if getattr(policy, n, None) is not None]
+        z = math.atanh(min(max(a, -0.95), 0.95))  # tanh-squashed actors (SAC, TQC, TD3)
+        for actor in actors:
+            mu = actor.mu
+            layer = mu if isinstance(mu, torch.nn.Linear) else [m for m in mu if isinstance(m, torch.nn.Linear)][-1]
+            layer.bias.fill_(z)
+            layer.weight.mul_(0.01)
+
+
 # ------------------------------------------------------------------------------------------ envs
 def held_out_windows(window_s: float = HELD_OUT_WINDOW_S):
     """The held-out cycles (regen_env.scenarios.HELD_OUT_CYCLES) cut into consecutive windows: the evaluation
@@ -245,6 +272,8 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
         model = cls(hp.get("policy", "MlpPolicy"), venv, seed=seed, device="cpu", verbose=verbose,
                     tensorboard_log=str(out / "tb") if tensorboard else None,
                     **algo_kwargs(algo, hp, venv.action_space.shape[0]))
+        if hp.get("initial_action") is not None:
+            set_initial_action(model, hp["initial_action"])
 
     callbacks = []
     if checkpoint_freq > 0:

@@ -167,3 +167,23 @@ def test_train_cli_misuse_is_one_line_and_exit_2(tmp_path, capsys):
     assert "is a file" in capsys.readouterr().err
     assert main(["train", "--car", "tesla", "--quiet"]) == 2
     assert main(["train", "-params", "oops", "--out", str(tmp_path / "b"), "--quiet"]) == 2
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_initial_action_starts_every_algorithm_at_that_share_of_peak_regen(algo):
+    """`initial_action` moves a fresh model's deterministic action from the symmetric box's 0 (half of peak
+    regen, the start that braked the thesis car against its driver) to the asked share, in every state."""
+    from agents.train import algo_class, make_venv, set_initial_action
+
+    venv = make_venv("RegenBrakingBEV-v0", 4, seed=3)
+    hp = load_hyperparams(algo, "RegenBrakingBEV-v0", {} if algo == "ppo" else {"buffer_size": 1000})
+    model = algo_class(algo)("MlpPolicy", venv, seed=0, device="cpu", **algo_kwargs(algo, hp, 1))
+    obs = np.random.default_rng(11).normal(0.0, 3.0, size=(64, venv.observation_space.shape[0]))
+    before = (model.predict(obs, deterministic=True)[0] + 1.0) / 2.0
+    set_initial_action(model, 0.1)
+    after = (model.predict(obs, deterministic=True)[0] + 1.0) / 2.0
+    assert np.max(np.abs(after - 0.1)) < 0.03
+    assert np.max(np.abs(before - 0.1)) > 0.2  # the default start is far from it (about 0.5)
+    with pytest.raises(ValueError, match=r"initial_action = 1.5: expected a fraction of peak regen torque"):
+        set_initial_action(model, 1.5)
+    venv.close()
