@@ -62,6 +62,11 @@ class RunnerConfig:
         policy_budget_fraction: the policy may take at most this share of the period.
         max_clock_gap_periods: a gap between two cycle starts beyond this many periods is a clock jump.
         heartbeat_every: send the heartbeat every this many periods.
+        engage_ramp_s: after the gate turns ACTIVE, the policy's regen request is scaled from 0 to full over
+            this time, as openpilot ramps its torque in on engagement: a policy that wants regen at once
+            (engaged while coasting at speed) otherwise steps the EHB request past the gate's rise limit and
+            faults. None: gate.max_pressure_pa / gate.max_rate_pa_per_s (0.05 s), the shortest ramp over
+            which a step to the gate's maximum pressure stays within its rise limit; 0: no ramp.
         gate: the safety gate's limits.
     """
 
@@ -70,6 +75,7 @@ class RunnerConfig:
     policy_budget_fraction: float = 0.5
     max_clock_gap_periods: float = 3.0
     heartbeat_every: int = 10
+    engage_ramp_s: float | None = None
     gate: GateConfig = field(default_factory=GateConfig)
 
     def __post_init__(self) -> None:
@@ -80,6 +86,11 @@ class RunnerConfig:
                              f"{self.period_s!r}")
         if not isinstance(self.stale_cycles, int) or self.stale_cycles < 1:
             raise ValueError(f"RunnerConfig.stale_cycles = {self.stale_cycles!r}: expected an integer >= 1")
+        if self.engage_ramp_s is None:
+            object.__setattr__(self, "engage_ramp_s", self.gate.max_pressure_pa / self.gate.max_rate_pa_per_s)
+        if not (isinstance(self.engage_ramp_s, int | float) and math.isfinite(self.engage_ramp_s)
+                and 0.0 <= self.engage_ramp_s <= 10.0):
+            raise ValueError(f"RunnerConfig.engage_ramp_s = {self.engage_ramp_s!r}: expected seconds in [0, 10]")
         if not 0 < self.policy_budget_fraction <= 1:
             raise ValueError(f"RunnerConfig.policy_budget_fraction = {self.policy_budget_fraction!r}: "
                              "expected (0, 1]")
@@ -266,6 +277,7 @@ class Runner:
         self._undriven_radius_m = float(np.max(per_env(radius, 1)))
         self._tx_ids = {self.codec.spec(CMD).frame_id, self.codec.spec(HEARTBEAT).frame_id}
         self._cmd_counter = 0
+        self._active_periods = 0  # periods the policy's request has been passed since the gate turned ACTIVE
         self._sent_recent: collections.deque = collections.deque(maxlen=8)
         self._hb_counter = 0
         self.cycles = 0
@@ -387,8 +399,12 @@ class Runner:
         self.last_action = action
         allowed = self.gate.state == GateState.ACTIVE and not faults
         if allowed:  # (clip without np.clip's overhead: the action is finite here)
-            np.multiply(np.minimum(np.maximum(action, 0.0), 1.0), self.peak_nm, out=self.regen_nm)
+            self._active_periods += 1
+            ramp = cfg.engage_ramp_s
+            engaged = 1.0 if ramp <= 0.0 else min(1.0, self._active_periods * cfg.period_s / ramp)
+            np.multiply(np.minimum(np.maximum(action, 0.0), 1.0), self.peak_nm * engaged, out=self.regen_nm)
         else:
+            self._active_periods = 0
             self.regen_nm[...] = 0.0
         request = self._chain_request(self.regen_nm)
         out = self.gate.step(inp, request)

@@ -18,8 +18,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 
 from hardware.faults import FAULTS, run_fault
-from hardware.gate import GateState
+from hardware.gate import GateConfig, GateState
 from hardware.replay import read_periods, replay_log
+from hardware.runner import RunnerConfig
 from hardware.sil import PARITY_KEYS, run_sil
 from regen_env.cli import main
 from vehicle import cycles
@@ -277,7 +278,10 @@ def test_a_saved_sb3_model_runs_on_the_runner_with_parity(tmp_path):
         model.policy.action_net.bias.fill_(0.2)
     model.save(tmp_path / "model.zip")
     vec.close()
-    res = run_sil(str(tmp_path / "model.zip"), cycle=cycles.stop(v0_mps=12.0, decel_mps2=3.0, hold_s=0.3))
+    # the chain's parity on a 4 s stop: without the engagement ramp, which by design withholds half of the
+    # first 50 ms of regen (1 % of this stop's; tests below) and has no counterpart in the env
+    res = run_sil(str(tmp_path / "model.zip"), cycle=cycles.stop(v0_mps=12.0, decel_mps2=3.0, hold_s=0.3),
+                  config=RunnerConfig(engage_ramp_s=0.0))
     assert res.policy.startswith("sb3:") and res.final_state == "active" and res.unsafe_commands == 0
     assert abs(res.difference_percent["regen_energy_kwh"]) <= 2.0 and res.sil["regen_energy_kwh"] > 0.0
 
@@ -342,3 +346,19 @@ def test_fuzz_the_runner_random_frames_random_orders_no_crash_no_unsafe_frame(fu
                 assert runner.gate.state == GateState.ACTIVE
             prev = p
         bus.sent.clear()
+
+
+def test_engaging_at_speed_ramps_the_request_in_within_the_gates_rise_limit():
+    """Engaged while coasting at 25 m/s, full regen at once steps the EHB request by 36 bar in one period: the
+    gate blocks it (pressure_rate, no unsafe frame). The runner's engagement ramp, by default as long as the
+    gate's maximum pressure takes at its rise limit (0.05 s), brings the same request in without a fault."""
+    assert RunnerConfig().engage_ramp_s == pytest.approx(GateConfig().max_pressure_pa / GateConfig().max_rate_pa_per_s)
+    drive = cycles.stop(v0_mps=25.0, decel_mps2=4.0)
+    step = run_sil("constant-1.0", cycle=drive, config=RunnerConfig(engage_ramp_s=0.0), with_env=False)
+    assert step.final_state == "fault" and step.unsafe_commands == 0
+    assert [e[2] for e in step.events if e[1] == "fault"] == ["pressure_rate"]
+    ramped = run_sil("constant-1.0", cycle=drive, with_env=False)
+    assert ramped.final_state == "active" and ramped.unsafe_commands == 0
+    assert ramped.sil["regen_energy_kwh"] > 0.0
+    with pytest.raises(ValueError, match=r"RunnerConfig.engage_ramp_s = -1: expected seconds in \[0, 10\]"):
+        RunnerConfig(engage_ramp_s=-1)
