@@ -3,6 +3,7 @@
 RegenBraking-v0: &regen-ppo
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'
+  initial_action: 0.0   # a fresh model starts at no regen (the symmetric box's 0 is half of peak)
   n_envs: 32            # one batched native vector env: 32 envs cost about what 1 does in Python overhead
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   n_steps: 128          # 32 x 128 = 4096 transitions per update (6.4 s of driving per env at 0.05 s)

@@ -2,6 +2,7 @@
 RegenBraking-v0: &regen-tqc
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
+  initial_action: 0.0   # a fresh model starts at no regen (the symmetric box's 0 is half of peak)
   n_envs: 4
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   learning_rate: !!float 3e-4
