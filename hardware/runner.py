@@ -251,7 +251,7 @@ class Runner:
         self.peak_nm = np.asarray(self.spec.peak_wheel_torque_nm)
         self.policy = load_policy(policy)
         self.policy.bind(self.spec, 1)
-        self.policy.reset()
+        self._warm_up_policy()
         self.gate = SafetyGate(cfg.gate)
         self.inputs = InputMonitor(self.codec, (*CAR_FRAMES, *EHB_FRAMES, OPERATOR), cfg.period_s, cfg.stale_cycles)
         self.meas = np.zeros((1, K.N_MEAS))
@@ -301,6 +301,18 @@ class Runner:
         # the policy's time: wall time in the car; the lock-step SIL sets thread CPU time (time.thread_time), so
         # that other processes preempting this one on a shared machine do not read as an overrun
         self.policy_clock: Callable[[], float] = time.perf_counter
+
+    def _warm_up_policy(self, calls: int = 3) -> None:
+        """Make the policy's first calls here, not in the first period: a torch model's first call takes
+        5-7 ms of lazy set-up, which the first period read as a policy overrun (and faulted the gate from its
+        first cycle). A policy that raises is left to the loop, which turns that into a fault; reset after."""
+        obs = np.zeros((1, len(self.obs.names)), dtype=self.obs.out.dtype)
+        for _ in range(calls):
+            try:
+                self.policy.act(obs)
+            except Exception:  # noqa: BLE001 - reported by the loop as policy_exception
+                break
+        self.policy.reset()
 
     # ------------------------------------------------------------------ one period
     def _drain(self, now: float, faults: list) -> None:

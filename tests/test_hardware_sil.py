@@ -362,3 +362,21 @@ def test_engaging_at_speed_ramps_the_request_in_within_the_gates_rise_limit():
     assert ramped.sil["regen_energy_kwh"] > 0.0
     with pytest.raises(ValueError, match=r"RunnerConfig.engage_ramp_s = -1: expected seconds in \[0, 10\]"):
         RunnerConfig(engage_ramp_s=-1)
+
+
+def test_a_policy_slow_on_its_first_call_does_not_fault_the_first_period():
+    """A torch model's first call takes milliseconds of lazy set-up: the runner makes it before its loop, so
+    the first period does not read it as an overrun (the zoo model faulted at cycle 0 on WLTC before)."""
+    calls = []
+
+    def slow_first(obs):
+        calls.append(len(calls))
+        if len(calls) == 1:  # 20 ms of work, four times the policy's 5 ms budget (the SIL clocks CPU time)
+            end = time.thread_time() + 0.02
+            while time.thread_time() < end:
+                pass
+        return np.zeros((obs.shape[0], 1))
+
+    res = run_sil(slow_first, cycle=cycles.stop(v0_mps=12.0, decel_mps2=3.0, hold_s=0.3), with_env=False)
+    assert res.final_state == "active" and res.unsafe_commands == 0
+    assert not [e for e in res.events if e[1] == "fault"]
