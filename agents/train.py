@@ -154,10 +154,12 @@ def set_initial_action(model, fraction: float) -> None:
     makes the PPO action layer's weights ~0.01, so the mean starts at the bias everywhere)."""
     import torch
 
+    from regen_env.sb3 import to_symmetric
+
     f = float(fraction)
     if not (math.isfinite(f) and 0.0 <= f <= 1.0):
         raise ValueError(f"initial_action = {fraction!r}: expected a fraction of peak regen torque in [0, 1]")
-    a = 2.0 * f - 1.0  # the symmetric box SB3VecEnv(symmetric_actions=True) gives the model
+    a = float(to_symmetric(f, 0.0, 1.0))  # the box SB3VecEnv(symmetric_actions=True) gives the model
     policy = model.policy
     with torch.no_grad():
         if hasattr(policy, "action_net"):  # PPO / A2C: an unsquashed Gaussian mean; the env clips

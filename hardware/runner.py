@@ -414,7 +414,9 @@ class Runner:
             self._active_periods += 1
             ramp = cfg.engage_ramp_s
             engaged = 1.0 if ramp <= 0.0 else min(1.0, self._active_periods * cfg.period_s / ramp)
-            np.multiply(np.minimum(np.maximum(action, 0.0), 1.0), self.peak_nm * engaged, out=self.regen_nm)
+            np.multiply(np.minimum(np.maximum(action, 0.0), 1.0), self.peak_nm, out=self.regen_nm)
+            if engaged < 1.0:
+                self.regen_nm *= engaged
         else:
             self._active_periods = 0
             self.regen_nm[...] = 0.0
