@@ -1,7 +1,8 @@
 """"Measured" brake-rig drives of the thesis car for the friction-temperature case (thesis 6.3-6.4): the
 plant with the thesis's pad friction curves (OEM falling with temperature, 6.3.2; EHB parabolic, 6.3.1) runs
 the 6.3.3.3 test-track lap (fig. 59) from cold while the thesis software (the emulation chain, with constant
-friction) asks the EHB for the lap's braking; the logs carry what the car's sensors gave: torque wheels, EHB
+friction) asks the EHB for the lap's braking, or (the OEM case) the driver brakes with the OEM brakes alone;
+the logs carry what the car's sensors gave: torque wheels, EHB
 requests and pressures, OEM pressures, wheel-speed-derived vehicle speed, with sensor noise and quantisation.
 
 Decelerations, lap counts, ambient temperatures and the noise come from a seed the code under test
@@ -25,8 +26,8 @@ BRAKE_SHARE = np.array([0.3, 0.3, 0.15, 0.15])  # of the lap's braking torque pe
 
 
 def constant_friction(p: PlantParams) -> PlantParams:
-    """The nominal preset with constant EHB pad friction: the parabola replaced by its mean over 20-500 degC (the
-    OEM table is one table for all envs, not a per-env parameter the library can fit, so it stays as it is)."""
+    """The nominal preset with constant EHB pad friction (the EHB case): the parabola replaced by its mean over
+    20-500 degC; the OEM table stays as it is."""
     temps = np.linspace(20.0, 500.0, 97)
     d = temps - float(np.mean(p.ehb.pad_mu_peak_temperature_c))
     mu_ehb = float(np.mean(np.maximum(float(np.mean(p.ehb.pad_mu_peak))
@@ -35,10 +36,39 @@ def constant_friction(p: PlantParams) -> PlantParams:
     return p.replace(**{"ehb.pad_mu_peak": mu_ehb, "ehb.pad_mu_curvature_per_k2": 0.0})
 
 
-def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3)) -> tuple[list[MeasuredLog], dict]:
-    """n_drives logs of the thesis lap on the plant with the thesis friction; the truth {"effect", "value"}."""
+OEM_WHEELS = ("fl", "fr")  # the OEM case: the front corners, where the OEM brakes do most of the work
+OEM_FIT_RANGE_C = (20.0, 300.0)  # the pad-disc temperatures the OEM laps reach
+
+
+def constant_oem_friction(p: PlantParams) -> PlantParams:
+    """The preset with the front OEM pads' mu(T) table (thesis 6.3.2, falling with temperature) flat at its mean
+    over OEM_FIT_RANGE_C: the constant friction of the thesis's software (6.4.3, 'the average of friction
+    curves'). The rear OEM pads are constant in the preset already."""
+    t, mu = np.asarray(p.oem_brake.front_pad_mu_vs_temperature, dtype=float).T
+    mean = float(np.mean(np.interp(np.linspace(*OEM_FIT_RANGE_C, 57), t, mu)))
+    return p.replace(**{"oem_brake.front_pad_mu_vs_temperature": [[-40.0, mean], [1000.0, mean]]})
+
+
+def oem_fade(p: PlantParams) -> float:
+    """The front OEM curve's least-squares fade q of mu ~ a (1 - q (T - 20)^2) over OEM_FIT_RANGE_C."""
+    t, mu = np.asarray(p.oem_brake.front_pad_mu_vs_temperature, dtype=float).T
+    temps = np.linspace(*OEM_FIT_RANGE_C, 57)
+    x = (temps - 20.0) ** 2
+    (b, a), *_ = np.linalg.lstsq(np.stack([x, np.ones_like(x)], 1), np.interp(temps, t, mu), rcond=None)
+    return float(-b / a)
+
+
+def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3), system: str = "ehb"
+                    ) -> tuple[list[MeasuredLog], dict]:
+    """n_drives logs of the thesis lap on the plant with the thesis friction; the truth {"effect", "value"}.
+
+    system "ehb": the thesis software asks the EHB for 90 % of the braking (the EHB case of 6.4.3), rear torque
+    wheels; "oem": the driver's OEM brakes alone (the OEM case), front torque wheels."""
+    if system not in ("ehb", "oem"):
+        raise ValueError(f"system = {system!r}: expected 'ehb' or 'oem'")
     rng = np.random.default_rng([seed, 6433])
     truth_p = load_preset("saab-93-ehb")
+    wheels = OEM_WHEELS if system == "oem" else TORQUE_WHEELS
     decel = rng.uniform(2.5, 3.5, n_drives)
     n_laps = rng.integers(laps[0], laps[1] + 1, n_drives)
     amb = rng.uniform(5.0, 30.0, n_drives)
@@ -56,7 +86,7 @@ def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3)
     cols = {"speed_mps": LOG_INDEX["meas_vehicle_speed_mps"],
             "oem_pressure_front_pa": LOG_INDEX["meas_oem_pressure_front_pa"],
             "brake_pedal_travel_m": LOG_INDEX["meas_brake_pedal_travel_m"], "throttle": LOG_INDEX["meas_throttle"],
-            **{f"torque_wheel_{c}_nm": LOG_INDEX[f"meas_torque_wheel_{c}_nm"] for c in TORQUE_WHEELS},
+            **{f"torque_wheel_{c}_nm": LOG_INDEX[f"meas_torque_wheel_{c}_nm"] for c in wheels},
             **{f"ehb_pressure_{c}_pa": LOG_INDEX[f"meas_ehb_pressure_{c}_pa"] for c in ("fl", "rl")}}
     period_s, steps = 0.01, int(round(0.01 / plant.dt_s))
     n_per = int(round(dur / period_s))
@@ -67,7 +97,7 @@ def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3)
         for i in range(n):
             # the thesis software with constant friction: the lap's braking torque through the EHB by Eq 3.1
             a = -float(np.interp(t[i] + 0.15, scen[i].time_s, accs[i]))
-            preq[i] = a * m_r * BRAKE_SHARE / (gain[i] * mu_belief) if a > 0.3 else 0.0
+            preq[i] = a * m_r * BRAKE_SHARE / (gain[i] * mu_belief) if a > 0.3 and system == "ehb" else 0.0
         lg = plant.new_log(1)
         plant.advance(steps, ehb_request_pa=preq, log=lg, log_stride=steps)
         rec[:, k, : len(cols)] = lg[:, 0, list(cols.values())]
@@ -91,5 +121,7 @@ def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3)
             sig[f"ehb_request_{name}_pa"] = rec[i, keep, len(cols) + c]
         sig["ambient_temperature_c"] = np.full(t.size, amb[i])
         logs.append(MeasuredLog(name=f"lap{i}", time_s=t, signals=sig, meta={"format": "table"}))
+    if system == "oem":
+        return logs, {"effect": "oem_pad_friction_vs_temperature", "value": oem_fade(truth_p)}
     return logs, {"effect": "ehb_pad_friction_vs_temperature",
                   "value": float(np.mean(truth_p.ehb.pad_mu_curvature_per_k2))}

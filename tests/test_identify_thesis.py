@@ -3,7 +3,9 @@
 Brake-rig logs come from the plant with the thesis's friction curves (tests/identify_thesis_synth.py: the
 6.3.3.3 lap from cold, EHB braking asked by the thesis software with constant friction, sensor noise; a seed the
 code under test never sees). The pipeline gets the preset with constant EHB pad friction and must name the
-friction-temperature dependence and cut the held-out torque error as the thesis did (8-15 % -> below 8 %).
+friction-temperature dependence and cut the held-out torque error as the thesis did (8-15 % -> below 8 %); in
+the OEM case (OEM braking alone, front torque wheels) it gets the front OEM table flat and must name the OEM
+pads' fade.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from identify_thesis_synth import constant_friction, make_lap_drives  # noqa: E402
+from identify_thesis_synth import constant_friction, constant_oem_friction, make_lap_drives  # noqa: E402
 
 from vehicle import validation as V  # noqa: E402
 from vehicle.identify import calibrate  # noqa: E402
@@ -83,3 +85,33 @@ def test_torque_wheel_replay_scores_braking_and_replays_the_pedals(thesis_car):
     sig.pop("throttle")  # without both pedals the driver model follows the measured speed
     d = prepare_drives(thesis_car, [MeasuredLog(name="rig", time_s=t, signals=sig)], "torque_wheel")[0]
     assert d.scenario.mode == "follow"
+
+
+def test_calibrate_names_the_oem_friction_fade(thesis_car):
+    """The OEM half of 6.4.3: the driver brakes with the OEM brakes alone over 4-6 laps from cold (front torque
+    wheels); the pipeline gets the preset with the front OEM pads' falling mu(T) table (6.3.2) flattened to its
+    mean and must name the OEM friction fade, fit a curve that follows the plant's where the drives were, and cut
+    the held-out error to within reach of what the plant's own replay gives (its floor: noise, quantisation)."""
+    logs, truth = make_lap_drives(SEED, laps=(4, 6), system="oem")
+    nominal = constant_oem_friction(thesis_car)
+    j = calibrate(nominal, logs).as_json()
+    assert j["findings"], j["candidates"]
+    top = j["findings"][0]
+    assert top["effect"] == truth["effect"] == "oem_pad_friction_vs_temperature", (top["effect"], j["candidates"])
+    assert len(j["findings"]) == 1, [f["effect"] for f in j["findings"]]
+    before, after = j["baseline"]["median_held_out_error"], j["final"]["median_held_out_error"]
+    floor = calibrate(thesis_car, logs, candidates=["torque_wheel_delay"]).as_json()["baseline"]
+    floor = floor["median_held_out_error"]
+    assert before >= floor + 0.5, (before, floor)  # the flat table is measurably off (2.3 % against 1.6 %)
+    assert after <= 0.75 * before and after <= floor + 0.25, (before, after, floor)
+    par = {q["name"]: q for q in top["parameters"]}
+    fade, scale = par["oem_brake.pad_mu_fade_per_k2"], par["oem_brake.pad_mu_scale_ratio"]
+    assert fade["ci"][0] > 0.0  # the friction falls with temperature: zero lies outside the interval
+    # the fitted curve against the plant's table where the laps braked (5-95 % of the braking samples' friction
+    # temperature: 50-225 degC): within 0.004, 1 % of mu
+    t_tab, mu_tab = np.asarray(thesis_car.oem_brake.front_pad_mu_vs_temperature, dtype=float).T
+    mu0 = float(np.asarray(nominal.oem_brake.front_pad_mu_vs_temperature)[0, 1])
+    temps = np.linspace(50.0, 225.0, 15)
+    fitted = mu0 * scale["value"] * (1.0 - fade["value"] * (temps - 20.0) ** 2)
+    np.testing.assert_allclose(fitted, np.interp(temps, t_tab, mu_tab), atol=0.004)
+    assert 0.3 * truth["value"] < fade["value"] < 1.5 * truth["value"], (fade, truth)

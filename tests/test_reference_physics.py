@@ -311,3 +311,21 @@ def test_ehb_pad_friction_is_the_thesis_parabola(hot_discs):
         # the EHB pads sit on the outer part of the ring, a few tenths of a K off the OEM contact temperature
         np.testing.assert_allclose(mu, expected, atol=2e-3)
     assert mu[-1] < mu[0] - 0.05  # 600 degC is far past the 250 degC peak
+
+
+def test_oem_pad_friction_level_and_temperature_coefficient_scale_the_table():
+    """oem_brake.pad_mu_scale_ratio and pad_mu_fade_per_k2 (the calibration's OEM mu(T) extension): mu = scale *
+    table(T) * (1 - q (T - 20 degC)^2), per env, at the temperature the friction follows (~300 degC here: pads
+    and discs start there and nothing brakes)."""
+    scale, fade = (1.0, 0.9, 1.0, 1.1), (0.0, 0.0, 2e-6, 1e-6)
+    car = load_preset(SAAB).replace(**{"oem_brake.pad_mu_scale_ratio": scale, "oem_brake.pad_mu_fade_per_k2": fade})
+    r = simulate(car, constant_speed(15.0, 1.0), n_envs=4, initial_temperature_c=300.0, log_period_s=0.1,
+                 duration_s=1.0)
+    for c in CORNERS:
+        mu = r.signal(f"mu_oem_{c}")[:, -1]
+        temp = r.signal(f"disc_surface_temperature_{c}_c")[:, -1]
+        np.testing.assert_allclose(temp, temp[0], atol=0.5)
+        expected = np.array(scale) * (1.0 - np.array(fade) * (temp - 20.0) ** 2)
+        np.testing.assert_allclose(mu / mu[0], expected, rtol=6e-3)  # 5 K off 300 degC moves q (T - 20)^2 by 0.0056
+    with pytest.raises(ValueError, match="pad_mu_fade_per_k2"):
+        load_preset(SAAB).replace(**{"oem_brake.pad_mu_fade_per_k2": 1e-4})

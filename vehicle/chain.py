@@ -114,7 +114,7 @@ class EmulationChain:
         self._mu_t, self._mu_v = tables[2], tables[3]
         ck = np.zeros(n, dtype=CHAIN_PARAM_DTYPE)
         for f in ("ambient", "ehb_mu_peak", "ehb_mu_tpeak", "ehb_mu_curv", "ehb_mu_floor", "oem_gain", "ehb_gain",
-                  "ehb_pmax"):
+                  "ehb_pmax", "oem_mu_scale", "oem_mu_fade"):
             ck[f] = kp[f]
         cp = self.params
         ck["gear"] = per_env(cp.motor_gear_ratio, n, "chain.motor_gear_ratio")

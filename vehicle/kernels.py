@@ -132,6 +132,8 @@ def kernel_param_dtype() -> np.dtype:
         ("aux_w", f), ("lift_decel", f), ("fade_v", f),
         # pad friction temperature: disc surface + mu_pad_w (pad - disc surface)
         ("mu_pad_w", f),
+        # OEM pad friction: scale * table(T) * max(1 - fade max(T - 20 degC, 0)^2, 0.1) (oem_brake.pad_mu_*)
+        ("oem_mu_scale", f), ("oem_mu_fade", f),
         # OEM ABS modulator (abs_on 0: none)
         ("abs_on", "i8"), ("abs_period_steps", "i8"), ("abs_dump_slip", f), ("abs_hold_slip", f), ("abs_dump_dt", f),
         ("abs_build_dt", f), ("abs_v_min", f), ("abs_margin", f), ("abs_msr", "i8"),
@@ -241,6 +243,13 @@ def burckhardt(s, c1, c2, c3):
     if s < 0.0:
         mu = -mu
     return mu, dmu
+
+
+@nb.njit(cache=True)
+def oem_mu(temp_c, mu_t, mu_v, scale, fade):
+    """OEM pad friction: its mu(T) table (thesis 6.3.2) times a level and a fade above 20 degC."""
+    d = max(temp_c - 20.0, 0.0)
+    return scale * interp_table(temp_c, mu_t, mu_v) * max(1.0 - fade * d * d, 0.1)
 
 
 @nb.njit(cache=True)
@@ -386,7 +395,8 @@ def pad_friction(st, kp, i, net_i, mu_t, mu_v, pad_weight):
     for c in range(4):
         axle = c // 2
         t_disc = contact_temperature(st, c, 0, net_i, i)
-        st.mu_oem[c] = interp_table(t_disc + pad_weight * (st.temp[c, OEM_PAD] - t_disc), mu_t[axle], mu_v[axle])
+        t_f = t_disc + pad_weight * (st.temp[c, OEM_PAD] - t_disc)
+        st.mu_oem[c] = oem_mu(t_f, mu_t[axle], mu_v[axle], kp.oem_mu_scale, kp.oem_mu_fade)
         t_disc = contact_temperature(st, c, 1, net_i, i)
         st.mu_ehb[c] = ehb_mu(t_disc + pad_weight * (st.temp[c, EHB_PAD] - t_disc), kp.ehb_mu_peak,
                               kp.ehb_mu_tpeak, kp.ehb_mu_curv, kp.ehb_mu_floor)
@@ -482,6 +492,7 @@ CHAIN_PARAM_DTYPE = np.dtype([
     ("corner_motor", "i8", (4,)), ("corner_share", "f8", (4,)), ("thermal_every", "i8"),
     ("book_eta", "f8"), ("ehb_actuates", "i8"),  # booked propulsion efficiency; 1: the EHB gives the regen
     ("regen_rise", "f8"),  # N m/s at the wheels per motor: rise limit of the regen given; 0: none
+    ("oem_mu_scale", "f8"), ("oem_mu_fade", "f8"),  # the chain's OEM friction belief (kernel_param_dtype)
 ], align=True)
 
 CHAIN_STATE_DTYPE = np.dtype([

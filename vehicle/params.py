@@ -140,6 +140,12 @@ class OEMBrakeParams(_Validated):
     friction_pad_temperature_weight: Scalar = _f(
         0.0, 1.0, "the plant's pad friction (OEM and EHB) follows the pad-disc contact temperature T_disc + w "
         "(T_pad - T_disc); 0: the disc surface alone, as the thesis's software assumes (4.3.1)", default=0.0)
+    pad_mu_scale_ratio: Scalar = _f(0.5, 1.5, "factor on both OEM pad mu(T) tables (a pad batch or bedding "
+                                    "level)", default=1.0)
+    pad_mu_fade_per_k2: Scalar = _f(
+        0.0, 1e-5, "relative fall of the OEM pads' friction with the square of the temperature above 20 degC, on "
+        "top of the tables: mu = scale * table(T) * max(1 - q max(T - 20, 0)^2, 0.1) (thesis 6.3.2: falling "
+        "continuously with temperature); 0: the tables alone", default=0.0)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -126,6 +126,8 @@ def kernel_params(p: PlantParams, n: int, road: np.ndarray, seeds: np.ndarray) -
 
     kp["oem_gain"] = gain("oem_brake")
     kp["mu_pad_w"] = E("oem_brake", "friction_pad_temperature_weight")
+    kp["oem_mu_scale"] = E("oem_brake", "pad_mu_scale_ratio")
+    kp["oem_mu_fade"] = E("oem_brake", "pad_mu_fade_per_k2")
     _abs_params(kp, p, E, dt)
     kp["ripple_phase"] = np.stack([np.random.default_rng([int(s), 7]).random(4) for s in seeds])
     if p.has_ehb:

@@ -172,24 +172,41 @@ def _delay(d: Drive, y: np.ndarray, delay_s: float) -> np.ndarray:
     return np.interp(t - delay_s, t, y)
 
 
-def _ehb_friction_vs_temperature(params: PlantParams, t: str) -> Effect:
-    """The EHB pad's parabola mu = peak - curvature (T - T_peak)^2: its curvature and, with it, its peak level
-    (a constant friction is the parabola's mean, below its peak: the two are one shape)."""
-    keys = ("ehb.pad_mu_curvature_per_k2", "ehb.pad_mu_peak")
+def _preset_vector(name: str, params: PlantParams, t: str, meaning: str, source: str,
+                   keys_bounds: tuple[tuple[str, float, float], ...]) -> Effect:
+    """An effect that is several preset parameters fitted together as one shape (absolute values; nominal: the
+    preset's; each bound widened to hold it)."""
+    keys = tuple(k for k, _, _ in keys_bounds)
     nom = [_scalar(params, k) for k in keys]
-    return Effect("ehb_pad_friction_vs_temperature", "plant", t,
-                  "how the EHB pad friction varies with temperature: curvature of its parabola and its peak level",
-                  "thesis 6.3.1 (figs. 53-54): mu = peak - curvature (T - T_peak)^2, no pressure dependence",
-                  (Param(keys[0], nom[0], 0.0, max(1e-5, nom[0]), "preset parameter"),
-                   Param(keys[1], nom[1], min(0.2, nom[1]), max(0.6, nom[1]), "preset parameter")),
+    return Effect(name, "plant", t, meaning, source,
+                  tuple(Param(k, n, min(lo, n), max(hi, n), "preset parameter")
+                        for (k, lo, hi), n in zip(keys_bounds, nom, strict=True)),
                   deltas=lambda th, d, p: {k: float(v) - n for k, v, n in zip(keys, th, nom, strict=True)},
                   preset_keys=lambda th, p: {k: float(v) for k, v in zip(keys, th, strict=True)},
                   signals=BRAKE_SIGNALS)
 
 
+def _ehb_friction_vs_temperature(params: PlantParams, t: str) -> Effect:
+    """The EHB pad's parabola mu = peak - curvature (T - T_peak)^2: its curvature and, with it, its peak level
+    (a constant friction is the parabola's mean, below its peak: the two are one shape)."""
+    return _preset_vector("ehb_pad_friction_vs_temperature", params, t,
+                          "how the EHB pad friction varies with temperature: curvature of its parabola and its peak "
+                          "level", "thesis 6.3.1 (figs. 53-54): mu = peak - curvature (T - T_peak)^2, no pressure "
+                          "dependence", (("ehb.pad_mu_curvature_per_k2", 0.0, 1e-5), ("ehb.pad_mu_peak", 0.2, 0.6)))
+
+
+def _oem_friction_vs_temperature(params: PlantParams, t: str) -> Effect:
+    """The OEM pads' friction as scale * table(T) * (1 - q max(T - 20 degC, 0)^2): its fade and, with it, its
+    level (a constant friction is the curve's mean, below its cold value: the two are one shape)."""
+    return _preset_vector("oem_pad_friction_vs_temperature", params, t,
+                          "how the OEM pad friction falls with temperature: a fade ~ (T - 20 degC)^2 and its level",
+                          "thesis 6.3.2 (fig. 56): OEM pad friction falling continuously with temperature",
+                          (("oem_brake.pad_mu_fade_per_k2", 0.0, 5e-6), ("oem_brake.pad_mu_scale_ratio", 0.7, 1.3)))
+
+
 def _brake_effects(params: PlantParams) -> list[Effect]:
     t = "torque_wheel"
-    out = []
+    out = [_oem_friction_vs_temperature(params, t)]
     if params.has_ehb:
         out += [
             _absolute("ehb_dead_time", "ehb.dead_time_s", 0.0, 0.2, t, "EHB actuator dead time",
