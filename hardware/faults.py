@@ -175,7 +175,8 @@ class _FaultyPolicy:
 
 def _policy(mode: str):
     def install(h, k0):
-        h.runner.policy = _FaultyPolicy(h.runner.policy, mode, k0, 1.5 * h.runner.config.period_s,
+        h.runner.policy = _FaultyPolicy(h.runner.policy, mode, k0,
+                                        1.5 * max(h.runner.config.period_s, h.runner.policy_budget_s),
                                         clock=h.runner.policy_clock)
 
     return install
@@ -274,7 +275,8 @@ FAULTS: dict[str, Fault] = {f.name: f for f in [
           "bus_off", _bus_off, _at(0), duration_periods=100),
     Fault("policy_raises", "the policy raises an exception", "policy_exception", _policy("raise"), _at(0)),
     Fault("policy_nan", "the policy returns NaN", "policy_nan", _policy("nan"), _at(0)),
-    Fault("policy_overrun", "the policy takes 1.5 periods", "policy_overrun", _policy("overrun"), _at(0)),
+    Fault("policy_overrun", "the policy takes 1.5 periods (1.5 budgets where its budget is longer)", "policy_overrun",
+          _policy("overrun"), _at(0)),
     Fault("estop", "the operator presses the e-stop", "estop", _operator("estop"), _at(0)),
     Fault("interlock_k15", "ignition K15 drops while active", "interlock",
           _set_at(lambda h: setattr(h.car.ehb, "k15_on", False)), _at(0)),

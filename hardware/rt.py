@@ -130,6 +130,7 @@ class StealCorrectedThreadClock:
 
         self._thread_time = time.thread_time
         self._tick_s = 1.0 / os.sysconf("SC_CLK_TCK")
+        self.tick_s = self._tick_s  # the steal counter's granularity: a steal below it may go uncredited
         self._last_steal = self._steal_ticks()
         self._credit_s = 0.0
 
