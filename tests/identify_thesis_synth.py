@@ -11,6 +11,8 @@ Decelerations, lap counts, ambient temperatures and the noise come from a seed t
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from vehicle.logs import MeasuredLog
@@ -58,16 +60,18 @@ def oem_fade(p: PlantParams) -> float:
     return float(-b / a)
 
 
-def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3), system: str = "ehb"
+def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3), system: str = "ehb",
+                    truth: PlantParams | None = None, torque_sensor: Callable | None = None
                     ) -> tuple[list[MeasuredLog], dict]:
     """n_drives logs of the thesis lap on the plant with the thesis friction; the truth {"effect", "value"}.
 
     system "ehb": the thesis software asks the EHB for 90 % of the braking (the EHB case of 6.4.3), rear torque
-    wheels; "oem": the driver's OEM brakes alone (the OEM case), front torque wheels."""
+    wheels; "oem": the driver's OEM brakes alone (the OEM case), front torque wheels. truth: the plant's preset
+    (default saab-93-ehb); torque_sensor: (t_s, true torque) -> what the torque wheel reads, before its noise."""
     if system not in ("ehb", "oem"):
         raise ValueError(f"system = {system!r}: expected 'ehb' or 'oem'")
     rng = np.random.default_rng([seed, 6433])
-    truth_p = load_preset("saab-93-ehb")
+    truth_p = truth if truth is not None else load_preset("saab-93-ehb")
     wheels = OEM_WHEELS if system == "oem" else TORQUE_WHEELS
     decel = rng.uniform(2.5, 3.5, n_drives)
     n_laps = rng.integers(laps[0], laps[1] + 1, n_drives)
@@ -113,6 +117,7 @@ def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3)
         for j, name in enumerate(cols):
             y = rec[i, keep, j]
             if name.startswith("torque_wheel"):
+                y = y if torque_sensor is None else torque_sensor(t, y)
                 y = np.round(y + rng.normal(0.0, TORQUE_NOISE_NM, y.shape))
             elif name.endswith("_pa"):
                 y = np.maximum(y + rng.normal(0.0, PRESSURE_NOISE_PA, y.shape), 0.0)
@@ -125,3 +130,56 @@ def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3)
         return logs, {"effect": "oem_pad_friction_vs_temperature", "value": oem_fade(truth_p)}
     return logs, {"effect": "ehb_pad_friction_vs_temperature",
                   "value": float(np.mean(truth_p.ehb.pad_mu_curvature_per_k2))}
+
+
+# ------------------------------------------------------------------------------------------ hidden rig effects
+# The brake library's effects hidden in the EHB campaign (make_lap_drives system "ehb": the thesis software asks
+# the EHB for 90 % of the lap's braking, rear torque wheels): what each injects and its range. The sizes are
+# ones a rig would see and large enough to stand above the torque wheels' noise (the floor, ~2.3 %). Not here:
+# the OEM pads' fade (the OEM campaign's own test: with 10 % OEM braking it cannot show) and the convection scale
+# (x2.5 moves the torque error by 0.3 points: it shows in disc temperatures, which this target does not score).
+RIG_DRIVES, RIG_LAPS = 5, (2, 2)  # five 2-lap drives: the seven hidden effects and the controls in ~2 min
+RIG_EFFECTS = ("ehb_dead_time", "ehb_apply_lag", "ehb_release_lag", "ehb_pad_friction_level",
+               "ehb_pad_friction_vs_temperature", "torque_wheel_sensor", "torque_wheel_delay")
+
+
+def rig_effect_of_seed(seed: int) -> str:
+    """Seeds 0..6 draw every RIG_EFFECTS entry once, in an order from the generator's own master seed."""
+    order = np.random.default_rng(20261216).permutation(len(RIG_EFFECTS))
+    return RIG_EFFECTS[int(order[seed % len(RIG_EFFECTS)])]
+
+
+def make_rig_drives(seed: int, effect: str | None) -> tuple[list[MeasuredLog], dict]:
+    """RIG_DRIVES EHB-campaign drives of RIG_LAPS laps with `effect` hidden (None: none); the truth {"effect",
+    "values"}: the injected value of each of the effect's parameters, by parameter name."""
+    rng = np.random.default_rng([seed, 9031])
+    p = load_preset("saab-93-ehb")
+    sign = 1.0 if rng.random() < 0.5 else -1.0
+    values: dict[str, float] = {}
+    truth, sensor = p, None
+    if effect == "ehb_dead_time":
+        values["ehb.dead_time_s"] = float(rng.uniform(0.10, 0.20))
+    elif effect == "ehb_apply_lag":
+        values["ehb.apply_time_constant_s"] = float(rng.uniform(0.13, 0.18))
+    elif effect == "ehb_release_lag":
+        values["ehb.release_time_constant_s"] = float(rng.uniform(0.08, 0.15))
+    elif effect == "ehb_pad_friction_level":
+        values["ehb.pad_mu_peak"] = float(np.mean(p.ehb.pad_mu_peak)) * (1.0 + sign * rng.uniform(0.10, 0.15))
+    elif effect == "ehb_pad_friction_vs_temperature":
+        values["ehb.pad_mu_curvature_per_k2"] = float(rng.uniform(2.0e-6, 2.6e-6))
+        values["ehb.pad_mu_peak"] = float(np.mean(p.ehb.pad_mu_peak))
+    elif effect == "torque_wheel_sensor":  # each wheel's offset: the target, their sum, sees it twice
+        gain, offset = 1.0 + sign * rng.uniform(0.06, 0.10), float(rng.uniform(15.0, 30.0)) * -sign
+        values = {"torque_gain": gain, "torque_offset_nm": len(TORQUE_WHEELS) * offset}
+        sensor = lambda t, y: gain * y + offset  # noqa: E731
+    elif effect == "torque_wheel_delay":
+        delay = float(rng.uniform(0.10, 0.30))
+        values = {"torque_delay_s": delay}
+        sensor = lambda t, y: np.interp(t - delay, t, y)  # noqa: E731
+    elif effect is not None:
+        raise ValueError(f"effect = {effect!r}: expected one of {RIG_EFFECTS} or None")
+    plant_keys = {k: v for k, v in values.items() if "." in k}
+    if plant_keys:
+        truth = p.replace(**plant_keys)
+    logs, _ = make_lap_drives(seed, n_drives=RIG_DRIVES, laps=RIG_LAPS, truth=truth, torque_sensor=sensor)
+    return logs, {"effect": effect, "values": values}

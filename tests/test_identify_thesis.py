@@ -17,10 +17,18 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from identify_thesis_synth import constant_friction, constant_oem_friction, make_lap_drives  # noqa: E402
+from identify_thesis_synth import (  # noqa: E402
+    RIG_EFFECTS,
+    constant_friction,
+    constant_oem_friction,
+    make_lap_drives,
+    make_rig_drives,
+    rig_effect_of_seed,
+)
 
 from vehicle import validation as V  # noqa: E402
-from vehicle.identify import calibrate  # noqa: E402
+from vehicle.identify import calibrate, calibrate_many  # noqa: E402
+from vehicle.identify.library import library_names  # noqa: E402
 from vehicle.params import load_preset  # noqa: E402
 
 SEED = 7
@@ -115,3 +123,51 @@ def test_calibrate_names_the_oem_friction_fade(thesis_car):
     fitted = mu0 * scale["value"] * (1.0 - fade["value"] * (temps - 20.0) ** 2)
     np.testing.assert_allclose(fitted, np.interp(temps, t_tab, mu_tab), atol=0.004)
     assert 0.3 * truth["value"] < fade["value"] < 1.5 * truth["value"], (fade, truth)
+
+
+# ------------------------------------------------------------------------------------------ hidden rig effects
+# parameter tolerance (absolute), stated here and in docs/calibration.md
+RIG_TOLERANCE = {"ehb.dead_time_s": 0.01, "ehb.apply_time_constant_s": 0.01, "ehb.release_time_constant_s": 0.01,
+                 "ehb.pad_mu_peak": 0.005, "ehb.pad_mu_curvature_per_k2": 0.15e-6, "torque_gain": 0.015,
+                 "torque_offset_nm": 10.0, "torque_delay_s": 0.02}
+RIG_CONTROL_SEEDS = (100, 101, 102)
+
+
+@pytest.fixture(scope="module")
+def rig(thesis_car):
+    """Seeds 0..6 (every RIG_EFFECTS entry once) and three effect-free seeds: one batched screening run."""
+    made = [make_rig_drives(s, rig_effect_of_seed(s)) for s in range(len(RIG_EFFECTS))]
+    made += [make_rig_drives(s, None) for s in RIG_CONTROL_SEEDS]
+    res = calibrate_many(thesis_car, [m[0] for m in made])
+    return [(truth, r.as_json()) for (_, truth), r in zip(made, res, strict=True)]
+
+
+def test_rig_generator_covers_the_brake_library(thesis_car):
+    """Every brake-library effect is hidden somewhere: RIG_EFFECTS here, the OEM fade in its own campaign
+    (test_calibrate_names_the_oem_friction_fade); only the convection scale is not (docs/calibration.md)."""
+    drawn = {rig_effect_of_seed(s) for s in range(len(RIG_EFFECTS))}
+    assert drawn == set(RIG_EFFECTS)
+    assert set(library_names(thesis_car, "torque_wheel")) - drawn == {"oem_pad_friction_vs_temperature",
+                                                                       "convection_scale"}
+
+
+@pytest.mark.parametrize("seed", range(len(RIG_EFFECTS)))
+def test_hidden_rig_effect_named_fitted_and_cut(rig, seed):
+    truth, j = rig[seed]
+    assert j["findings"], f"seed {seed}: {truth} not found; candidates {j['candidates']}"
+    top = j["findings"][0]
+    partners = {n for pair in j["not_separable"] for n in pair if top["effect"] in pair}
+    assert top["effect"] == truth["effect"] or truth["effect"] in partners, (seed, truth, top["effect"])
+    before, after = j["baseline"]["median_held_out_error"], j["final"]["median_held_out_error"]
+    assert after <= 0.4 * before, (seed, truth, before, after)  # held-out error cut by >= 60 %
+    params = (top["parameters"] if top["effect"] == truth["effect"] else
+              next(c["parameters"] for c in j["candidates"] if c["effect"] == truth["effect"]))
+    fitted = {q["name"]: q["value"] for q in params}
+    for name, value in truth["values"].items():
+        assert abs(fitted[name] - value) <= RIG_TOLERANCE[name], (seed, name, fitted[name], value)
+
+
+def test_effect_free_rig_drives_give_no_finding(rig):
+    for (truth, j), seed in zip(rig[len(RIG_EFFECTS):], RIG_CONTROL_SEEDS, strict=True):
+        assert truth["effect"] is None
+        assert not j["findings"], (seed, [(f["effect"], f["p_value"]) for f in j["findings"]])

@@ -301,9 +301,10 @@ def _gauss_newton(params: PlantParams, drives: Sequence[Drive], lins: list[F.Lin
     by the plant there (one batched run per iteration, one env per drive and candidate) and its linear model
     updated through both points (fit.secant_update); it moves to the new point when the plant's own cost falls
     there, else stays and keeps the updated slope, and is cross-validated again. After the first iteration
-    only the `keep` best (held-out error) go on. Sensor-only candidates are exact already."""
-    active = [j for j in idx if F.moved(lins[j], cvs[j].x_all)
-              and any(e.kind != "sensor" for e in lins[j].model.effects)]
+    only the `keep` best (held-out error) go on. Sensor-only candidates take the same steps (their plant
+    envs are the nominal ones): a gain and offset are exact at once, a delay is not linear in its value (a
+    0.24 s torque-wheel delay, linearised at zero, fitted 0.14 s)."""
+    active = [j for j in idx if F.moved(lins[j], cvs[j].x_all)]
     cost = {j: F.cost(lins[j], lins[j].x0, drives) for j in active}
     for it in range(F.GN_ITERATIONS):
         if not active:
