@@ -9,12 +9,12 @@ the logged one byte for byte.
 from __future__ import annotations
 
 import collections
-import time
 from pathlib import Path
 
 import can
 
 from .dbc import CMD, codec
+from .rt import time_as_simulation
 from .runner import Runner, RunnerConfig
 
 
@@ -47,7 +47,7 @@ def replay_log(path: str | Path, policy, setup="saab-93-ehb", config: RunnerConf
     cmd_id = codec().spec(CMD).frame_id
     bus = ReplayBus()
     runner = Runner(bus, policy, setup, config)
-    runner.policy_clock = time.thread_time  # as in the SIL: CPU time, so preemption does not read as an overrun
+    time_as_simulation(runner)  # as the lock-step SIL: preemption and steal do not read as an overrun
     periods = read_periods(path)
     compared = identical = 0
     first_difference = None

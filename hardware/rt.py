@@ -111,6 +111,16 @@ def exit(st: RealtimeState) -> None:
         sys.setswitchinterval(st._old_switch)
 
 
+def time_as_simulation(runner) -> None:
+    """Time a runner's policy as a simulation does (lock-step SIL, log replay), not as the car does: on this
+    thread's CPU time less the steal the host took (StealCorrectedThreadClock), against the period plus one
+    tick of the steal counter (a steal shorter than a tick may go uncredited and read as the policy's work),
+    or the configured budget where that is longer."""
+    clock = StealCorrectedThreadClock()
+    runner.policy_clock = clock
+    runner.policy_budget_s = max(runner.policy_budget_s, runner.config.period_s + clock.tick_s)
+
+
 class StealCorrectedThreadClock:
     """This thread's CPU time (s) less the time the hypervisor stole from the machine's CPUs.
 

@@ -259,11 +259,10 @@ def run_sil(policy, preset: str | CarSetup = "saab-93-ehb", cycle="wltc3b", road
                            period_s=period, n_log_rows=n_max + 1, sbc=sbc)
         runner = runner_factory(runner_bus, policy, setup, cfg, out_dir=out_dir, stem="sil")
         # a simulation, not the car: a policy overruns by its own work, not when other processes preempt this one
-        runner.policy_clock = clock = rt.StealCorrectedThreadClock()  # the VM's steal is not the policy's work
-        if not realtime:  # lock step: an overrun is past the period plus the steal counter's granularity (one
-            # tick, 10 ms: a steal shorter than a tick may not move /proc/stat's counter, so the clock cannot
-            # credit it; a 0.6 ms torch call read 10.1 ms once on the 2-core VM)
-            runner.policy_budget_s = max(runner.policy_budget_s, period + clock.tick_s)
+        if realtime:  # the VM's steal is not the policy's work; the car's budget
+            runner.policy_clock = rt.StealCorrectedThreadClock()
+        else:  # lock step: past the period plus one steal tick (a 0.6 ms torch call read 10.1 ms once here)
+            rt.time_as_simulation(runner)
         runner.chain.kp["ambient"][:] = car.plant.kp["ambient"]
         runner.chain.reset()
         runner.obs.reset(car.plant.meas)
