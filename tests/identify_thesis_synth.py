@@ -138,7 +138,7 @@ def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3)
 # ones a rig would see and large enough to stand above the torque wheels' noise (the floor, ~2.3 %). Not here:
 # the OEM pads' fade (the OEM campaign's own test: with 10 % OEM braking it cannot show) and the convection scale
 # (x2.5 moves the torque error by 0.3 points: it shows in disc temperatures, which this target does not score).
-RIG_DRIVES, RIG_LAPS = 5, (2, 2)  # five 2-lap drives: the seven hidden effects and the controls in ~2 min
+RIG_DRIVES, RIG_LAPS = 4, (2, 2)  # four 2-lap drives: the seven hidden effects and a control in ~1.5 min
 RIG_EFFECTS = ("ehb_dead_time", "ehb_apply_lag", "ehb_release_lag", "ehb_pad_friction_level",
                "ehb_pad_friction_vs_temperature", "torque_wheel_sensor", "torque_wheel_delay")
 

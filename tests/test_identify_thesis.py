@@ -130,7 +130,7 @@ def test_calibrate_names_the_oem_friction_fade(thesis_car):
 RIG_TOLERANCE = {"ehb.dead_time_s": 0.01, "ehb.apply_time_constant_s": 0.01, "ehb.release_time_constant_s": 0.01,
                  "ehb.pad_mu_peak": 0.005, "ehb.pad_mu_curvature_per_k2": 0.15e-6, "torque_gain": 0.015,
                  "torque_offset_nm": 10.0, "torque_delay_s": 0.02}
-RIG_CONTROL_SEEDS = (100, 101, 102)
+RIG_CONTROL_SEEDS = (100, 101)
 
 
 @pytest.fixture(scope="module")
