@@ -139,8 +139,7 @@ class StealCorrectedThreadClock:
         import time
 
         self._thread_time = time.thread_time
-        self._tick_s = 1.0 / os.sysconf("SC_CLK_TCK")
-        self.tick_s = self._tick_s  # the steal counter's granularity: a steal below it may go uncredited
+        self.tick_s = 1.0 / os.sysconf("SC_CLK_TCK")  # the steal counter's granularity: below it, uncredited
         self._last_steal = self._steal_ticks()
         self._credit_s = 0.0
 
@@ -156,6 +155,6 @@ class StealCorrectedThreadClock:
     def __call__(self) -> float:
         s = self._steal_ticks()
         if s is not None and self._last_steal is not None and s > self._last_steal:
-            self._credit_s += (s - self._last_steal + 1) * self._tick_s
+            self._credit_s += (s - self._last_steal + 1) * self.tick_s
         self._last_steal = s
         return self._thread_time() - self._credit_s

@@ -108,8 +108,9 @@ def test_calibrate_names_the_oem_friction_fade(thesis_car):
     assert top["effect"] == truth["effect"] == "oem_pad_friction_vs_temperature", (top["effect"], j["candidates"])
     assert len(j["findings"]) == 1, [f["effect"] for f in j["findings"]]
     before, after = j["baseline"]["median_held_out_error"], j["final"]["median_held_out_error"]
-    floor = calibrate(thesis_car, logs, candidates=["torque_wheel_delay"]).as_json()["baseline"]
-    floor = floor["median_held_out_error"]
+    true_model = calibrate(thesis_car, logs).as_json()  # the plant's own preset: nothing to find, only the floor
+    assert not true_model["findings"], [f["effect"] for f in true_model["findings"]]
+    floor = true_model["baseline"]["median_held_out_error"]
     assert before >= floor + 0.5, (before, floor)  # the flat table is measurably off (2.3 % against 1.6 %)
     assert after <= 0.75 * before and after <= floor + 0.25, (before, after, floor)
     par = {q["name"]: q for q in top["parameters"]}
