@@ -62,7 +62,7 @@ def test_steal_corrected_clock_never_reads_a_steal_as_work(monkeypatch):
     monkeypatch.setattr(rt.StealCorrectedThreadClock, "_steal_ticks", staticmethod(lambda: steal[0]))
     clock = rt.StealCorrectedThreadClock()
     clock._thread_time = lambda: thread[0]
-    tick = clock._tick_s
+    tick = clock.tick_s
     t0 = clock()
     thread[0] += 0.0901  # the host takes the vCPU for 90.1 ms (9 ticks of 10 ms counted) during a 0.1 ms call
     steal[0] += round(0.09 / tick)
