@@ -44,7 +44,6 @@ from .dbc import (
     OPERATOR,
     REQUIRED_INPUTS,
     Codec,
-    FrameError,
     codec,
 )
 from .gate import GateConfig, GateInputs, GateOutput, GateState, SafetyGate
@@ -97,56 +96,46 @@ class RunnerConfig:
                              "expected (0, 1]")
 
 
-def _as_slice(ix: np.ndarray) -> slice | np.ndarray:
-    """ix as a slice where it is a contiguous ascending run (a slice copies without fancy indexing)."""
-    if ix.size and np.array_equal(ix, np.arange(ix[0], ix[0] + ix.size)):
-        return slice(int(ix[0]), int(ix[0]) + ix.size)
-    return ix
-
-
 class InputMonitor:
-    """Per input message: the latest valid payload, its age in periods and its counter (panda's rx checks)."""
+    """Per input message: the latest valid payload, its age in periods and its counter (panda's rx checks).
+
+    A period's frames are checked and decoded together by the codec's compiled table (hardware.dbc.FrameTable);
+    `values[name]` is a view of the latest valid payload, `updated` the messages that arrived valid since
+    `begin_cycle`."""
 
     def __init__(self, cdc: Codec, names, period_s: float, stale_cycles: int) -> None:
         self.codec = cdc
         self.names = tuple(names)
-        self.name_of = {cdc.spec(n).frame_id: n for n in self.names}
         self.limit = {n: stale_cycles * max(1, round(cdc.spec(n).cycle_time_s / period_s)) for n in self.names}
-        self.age = dict.fromkeys(self.names, 1 << 30)
-        self.counter: dict[str, int | None] = dict.fromkeys(self.names)
-        self.values = {n: np.zeros(len(cdc.spec(n).signals)) for n in self.names}
-        self._spare = {n: np.zeros_like(v) for n, v in self.values.items()}  # decoded into; swapped in if valid
-        self.updated: set[str] = set()
+        self.table = cdc.table(self.names, [self.limit[n] for n in self.names])
+        self.values = {n: self.table.row(n) for n in self.names}
+        self._row = {n: i for i, n in enumerate(self.names)}
 
     def begin_cycle(self) -> None:
-        for n in self.names:
-            self.age[n] += 1
+        self.table.begin_cycle()
+
+    def accept_all(self, frames) -> list[tuple[str, str]]:
+        """Take frames (frame_id, data, is_extended) in arrival order: (fault name, reason) of each bad one."""
+        return self.table.check(frames)
 
     def accept(self, msg: can.Message) -> tuple[str, str] | None:
         """Take a frame: None if valid (or not an input), else (fault name, reason)."""
-        name = self.name_of.get(msg.arbitration_id)
-        if name is None:
-            return None
-        vals = self._spare[name]
-        try:
-            _, ctr = self.codec.decode_into(msg.arbitration_id, msg.data, vals, msg.is_extended_id)
-        except FrameError as e:
-            return e.kind, str(e)
-        prev = self.counter[name]
-        self.counter[name] = ctr
-        if prev is not None and self.age[name] <= self.limit[name] and ctr != (prev + 1) & 0xF:
-            kind = "repeated" if ctr == prev else "skipped"
-            return "counter", f"{name}: counter {ctr} after {prev} ({kind})"
-        self._spare[name], self.values[name] = self.values[name], vals
-        self.age[name] = 0
-        self.updated.add(name)
-        return None
+        bad = self.table.check(((msg.arbitration_id, msg.data, msg.is_extended_id),))
+        return bad[0] if bad else None
+
+    @property
+    def updated(self) -> set[str]:
+        return {self.names[i] for i in np.flatnonzero(self.table.updated)}
+
+    def age(self, name: str) -> int:
+        return int(self.table.age[self._row[name]])
 
     def fresh(self, name: str) -> bool:
-        return self.age[name] <= self.limit[name]
+        return self.table.age[self._row[name]] <= self.limit[name]
 
     def stale(self, names) -> list[str]:
-        return [n for n in names if not self.fresh(n)]
+        age = self.table.age
+        return [n for n in names if age[self._row[n]] > self.limit[n]]
 
 
 def control_spec(setup: CarSetup, obs: ObservationBuilder, n_motors: int, period_s: float) -> ControlSpec:
@@ -265,13 +254,12 @@ class Runner:
         self._warm_up_policy()
         self.gate = SafetyGate(cfg.gate)
         self.inputs = InputMonitor(self.codec, (*CAR_FRAMES, *EHB_FRAMES, OPERATOR), cfg.period_s, cfg.stale_cycles)
+        self._warm_up_codec()
         self.meas = np.zeros((1, K.N_MEAS))
-        self._scatter = {}  # frame -> (its payload positions, their measured-signal columns): slices where contiguous
-        for name in (*CAR_FRAMES, *EHB_FRAMES):
-            sig = self.codec.spec(name).signals
-            cols = np.array([MEASURED_INDEX.get(s, -1) for s in sig])
-            if np.any(cols >= 0):
-                self._scatter[name] = (_as_slice(np.flatnonzero(cols >= 0)), _as_slice(cols[cols >= 0]))
+        # each valid frame's measured signals land in the chain's measured row as the frame is decoded
+        self.inputs.table.scatter(self.meas[0], {n: np.array([MEASURED_INDEX.get(s, -1)
+                                                             for s in self.codec.spec(n).signals])
+                                                 for n in (*CAR_FRAMES, *EHB_FRAMES)})
         def pick(frame: str, *signals: str) -> itemgetter:  # the gate's signals out of a frame's payload
             return itemgetter(*(self.codec.spec(frame).signals.index(s) for s in signals))
 
@@ -326,15 +314,28 @@ class Runner:
                 break
         self.policy.reset()
 
+    def _warm_up_codec(self) -> None:
+        """Compile (or load from numba's cache) the codec's kernels here, not in the loop's first periods, on a
+        throwaway table of the same types as the live one."""
+        name = self.inputs.names[0]
+        data = self.codec.encode(name, np.zeros(len(self.codec.spec(name).signals)), 0)
+        self.codec.table(self.inputs.names, list(self.inputs.limit.values())).check(
+            ((self.codec.spec(name).frame_id, data, False),))
+
     # ------------------------------------------------------------------ one period
     def _drain(self, now: float, faults: list) -> None:
+        """Read every queued frame; the inputs are checked and decoded in one compiled call at the end (and
+        before any other fault, so that faults keep the frames' order)."""
+        frames: list = []
         while True:
             try:
                 msg = self.bus.recv(0.0)
             except can.CanError as e:
+                faults.extend(self.inputs.accept_all(frames))
                 faults.append(("bus_off", f"receive failed: {e}"))
                 return
             if msg is None:
+                faults.extend(self.inputs.accept_all(frames))
                 return
             if self.recorder is not None:
                 msg.timestamp = now
@@ -342,17 +343,19 @@ class Runner:
                 self.recorder.frame(msg)
             if msg.is_error_frame:
                 if msg.arbitration_id & CAN_ERR_BUSOFF:
+                    faults.extend(self.inputs.accept_all(frames))
+                    frames.clear()
                     faults.append(("bus_off", "error frame: controller bus-off"))
                 continue
             if msg.arbitration_id in self._tx_ids and not msg.is_extended_id:
                 if (msg.arbitration_id, bytes(msg.data)) in self._sent_recent:
                     continue  # our own frame looped back (udp_multicast, socketcan loopback)
+                faults.extend(self.inputs.accept_all(frames))
+                frames.clear()
                 faults.append(("foreign_sender", f"frame 0x{msg.arbitration_id:X} "
                                f"({self.codec.by_id[msg.arbitration_id].name}) from another sender"))
                 continue
-            bad = self.inputs.accept(msg)
-            if bad is not None:
-                faults.append(bad)
+            frames.append((msg.arbitration_id, msg.data, msg.is_extended_id))
 
     def _chain_request(self, regen_nm: np.ndarray) -> np.ndarray:
         """The emulation chain's EHB pressure requests (4,) Pa for this period's regen request (1, n_motors),
@@ -362,12 +365,7 @@ class Runner:
 
     def _gate_inputs(self, faults: list, inputs_fresh: bool) -> GateInputs:
         inp = self.inputs
-        m = self.meas[0]
-        for name in inp.updated:  # the frames that arrived valid this period
-            if name in self._scatter:
-                idx, cols = self._scatter[name]
-                m[cols] = inp.values[name][idx]
-        inp.updated.clear()
+        m = self.meas[0]  # (the frames decoded this period have already written their measured signals here)
         vals = inp.values
         acc, p_fl, p_fr = self._pick_front(vals[EHB_FRONT].tolist())
         ready, fault, remote, usam, k15, p_rl, p_rr = self._pick_rear(vals[EHB_REAR].tolist())
@@ -397,7 +395,7 @@ class Runner:
         stale = self.inputs.stale(REQUIRED_INPUTS)
         if stale and self.gate.state in (GateState.ARMED, GateState.ACTIVE):
             n = stale[0]
-            faults.append(("input_stale", f"{n}: no valid frame for {self.inputs.age[n]} periods "
+            faults.append(("input_stale", f"{n}: no valid frame for {self.inputs.age(n)} periods "
                            f"(limit {self.inputs.limit[n]})"))
         if self.recorder is not None:
             problem = self.recorder.healthy()

@@ -11,6 +11,7 @@ both traces go through the same metrics (regen_env.metrics).
 from __future__ import annotations
 
 import math
+import queue
 import threading
 import time
 import uuid
@@ -21,6 +22,7 @@ from pathlib import Path
 import can
 import numpy as np
 from can.interfaces.virtual import VirtualBus
+from can.interfaces.virtual import channels_lock as virtual_channels_lock
 
 from regen_env.core import CarSetup, RegenCore, car_setup
 from regen_env.evaluate import _Recorder, rollout
@@ -59,7 +61,15 @@ def make_bus(interface: str, channel: str, **kwargs) -> can.BusABC:
 
 class _VirtualBus(VirtualBus):
     """python-can's virtual bus, handing each receiver a plain copy of the frame instead of a deepcopy (which
-    costs more than the rest of a SIL period)."""
+    costs more than the rest of a SIL period), through a C queue (queue.SimpleQueue, unbounded as the virtual
+    bus's default) instead of queue.Queue's Python locks and conditions: the transport of the SIL bench is not
+    the runner's work, and cost ~10 us per frame received."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        with virtual_channels_lock:
+            i = next(k for k, q in enumerate(self.channel) if q is self.queue)
+            self.queue = self.channel[i] = queue.SimpleQueue()
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()

@@ -75,6 +75,21 @@ def test_fast_codec_agrees_with_cantools(name, counter, data):
     assert bytes(msg.encode(fields, strict=False)) == bytes(raw)
 
 
+@given(st.sampled_from(sorted(CDC.by_name)), st.binary(min_size=7, max_size=7))
+@settings(max_examples=200, deadline=None)
+def test_compiled_decoder_reads_any_payload_as_cantools_does(name, head):
+    """Random raw bytes (every bit pattern, not only what our encoder writes) with a valid checksum: the
+    compiled decoder gives cantools' values and counter."""
+    sp = CDC.spec(name)
+    raw = bytearray(head) + bytes(1)
+    raw[7] = checksum(sp.frame_id, raw)
+    ref = CDC.db.get_message_by_name(name).decode(bytes(raw), decode_choices=False, scaling=True)
+    _, got, ctr = CDC.decode(sp.frame_id, raw)
+    assert ctr == ref["counter"]
+    for s, g in zip(sp.signals, got, strict=True):
+        assert g == pytest.approx(float(ref[s]), rel=1e-12, abs=1e-12)
+
+
 def test_sensor_values_outside_the_range_saturate():
     sp = CDC.spec("WHEEL_SPEEDS_FRONT")
     raw = CDC.encode("WHEEL_SPEEDS_FRONT", [1e6, -1e6, np.nan], 0)
@@ -139,6 +154,35 @@ def test_fuzz_input_monitor_random_frames_never_crash_and_never_pass_garbage(fra
             assert np.all(np.isfinite(v))
 
 
+@given(st.lists(st.tuples(st.sampled_from(sorted(CDC.by_id) + [0x7FF]), st.integers(0, 15), st.booleans(),
+                          st.sampled_from((8, 8, 8, 7))), min_size=1, max_size=80))
+@settings(max_examples=100, deadline=None)
+def test_a_period_of_frames_checked_in_one_call_matches_frame_by_frame(frames):
+    """The runner checks a period's frames in one compiled call (in chunks beyond the table's capacity): the
+    same faults in the same order and the same payloads as taking them one at a time."""
+    from hardware.runner import InputMonitor
+
+    names = (*CAR_FRAMES, "EHB_STATUS_FRONT", "EHB_STATUS_REAR", "OPERATOR")
+    batch, single = (InputMonitor(CDC, names, 0.01, 3) for _ in range(2))
+    msgs = []
+    for k, (fid, ctr, good_crc, dlc) in enumerate(frames):
+        sp = CDC.by_id.get(fid)
+        data = CDC.encode(sp.name, sp.phys_min + (k % 7) / 7 * (sp.phys_max - sp.phys_min), ctr) if sp else \
+            bytearray(8)
+        if not good_crc:
+            data[7] ^= 0x5A
+        msgs.append((fid, bytes(data[:dlc]), False))
+    batch.begin_cycle()
+    single.begin_cycle()
+    got = batch.accept_all(msgs)
+    want = [bad for m in msgs if (bad := single.accept(can.Message(arbitration_id=m[0], data=m[1],
+                                                                          is_extended_id=False)))]
+    assert got == want
+    assert batch.updated == single.updated
+    for n in names:
+        assert np.array_equal(batch.values[n], single.values[n]) and batch.age(n) == single.age(n)
+
+
 def test_a_frame_out_of_sequence_is_faulted_and_its_payload_never_used():
     """panda's rx check: a skipped or repeated counter faults, and the last valid payload stays in use."""
     from hardware.runner import InputMonitor
@@ -151,7 +195,6 @@ def test_a_frame_out_of_sequence_is_faulted_and_its_payload_never_used():
     assert mon.accept(frame([0.05, 30e5, 20e5, 1.0], 3)) is None
     kept = mon.values["BRAKE"].copy()
     assert kept[1] == pytest.approx(30e5, rel=1e-3)
-    mon.updated.clear()
     # a skip to 5, then 5 again: the monitor follows the last counter it saw (as panda's rx checks do)
     for ctr, kind in ((5, "skipped"), (5, "repeated")):
         mon.begin_cycle()
