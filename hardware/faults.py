@@ -236,8 +236,8 @@ class _BadChainRunner(Runner):
 
     corrupt: Callable[[int, np.ndarray], np.ndarray] | None = None
 
-    def _chain_request(self, regen_nm):
-        p = super()._chain_request(regen_nm)
+    def _chain_request(self):
+        p = super()._chain_request()
         return p if self.corrupt is None else self.corrupt(self.cycles, p)
 
 

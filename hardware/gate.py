@@ -186,13 +186,15 @@ class SafetyGate:
         cfg = self.config
         expected = self._history[self._oldest]
         measured = np.asarray(inp.measured_pa, dtype=np.float64).tolist()
-        err = [abs(m - e) for m, e in zip(measured, expected, strict=True)]
-        bound = [max(cfg.mismatch_bound_pa, cfg.mismatch_fraction * e) for e in expected]
-        if all(e <= b for e, b in zip(err, bound, strict=True)):  # a NaN measurement compares False: a mismatch
+        b0, frac = cfg.mismatch_bound_pa, cfg.mismatch_fraction
+        # (one loop of floats: this runs every period; a NaN measurement compares False, a mismatch)
+        if all(abs(m - e) <= (b0 if b0 >= frac * e else frac * e) for m, e in zip(measured, expected, strict=True)):
             self._mismatch_count = 0
         else:
             self._mismatch_count += 1
         if self._mismatch_count >= cfg.mismatch_periods:
+            err = [abs(m - e) for m, e in zip(measured, expected, strict=True)]
+            bound = [max(b0, frac * e) for e in expected]
             k = max(range(4), key=lambda j: err[j] - bound[j] if math.isfinite(err[j]) else math.inf)
             self._latch("pressure_mismatch", f"EHB corner {('fl', 'fr', 'rl', 'rr')[k]}: measured "
                         f"{float(inp.measured_pa[k]) / 1e5:.2f} bar, requested {expected[k] / 1e5:.2f} bar for "
@@ -267,7 +269,7 @@ class SafetyGate:
             self.state = GateState.ACTIVE
             self.events.append(("active", "", "EHB follows the requests"))
         # the request: passed only while ACTIVE, and only within every limit
-        out = np.zeros(4)
+        out = None
         enable = False
         if self.state == GateState.ACTIVE and before == GateState.ACTIVE:
             name, reason = self._limits(r)
@@ -283,7 +285,11 @@ class SafetyGate:
         elif requested and self.state != GateState.FAULT and before != GateState.ACTIVE:
             # (the period of a disarm still carries the active period's request: blocked, not a fault)
             self._latch("request_not_active", f"pressure request {req.max() / 1e5:.2f} bar while disarmed")
-        self._prev_sent = sent = tuple(out.tolist())
+        if out is None:
+            out, sent = np.zeros(4), (0.0, 0.0, 0.0, 0.0)
+        else:
+            sent = tuple(r)  # (the request passed unchanged)
+        self._prev_sent = sent
         self._history[self._oldest] = sent  # the oldest entry gives way to this period's
         self._oldest = (self._oldest + 1) % len(self._history)
         latched = self.fault_name if self.state == GateState.FAULT and before != GateState.FAULT else ""

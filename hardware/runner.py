@@ -248,6 +248,7 @@ class Runner:
         self.obs = ObservationBuilder(car, self.chain, cfg.period_s, self.setup.measured_driveline)
         self.spec = control_spec(self.setup, self.obs, self.chain.n_motors, cfg.period_s)
         self.peak_nm = np.asarray(self.spec.peak_wheel_torque_nm)
+        self._peak_nm = tuple(float(x) for x in self.peak_nm.flat)
         self.policy = load_policy(policy)
         self.policy.bind(self.spec, 1)
         one_torch_thread()
@@ -276,6 +277,7 @@ class Runner:
         self._undriven_radius_m = float(np.max(per_env(radius, 1)))
         self._tx_ids = {self.codec.spec(CMD).frame_id, self.codec.spec(HEARTBEAT).frame_id}
         self._cmd_counter = 0
+        self._cmd_values = np.zeros(len(self.codec.spec(CMD).signals))  # the command frame's payload, reused
         self._active_periods = 0  # periods the policy's request has been passed since the gate turned ACTIVE
         self._sent_recent: collections.deque = collections.deque(maxlen=8)
         self._hb_counter = 0
@@ -357,10 +359,9 @@ class Runner:
                 continue
             frames.append((msg.arbitration_id, msg.data, msg.is_extended_id))
 
-    def _chain_request(self, regen_nm: np.ndarray) -> np.ndarray:
-        """The emulation chain's EHB pressure requests (4,) Pa for this period's regen request (1, n_motors),
-        which cycle() keeps finite and >= 0 (so the chain's own argument checks are skipped)."""
-        self._regen_wheel_nm[:, :self.chain.n_motors] = regen_nm
+    def _chain_request(self) -> np.ndarray:
+        """The emulation chain's EHB pressure requests (4,) Pa for this period's regen request (the chain input
+        _regen_wheel_nm, which cycle() keeps finite and >= 0, so the chain's own argument checks are skipped)."""
         return self.chain.advance_measured(self.meas, self._regen_wheel_nm)[0].copy()
 
     def _gate_inputs(self, faults: list, inputs_fresh: bool) -> GateInputs:
@@ -420,17 +421,18 @@ class Runner:
                            f"{self.policy_budget_s * 1e3:.2f} ms"))
         self.last_action = action
         allowed = self.gate.state == GateState.ACTIVE and not faults
-        if allowed:  # (clip without np.clip's overhead: the action is finite here)
+        regen = self._regen_wheel_nm[0]  # the chain kernel's regen input (all motor slots; unused ones stay 0)
+        if allowed:  # (clipped in floats: a ufunc costs ~2 us on a 1-element array; the action is finite here)
             self._active_periods += 1
             ramp = cfg.engage_ramp_s
             engaged = 1.0 if ramp <= 0.0 else min(1.0, self._active_periods * cfg.period_s / ramp)
-            np.multiply(np.minimum(np.maximum(action, 0.0), 1.0), self.peak_nm, out=self.regen_nm)
-            if engaged < 1.0:
-                self.regen_nm *= engaged
+            for i, (a, peak) in enumerate(zip(action.flat, self._peak_nm, strict=True)):
+                regen[i] = (0.0 if a <= 0.0 else peak if a >= 1.0 else a * peak) * engaged
         else:
             self._active_periods = 0
-            self.regen_nm[...] = 0.0
-        request = self._chain_request(self.regen_nm)
+            regen[:self.chain.n_motors] = 0.0
+        self.regen_nm[0] = regen[:self.chain.n_motors]
+        request = self._chain_request()
         out = self.gate.step(inp, request)
         self._send_command(now, out)
         self.cycles += 1
@@ -466,8 +468,13 @@ class Runner:
         return True
 
     def _send_command(self, now: float, out: GateOutput) -> None:
-        p = out.pressure_pa if out.enable else np.zeros(4)
-        if self._send(CMD, (*p, 1.0 if out.enable else 0.0), self._cmd_counter, now):
+        v = self._cmd_values
+        if out.enable:
+            v[:4] = out.pressure_pa
+            v[4] = 1.0
+        else:
+            v[:] = 0.0
+        if self._send(CMD, v, self._cmd_counter, now):
             self._cmd_counter = (self._cmd_counter + 1) & 0xF
             self.send_times.append(time.perf_counter())
 
