@@ -325,10 +325,14 @@ def suite_metrics(traces: Sequence[Trace], settings: MetricSettings = MetricSett
             bins, sample-weighted: sqrt(sum_b sum_i (d_i - mean_b)^2 / N) [m/s^2]; spread across speeds and
             events at one pedal travel; 0 without samples.
         pedal_map_deviation_mps2: RMS of (-accel - reference_decel) [m/s^2]; 0 without samples.
-        jerk_rms, jerk_peak: RMS and max |d accel/dt| (np.gradient) over regen-transition samples [m/s^3]:
-            within transition_window_s of |d regen torque/dt| > transition_torque_rate_nm_per_s, plus the last
-            stop_window_s before the car comes to rest (speed <= rest_speed_mps) when regen > 0 in that
-            window; 0 without samples.
+        jerk_rms: sqrt(sum of (d accel/dt)^2 over regen-transition samples / the number of braking-demand
+            samples) [m/s^3], d accel/dt by np.gradient. Transition samples: within transition_window_s of
+            |d regen torque/dt| > transition_torque_rate_nm_per_s, plus the last stop_window_s before the car
+            comes to rest (speed <= rest_speed_mps) when regen > 0 in that window. Braking-demand samples:
+            braking_demand_w > 0, the same for every strategy on a drive (all samples where the drive demands
+            none), so that marking more calm samples (a strategy's chatter) can never lower it; 0 without
+            transitions.
+        jerk_peak: max |d accel/dt| over the transition samples [m/s^3]; 0 without samples.
         step_in_gain_mps2_per_m: median over brake applications of (decel(t_a + W) - decel(t_a)) /
             pedal(t_a + W), W = step_in_window_s [m/s^2 per m]; an application is the pedal rising through
             braking_pedal_min_m; those whose window runs past the trace end or which release the pedal below
@@ -390,7 +394,7 @@ def suite_metrics(traces: Sequence[Trace], settings: MetricSettings = MetricSett
     out["pedal_predictability"] = _pooled_within_std(decel, pedal_bin, settings.pedal_bins)
     out["pedal_map_deviation_mps2"] = _rms(dev)
     jerk = cat("jerk")
-    out["jerk_rms"] = _rms(jerk)
+    out["jerk_rms"] = math.sqrt(float(np.sum(np.square(jerk))) / total("jerk_base_samples"))
     out["jerk_peak"] = float(np.max(np.abs(jerk))) if jerk.size else 0.0
     gains = cat("step_in_gains")
     out["step_in_gain_mps2_per_m"] = float(np.median(gains)) if gains.size else math.nan
@@ -493,6 +497,8 @@ def _episode_parts(t: Trace, s: MetricSettings) -> dict:
         np.add.at(marks, stops + 1, -1)
         trans |= np.cumsum(marks[:-1]) > 0
     parts["jerk"] = np.gradient(t.accel_mps2, dt)[trans]
+    n_demand = int(np.count_nonzero(t.braking_demand_w > 0.0))
+    parts["jerk_base_samples"] = float(n_demand if n_demand else n)  # the strategy-independent time base
 
     # step-in gain (thesis 7): pedal rising through braking_pedal_min_m
     braking = pedal >= s.braking_pedal_min_m

@@ -121,7 +121,24 @@ def test_linear_regen_ramp_gives_known_jerk():
     # flagged: samples 101..199 (the knots see half the rate); +-30 samples of window -> 71..229 = 159 samples
     # jerk there: 2.0 on 101..199, 1.0 at the knots 100 and 200, 0 elsewhere
     assert m["jerk_peak"] == pytest.approx(jerk, rel=1e-9)
-    assert m["jerk_rms"] == pytest.approx(jerk * math.sqrt((99 + 2 * 0.25) / 159), rel=1e-9)
+    # over the time base: the drive demands no braking here, so all 400 samples
+    assert m["jerk_rms"] == pytest.approx(jerk * math.sqrt((99 + 2 * 0.25) / 400), rel=1e-9)
+
+
+def test_regen_chatter_can_never_lower_the_jerk_metric():
+    """A strategy that adds small, fast regen wobbles in calm driving marks more samples as transitions; the
+    jerk metric's time base is the drive's braking demand, not the marked samples, so it rises (an RMS over
+    the marked samples would fall from 1.58 to 0.90 m/s^3 here, a chattering strategy scoring smoother)."""
+    n, rate, jerk = 600, 500.0, 2.0
+    ramp = np.clip(np.arange(n) - 100, 0, 100) * DT
+    demand = np.where(np.arange(n) < 300, 5e3, 0.0)  # the drive brakes over its first 3 s
+    kw = dict(speed_mps=25.0, braking_demand_w=demand)
+    calm = episode_metrics(make(n, regen_wheel_torque_nm=rate * ramp, accel_mps2=-jerk * ramp, **kw))
+    wobble = np.where(np.arange(n) >= 300, np.sin(2 * np.pi * 5.0 * np.arange(n) * DT), 0.0)
+    chatter = episode_metrics(make(n, regen_wheel_torque_nm=rate * ramp + 20.0 * wobble,
+                                   accel_mps2=-jerk * ramp - 0.002 * wobble, **kw))
+    assert calm["jerk_rms"] == pytest.approx(jerk * math.sqrt((99 + 2 * 0.25) / 300), rel=1e-9)
+    assert chatter["jerk_rms"] > calm["jerk_rms"]
 
 
 def test_slow_regen_change_is_no_transition():
@@ -149,7 +166,9 @@ def test_stop_window_counts_only_with_regen():
     m = episode_metrics(regen)
     # at rest (<= 0.05 m/s) from sample 499 (0.04 m/s); accel steps -4 -> 0 there: jerk 4 / (2 dt) at 499
     assert m["jerk_peak"] == pytest.approx(4.0 / (2 * DT), rel=1e-9)
-    assert m["jerk_rms"] == pytest.approx(4.0 / (2 * DT) / math.sqrt(101), rel=1e-9)  # window: samples 399..499
+    # one marked sample of jerk (window 399..499, jerk 0 elsewhere in it) over the 500 samples of the stop in
+    # which the drive demands braking (moving: 20 m/s - 4 m/s^2 t > 0 up to sample 499)
+    assert m["jerk_rms"] == pytest.approx(4.0 / (2 * DT) / math.sqrt(500), rel=1e-9)
 
 
 # ------------------------------------------------------------------------------------------ step-in
