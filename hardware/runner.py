@@ -411,8 +411,8 @@ class Runner:
         except Exception as e:  # any policy failure is a fault, never a crash of the loop
             faults.append(("policy_exception", f"policy {self.policy.name!r} raised {e!r}"))
             action = np.zeros((1, self.chain.n_motors))
-        dt_policy = time.perf_counter() - t_pol
         took = self.policy_clock() - c_pol
+        dt_policy = time.perf_counter() - t_pol  # (after the policy clock's own read: not the cycle's work)
         if not all(map(math.isfinite, action.flat)):
             faults.append(("policy_nan", f"policy {self.policy.name!r} returned {action.tolist()}"))
             action = np.zeros_like(action)
