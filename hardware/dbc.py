@@ -173,6 +173,10 @@ def check_decode(ids, extended, lengths, data, n, index_of_id, n_signals, start_
     return n_bad
 
 
+def _unknown_id(frame_id: int) -> str:
+    return f"frame ID 0x{frame_id:X} is not in the DBC"
+
+
 class FrameError(ValueError):
     """A frame the runner must not use; `kind` is one of "unknown_id", "dlc", "checksum"."""
 
@@ -274,7 +278,7 @@ class Codec:
                ) -> tuple[FrameSpec, np.ndarray, int]:
         """(spec, payload values in spec.signals order, counter) of a checked frame (FrameError if bad)."""
         if is_extended or frame_id not in self.by_id:
-            raise FrameError("unknown_id", f"frame ID 0x{frame_id:X} is not in the DBC")
+            raise FrameError("unknown_id", _unknown_id(frame_id))
         t = getattr(self._local, "table", None)
         if t is None:
             t = self._local.table = FrameTable(self._all)
@@ -422,7 +426,7 @@ class FrameTable:
         fid = int(self._ids[k])
         a, b = (int(x) for x in self._info[k])
         if st == UNKNOWN_ID:
-            return f"frame ID 0x{fid:X} is not in the DBC"
+            return _unknown_id(fid)
         name = self.layout.names[self.layout.index_of_id[fid]]
         if st == DLC:
             return f"{name}: DLC {a}, expected 8"

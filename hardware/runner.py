@@ -247,8 +247,7 @@ class Runner:
         self.chain = EmulationChain(car, self.setup.driveline, chain_params, 1)
         self.obs = ObservationBuilder(car, self.chain, cfg.period_s, self.setup.measured_driveline)
         self.spec = control_spec(self.setup, self.obs, self.chain.n_motors, cfg.period_s)
-        self.peak_nm = np.asarray(self.spec.peak_wheel_torque_nm)
-        self._peak_nm = tuple(float(x) for x in self.peak_nm.flat)
+        self._peak_nm = tuple(float(x) for x in np.asarray(self.spec.peak_wheel_torque_nm).flat)
         self.policy = load_policy(policy)
         self.policy.bind(self.spec, 1)
         one_torch_thread()
@@ -293,8 +292,8 @@ class Runner:
         self.events: list[tuple[float, str, str, str]] = []
         self.last_output: GateOutput | None = None
         self.last_action = np.zeros((1, self.chain.n_motors))
-        self.regen_nm = np.zeros((1, self.chain.n_motors))
         self._regen_wheel_nm = np.zeros((1, MAX_MOTORS))  # the chain kernel's regen input, all motor slots
+        self.regen_nm = self._regen_wheel_nm[:, :self.chain.n_motors]  # this period's regen request (a view)
         if recorder is None and out_dir is not None:
             recorder = Recorder(out_dir, stem, ["env", "time_s", *TABLE_EXTRA,
                                                 *(f"meas_{n}" for n in MEASURED_NAMES)])
@@ -431,7 +430,6 @@ class Runner:
         else:
             self._active_periods = 0
             regen[:self.chain.n_motors] = 0.0
-        self.regen_nm[0] = regen[:self.chain.n_motors]
         request = self._chain_request()
         out = self.gate.step(inp, request)
         self._send_command(now, out)
@@ -489,7 +487,7 @@ class Runner:
         g = lambda n: m[MEASURED_INDEX[n]]  # noqa: E731
         disc = self.inputs.values["DISC_TEMPERATURES"]
         row = (0, now, g("vehicle_speed_mps"), g("brake_pedal_travel_m"), g("throttle"), g("oem_pressure_front_pa"),
-               g("oem_pressure_rear_pa"), *(out.pressure_pa if out.enable else np.zeros(4)),
+               g("oem_pressure_rear_pa"), *self._cmd_values[:4],
                *(g(f"ehb_pressure_{c}_pa") for c in CORNERS), *(g(f"wheel_speed_{c}_rad_s") for c in CORNERS),
                *disc, g("engine_torque_nm"), g("engine_speed_rad_s"), float(self.regen_nm.sum()),
                float(self.chain.battery_state["soc_percent"][0]), int(out.enable), int(out.state),
