@@ -49,22 +49,26 @@ def effect_of_seed(seed: int) -> str:
 
 
 def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list[MeasuredLog], dict]:
-    """n_drives measured logs and the truth {"effect", "value"}; effect None: no effect, "drift": a slow
-    power disturbance in the battery current signal, one sine period over each drive (outside the library)."""
+    """n_drives measured logs and the truth {"effect", "value", "values"}; effect None: no effect, "drift": a
+    slow power disturbance in the battery current signal, one sine period over each drive (outside the
+    library); a tuple of TRUTH names: all of them at once ("values": name -> value)."""
     rng = np.random.default_rng([seed, 991])
     base = load_preset("bev-compact").replace(**{"sim.physics_dt_s": 0.005})
     truth: dict = {"effect": effect, "value": None}
     sets: dict = {}
     aux_per_k = heating_gain = current_gain = 0.0
     grade_offset = 0.0
-    if effect in TRUTH:
-        how, lo, hi = TRUTH[effect]
+    several = isinstance(effect, tuple)
+    for eff in (effect if several else (effect,)):
+        if eff not in TRUTH:
+            continue
+        how, lo, hi = TRUTH[eff]
         val = float(rng.uniform(lo, hi))
+        truth.setdefault("values", {})[eff] = val
         truth["value"] = val
         if how.endswith("+"):
             key = how[:-1]
             sets[key] = float(np.mean(getattr(base.propulsion, key.split(".")[1]))) + val
-            truth["value"] = val
         elif "." in how:
             sets[how] = val
         elif how == "aux_per_k":

@@ -18,7 +18,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from identify_synth import TRUTH, effect_of_seed, make_drives  # noqa: E402
 
-from vehicle.identify import calibrate, calibrate_many  # noqa: E402
+from vehicle.identify import calibrate, calibrate_many, calibrate_stages, stages_json  # noqa: E402
 from vehicle.identify import fit as F  # noqa: E402
 from vehicle.identify.library import by_name, library_names  # noqa: E402
 from vehicle.params import load_preset  # noqa: E402
@@ -88,6 +88,34 @@ def test_out_of_library_drift_lands_in_unexplained(effect_free_and_drift):
     assert "elapsed_time_s" in [u["signal"] for u in j["unexplained"]], j["unexplained"]
 
 
+def test_two_effects_at_once_found_stage_by_stage_each_on_the_signal_that_sees_it(bev):
+    """A heavier car with a load that grows away from 20 degC (sizes from the generator's seed): on energy
+    alone a lossier inverter stands in for both (0.80, at its bound). The motor's shaft power sees the mass
+    alone; with that mass in place the energy names the load. Each within its tolerance, the held-out energy
+    error cut by >= 60 % from the nominal preset's."""
+    logs, truth = make_drives(21, ("mass", "auxiliary_load_vs_ambient"))
+    j = stages_json(calibrate_stages(bev, logs, ["motor_power", "battery_energy"]))
+    got = [(f["target"], f["effect"]) for f in j["findings"]]
+    assert got == [("motor_power", "mass"), ("battery_energy", "auxiliary_load_vs_ambient")], got
+    for f in j["findings"]:
+        assert abs(f["parameters"][0]["value"] - truth["values"][f["effect"]]) <= TOLERANCE[f["effect"]], (f, truth)
+    assert [s["target"] for s in j["stages"]] == ["motor_power", "battery_energy"]
+    assert j["final"]["effects"] == ["mass", "auxiliary_load_vs_ambient"]
+    assert j["final"]["median_held_out_error"] <= 0.4 * j["baseline"]["median_held_out_error"], j["final"]
+
+
+def test_two_effects_that_only_show_together_found_as_a_pair(bev):
+    """More drag with a logged heating power that overstates the heater (sizes from the generator's seed):
+    neither alone is a finding on the drive energy, the two together are, each within its tolerance."""
+    logs, truth = make_drives(21, ("aero_drag", "heating_signal_gain"))
+    j = calibrate(bev, logs).as_json()
+    assert sorted(f["effect"] for f in j["findings"]) == ["aero_drag", "heating_signal_gain"], j["findings"]
+    for f in j["findings"]:
+        assert abs(f["parameters"][0]["value"] - truth["values"][f["effect"]]) <= TOLERANCE[f["effect"]], (f, truth)
+        assert "found as a pair" in f["evidence"]
+    assert j["final"]["median_held_out_error"] <= 0.4 * j["baseline"]["median_held_out_error"], j["final"]
+
+
 def test_batched_sets_calibrate_as_one_set(bev):
     """calibrate_many batches the screening runs only: each set's result is what calibrate gives it alone."""
     a, b = make_drives(4, effect_of_seed(4), n_drives=4)[0], make_drives(5, None, n_drives=3)[0]
@@ -140,6 +168,20 @@ def test_real_excerpt_runs_through_the_cli(tmp_path):
     assert len(j["baseline"]["per_drive"]) == 3 and j["skipped"][0]["file"].endswith("broken.csv")
     assert Path(j["extended_preset"]).exists()
     load_preset(j["extended_preset"])  # every command accepts the written preset
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["calibrate", "--preset", "bev-compact", "--log", str(folder), "--format", "bmw-i3",
+                   "--target", "motor_power,battery_energy", "--candidates", "mass,auxiliary_base_load",
+                   "--out", str(tmp_path / "staged"), "--json"])
+    assert rc == 0
+    j = json.loads(buf.getvalue().strip().splitlines()[-1])
+    assert j["targets"] == ["motor_power", "battery_energy"] and len(j["stages"]) == 2
+    assert set(j["baseline"]["per_drive"]) == set(j["final"]["held_out_error"]) and len(j["baseline"]["per_drive"]) == 3
+    assert (tmp_path / "staged" / "report.md").exists() and load_preset(j["extended_preset"])
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        rc = main(["calibrate", "--log", str(folder), "--target", "motor_power,warp", "--out", str(tmp_path / "x")])
+    assert rc == 2 and "--target 'motor_power,warp'" in err.getvalue()
 
 
 def test_extended_preset_values_land_in_their_sections():

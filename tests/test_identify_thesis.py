@@ -87,7 +87,7 @@ def test_torque_wheel_replay_scores_braking_and_replays_the_pedals(thesis_car):
            "brake_pedal_travel_m": np.where(brake, 0.03, 0.0), "throttle": np.where(drive, 0.4, 0.0)}
     d = prepare_drives(thesis_car, [MeasuredLog(name="rig", time_s=t, signals=sig)], "torque_wheel")[0]
     at = d.t_s[1:]
-    assert np.all(d.braking[(at > 10.5) & (at < 15.5)]) and not np.any(d.braking[at < 9.0])
+    assert np.all(d.counted[(at > 10.5) & (at < 15.5)]) and not np.any(d.counted[at < 9.0])
     assert d.scenario.mode == "replay" and d.scenario.dt_s == pytest.approx(0.01)
     assert np.max(d.scenario.pedal_travel_m) == pytest.approx(0.03)
     sig.pop("throttle")  # without both pedals the driver model follows the measured speed

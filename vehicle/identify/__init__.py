@@ -12,10 +12,11 @@ Stages, one module each (DESIGN.md roadmap step 6):
   bootstrap over drives, forward selection, not-separable flags, confidence intervals.
 - `report`: Markdown report with plots and the extended preset TOML.
 - `pipeline.calibrate`: the stages in order (`calibrate_many`: several independent sets of logs, their
-  screening runs batched); `cli` adds `regen calibrate`.
+  screening runs batched; `calibrate_stages`: target after target, e.g. the road load on the motor torque,
+  then the electric side on the battery energy); `cli` adds `regen calibrate`.
 """
 
-__all__ = ["CalibrationResult", "calibrate", "calibrate_many"]
+__all__ = ["CalibrationResult", "calibrate", "calibrate_many", "calibrate_stages", "stages_json"]
 
 
 def __getattr__(name: str):

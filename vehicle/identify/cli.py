@@ -50,8 +50,11 @@ def add_calibrate_parser(sub) -> None:
     c.add_argument("--log", required=True, help="a log file or a folder of logs")
     c.add_argument("--format", default="auto", choices=("auto", "bmw-i3", "signals", "table"),
                    help="log format: bmw-i3, signals (the project's own signal tables; 'table' is the same)")
-    c.add_argument("--target", default=None, choices=("battery_energy", "torque_wheel"),
-                   help="signal to score (default: battery_energy for a BEV, torque_wheel for the thesis car)")
+    c.add_argument("--target", default=None,
+                   help="signal to score: battery_energy, motor_power (a BEV log with the inverter's torque) or "
+                        "torque_wheel; comma-separated targets run as stages, each from the model the ones before "
+                        "extended (e.g. motor_power,battery_energy: road load on the shaft power, then the electric "
+                        "side on the energy). Default: battery_energy for a BEV, torque_wheel for the thesis car")
     c.add_argument("--candidates", default="all", help="'all' or comma-separated library effect names")
     c.add_argument("--folds", type=int, default=None, help="k folds by drive (default: leave-one-drive-out up to "
                                                            "12 drives, else 8)")
@@ -85,8 +88,9 @@ def _json_safe(x):
 def cmd_calibrate(a: argparse.Namespace) -> int:
     from vehicle.logs import read_logs_report
 
-    from .pipeline import calibrate
-    from .report import write_outputs
+    from .pipeline import calibrate_stages, stages_json
+    from .replay import TARGETS, default_target
+    from .report import stages_summary, write_stage_outputs
 
     params = preset_from_args(a)
     fmt = "table" if a.format == "signals" else a.format
@@ -96,15 +100,18 @@ def cmd_calibrate(a: argparse.Namespace) -> int:
     if not logs:
         raise ValueError(f"{a.log}: no usable log ({len(skipped)} skipped)")
     cands = "all" if a.candidates == "all" else [s.strip() for s in a.candidates.split(",") if s.strip()]
-    res = calibrate(params, logs, target=a.target, candidates=cands, folds=a.folds,
-                    train=_train_names(a.train, [lg.name for lg in logs]), heating=a.heating, progress=not a.json)
-    write_outputs(res, params, a.preset, Path(a.out))
-    out = res.as_json()
+    targets = [t.strip() for t in (a.target or default_target(params)).split(",") if t.strip()]
+    bad = [t for t in targets if t not in TARGETS]
+    if bad or not targets:
+        raise ValueError(f"--target {a.target!r}: expected one or more of {list(TARGETS)}, comma-separated")
+    results = calibrate_stages(params, logs, targets, candidates=cands, folds=a.folds,
+                               train=_train_names(a.train, [lg.name for lg in logs]), heating=a.heating,
+                               progress=not a.json)
+    write_stage_outputs(results, params, a.preset, Path(a.out))
+    out = stages_json(results)
     out["skipped"] = [{"file": f, "reason": why} for f, why in skipped]
     if a.json:
         print(json.dumps(_json_safe(out)))
         return 0
-    from .report import text_summary
-
-    print(text_summary(res))
+    print(stages_summary(results))
     return 0

@@ -133,9 +133,10 @@ def where(res: Sequence[np.ndarray], drives: Sequence[Drive]) -> dict:
                                      "mean_residual": float(e[m].mean()),
                                      "share_of_squared_error": float(np.sum(e[m] ** 2) / tot)})
     meas = np.concatenate([d.measured for d in drives])
-    labels = ("driving", "regenerating") if drives[0].target == "battery_energy" else ("braking", "released")
-    masks = (meas > 0, meas <= 0) if drives[0].target == "battery_energy" else (
-        np.concatenate([d.braking for d in drives]), ~np.concatenate([d.braking for d in drives]))
+    electric = drives[0].target != "torque_wheel"
+    labels = ("driving", "regenerating") if electric else ("braking", "released")
+    masks = (meas > 0, meas <= 0) if electric else (
+        np.concatenate([d.counted for d in drives]), ~np.concatenate([d.counted for d in drives]))
     for lab, m in zip(labels, masks, strict=True):
         if m.any():
             out["phase"].append({"phase": lab, "share_of_time": float(m.mean()), "mean_residual": float(e[m].mean()),

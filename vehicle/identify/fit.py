@@ -22,7 +22,7 @@ from scipy.optimize import lsq_linear
 from vehicle.params import PlantParams
 
 from .library import Effect, apply_sensors, env_values
-from .replay import Drive, EnvSpec, run_envs
+from .replay import Drive, EnvSpec, drive_total, run_envs
 
 FD_FRACTION = 0.05  # finite-difference step: this share of a parameter's bound range
 BOOTSTRAP_SAMPLES = 4000
@@ -196,24 +196,24 @@ def stack(current: Linear, screening: Linear) -> Linear:
 
 
 def _scale(d: Drive) -> float:
-    m = d.braking
+    m = d.counted
     if d.target == "battery_energy":
         return max(float(np.mean(np.abs(d.measured))), 1.0)
     return max(float(np.sqrt(np.mean(d.measured[m] ** 2))), 1e-6)
 
 
 def residuals(lin: Linear, x: np.ndarray, drives: Sequence[Drive], idx: Sequence[int]) -> np.ndarray:
-    """Stacked fit residuals of drives idx: window errors / (scale sqrt(W)), and for battery_energy the
-    relative energy error of the drive (each drive weighs about equally)."""
+    """Stacked fit residuals of drives idx: window errors / (scale sqrt(W)), and the relative error of the
+    drive's total (replay.drive_total: energy or motor work; each drive weighs about equally)."""
     parts = []
     for i in idx:
         d = drives[i]
         y = lin.y0[i] + lin.jac[i] @ (x - lin.x0)
-        m = d.braking
+        m = d.counted
         parts.append((y[m] - d.measured[m]) / (_scale(d) * math.sqrt(max(int(m.sum()), 1))))
-        if d.target == "battery_energy":
-            dt = np.diff(d.t_s)
-            parts.append(np.array([(float(np.sum(y * dt)) - d.measured_energy_j) / abs(d.measured_energy_j)]))
+        tot = drive_total(d)
+        if tot is not None:
+            parts.append(np.array([(float(tot[0] @ y) - tot[1]) / max(abs(tot[1]), 1e-9)]))
     return np.concatenate(parts)
 
 
@@ -230,11 +230,11 @@ def fit_linear(lin: Linear, drives: Sequence[Drive], idx: Sequence[int]) -> np.n
     jac_rows = []
     for i in idx:
         d = drives[i]
-        m = d.braking
+        m = d.counted
         jac_rows.append(lin.jac[i][m] / (_scale(d) * math.sqrt(max(int(m.sum()), 1))))
-        if d.target == "battery_energy":
-            dt = np.diff(d.t_s)
-            jac_rows.append((dt @ lin.jac[i])[None, :] / abs(d.measured_energy_j))
+        tot = drive_total(d)
+        if tot is not None:
+            jac_rows.append((tot[0] @ lin.jac[i])[None, :] / max(abs(tot[1]), 1e-9))
     jmat = np.vstack(jac_rows)
     r0 = residuals(lin, lin.x0, drives, idx)
     # the linearised residual is r0 + J (x - x0): bounded linear least squares (scipy, trust-region reflective)
@@ -319,10 +319,11 @@ def signature(lin: Linear, x: np.ndarray, drives: Sequence[Drive], base_y: Seque
     parts = []
     for i, d in enumerate(drives):
         c = predicted(lin, x, i) - base_y[i]
-        m = d.braking
+        m = d.counted
         parts.append(c[m] / (_scale(d) * math.sqrt(max(int(m.sum()), 1))))
-        if d.target == "battery_energy":
-            parts.append(np.array([float(np.sum(c * np.diff(d.t_s))) / abs(d.measured_energy_j)]))
+        tot = drive_total(d)
+        if tot is not None:
+            parts.append(np.array([float(tot[0] @ c) / max(abs(tot[1]), 1e-9)]))
     return np.concatenate(parts)
 
 

@@ -105,6 +105,7 @@ BRAKE_SIGNALS = ("torque_wheel", "ehb_pressure", "disc_temperature")
 def _bev_effects(params: PlantParams) -> list[Effect]:
     t = "battery_energy"
     aux_key = "propulsion.auxiliary_power_w"
+    road = _road_load(params, t, BEV_SIGNALS)
     out = [
         Effect("auxiliary_base_load", "plant", t,
                "low-voltage and thermal-management load beyond the logged heating and air-con (DC/DC, pumps, fans)",
@@ -127,31 +128,11 @@ def _bev_effects(params: PlantParams) -> list[Effect]:
                "vehicle/logs.py notes: the i3 summer logs' CAN heating power often exceeds the battery power at rest",
                (Param("heating_gain", 1.0, 0.0, 1.5, "drawn heating power / logged"),),
                deltas=lambda th, d, p: {"input.heating_gain": float(th[0]) - 1.0}, signals=BEV_SIGNALS),
-        _absolute("mass", "chassis.mass_kg", 0.8 * _scalar(params, "chassis.mass_kg"),
-                  1.3 * _scalar(params, "chassis.mass_kg"), t, "vehicle mass with occupants and load",
-                  "Newton: inertial and climbing force m (dv/dt + g sin theta)", params, BEV_SIGNALS),
-        _absolute("aero_drag", "chassis.drag_area_m2", 0.5 * _scalar(params, "chassis.drag_area_m2"),
-                  1.6 * _scalar(params, "chassis.drag_area_m2"), t, "aerodynamic drag area Cd*A",
-                  "road load 0.5 rho CdA v^2 (Gillespie, Fundamentals of Vehicle Dynamics, ch. 4)", params,
-                  BEV_SIGNALS),
-        _absolute("rolling_resistance", "chassis.rolling_resistance_coefficient", 0.004, 0.02, t,
-                  "tyre rolling resistance coefficient", "road load c_rr m g (Gillespie ch. 4)", params, BEV_SIGNALS),
-        Effect("grade_offset", "input", t, "a constant bias of the grade derived from GPS elevation",
-               "GPS altitude bias over distance (elevation-derived grade, vehicle/logs.py grade())",
-               (Param("grade_offset", 0.0, -0.01, 0.01, "added to the grade, rise over run"),),
-               deltas=lambda th, d, p: {"input.grade_offset": float(th[0])}, signals=BEV_SIGNALS),
+        road["mass"], road["aero_drag"], road["rolling_resistance"], road["grade_offset"],
         _absolute("inverter_efficiency", "power_electronics.efficiency", 0.80, 0.99, t,
                   "power electronics efficiency (constant-efficiency inverter)", "thesis 3.4 / 4.6.3", params,
                   BEV_SIGNALS),
-        _absolute("drivetrain_efficiency", "propulsion.motor_drivetrain_efficiency", 0.85, 1.0, t,
-                  "reduction gear and differential efficiency", "single-speed EV gearbox losses (Gillespie ch. 2)",
-                  params, BEV_SIGNALS),
-        _absolute("regen_lift_off", "propulsion.regen_lift_off_decel_mps2", 0.3, 3.0, t,
-                  "strength of the one-pedal lift-off regeneration", "BMW i3 one-pedal regen (bev-compact sources)",
-                  params, BEV_SIGNALS),
-        _absolute("regen_charge_power_limit", "battery.max_charge_c_rate_per_h", 0.5, 5.0, t,
-                  "regen power limit through the battery charge current limit", "BMS charge current limit",
-                  params, BEV_SIGNALS, probe="lo"),
+        road["drivetrain_efficiency"], road["regen_lift_off"], road["regen_charge_power_limit"],
         Effect("battery_current_sensor", "sensor", t,
                "battery current sensor gain and offset: measured I = gain * I + offset",
                "current sensor calibration (BMS shunt / Hall sensor gain and offset error)",
@@ -161,6 +142,50 @@ def _bev_effects(params: PlantParams) -> list[Effect]:
     ]
     return out
 
+
+def _road_load(params: PlantParams, t: str, signals: tuple[str, ...]) -> dict[str, Effect]:
+    """The mechanical side of a battery-electric car (road load, drivetrain, regen strategy), by name: effects
+    that battery energy and the motor torque both see."""
+    m = _scalar(params, "chassis.mass_kg")
+    cda = _scalar(params, "chassis.drag_area_m2")
+    out = [
+        _absolute("mass", "chassis.mass_kg", 0.8 * m, 1.3 * m, t, "vehicle mass with occupants and load",
+                  "Newton: inertial and climbing force m (dv/dt + g sin theta)", params, signals),
+        _absolute("aero_drag", "chassis.drag_area_m2", 0.5 * cda, 1.6 * cda, t, "aerodynamic drag area Cd*A",
+                  "road load 0.5 rho CdA v^2 (Gillespie, Fundamentals of Vehicle Dynamics, ch. 4)", params, signals),
+        _absolute("rolling_resistance", "chassis.rolling_resistance_coefficient", 0.004, 0.02, t,
+                  "tyre rolling resistance coefficient", "road load c_rr m g (Gillespie ch. 4)", params, signals),
+        Effect("grade_offset", "input", t, "a constant bias of the grade derived from GPS elevation",
+               "GPS altitude bias over distance (elevation-derived grade, vehicle/logs.py grade())",
+               (Param("grade_offset", 0.0, -0.01, 0.01, "added to the grade, rise over run"),),
+               deltas=lambda th, d, p: {"input.grade_offset": float(th[0])}, signals=signals),
+        _absolute("drivetrain_efficiency", "propulsion.motor_drivetrain_efficiency", 0.85, 1.0, t,
+                  "reduction gear and differential efficiency", "single-speed EV gearbox losses (Gillespie ch. 2)",
+                  params, signals),
+        _absolute("regen_lift_off", "propulsion.regen_lift_off_decel_mps2", 0.3, 3.0, t,
+                  "strength of the one-pedal lift-off regeneration", "BMW i3 one-pedal regen (bev-compact sources)",
+                  params, signals),
+        _absolute("regen_charge_power_limit", "battery.max_charge_c_rate_per_h", 0.5, 5.0, t,
+                  "regen power limit through the battery charge current limit", "BMS charge current limit",
+                  params, signals, probe="lo"),
+    ]
+    return {e.name: e for e in out}
+
+
+def _motor_power_effects(params: PlantParams) -> list[Effect]:
+    """What the shaft power from the inverter's torque signal sees: the mechanical side, and the signal's own
+    gain and offset."""
+    t = "motor_power"
+    sig = ("motor_torque_nm",)
+    return [*_road_load(params, t, sig).values(),
+            Effect("motor_torque_sensor", "sensor", t,
+                   "the inverter's torque estimate: measured = gain * shaft torque + offset",
+                   "an inverter reports a flux-model torque estimate, not a torque measurement (Krishnan, "
+                   "Electric Motor Drives, 2001, ch. 8)",
+                   (Param("torque_gain", 1.0, 0.8, 1.25, "measured / shaft torque"),
+                    Param("torque_offset_nm", 0.0, -20.0, 20.0, "Nm")),
+                   transform=lambda th, d, pr, y: th[0] * y + th[1] * d.signals["speed_mps"]
+                   * d.conditions["motor_speed_per_speed"], signals=sig)]
 
 def _window_voltage(pr: Prediction) -> np.ndarray:
     v = pr.signals["meas_battery_voltage_v"]
@@ -244,6 +269,8 @@ def _brake_effects(params: PlantParams) -> list[Effect]:
 
 def effects_for(params: PlantParams, target: str) -> list[Effect]:
     """The library's effects that apply to this car and target."""
+    if target == "motor_power":
+        return _motor_power_effects(params)
     return _bev_effects(params) if target == "battery_energy" else _brake_effects(params)
 
 

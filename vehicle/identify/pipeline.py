@@ -13,7 +13,7 @@ from vehicle.params import PlantParams
 
 from . import diagnose as dg
 from . import fit as F
-from .library import Effect, by_name
+from .library import Effect, by_name, library_names
 from .replay import TORQUE_WHEEL, Drive, default_target, prepare_drives
 
 MAX_EFFECTS = 3
@@ -22,7 +22,7 @@ SCREEN_P = 0.2  # candidates with a screening p-value below this are tried in fo
 COLLINEAR = 0.9  # |correlation| of prediction changes above which two candidates are not separable
 _TARGET_SIGNALS = {"battery_energy": ("battery_current_a", "battery_voltage_v", "soc_percent", "displayed_soc_percent",
                                       "min_soc_percent", "max_soc_percent"),
-                   "torque_wheel": TORQUE_WHEEL}
+                   "torque_wheel": TORQUE_WHEEL, "motor_power": ("motor_torque_nm",)}
 
 
 @dataclass
@@ -148,6 +148,89 @@ def calibrate_many(params: PlantParams, log_sets: Sequence[Sequence[MeasuredLog]
     return out
 
 
+def stage_params(params: PlantParams, res: CalibrationResult) -> PlantParams:
+    """The preset with a result's selected plant parameters set: the next stage's nominal model. Input and
+    sensor effects are not preset parameters and do not carry over (the next target's library has its own)."""
+    keys: dict[str, float] = {}
+    m = res.final_model
+    for e, th in zip(m.effects if m else [], m.thetas if m else [], strict=True):
+        if e.preset_keys is not None:
+            keys.update(e.preset_keys(th, params))
+    return params.replace(**keys) if keys else params
+
+
+def calibrate_stages(params: PlantParams, logs: Sequence[MeasuredLog], targets: Sequence[str],
+                     candidates: str | Sequence[str] = "all", folds: int | None = None,
+                     train: Sequence[str] | None = None, heating: str = "can", progress: bool = False,
+                     max_effects: int = MAX_EFFECTS, seed: int = 0) -> list[CalibrationResult]:
+    """`calibrate` target by target, each stage starting from the model the stages before it extended.
+
+    A drive's battery energy mixes the mechanical side (road load, mass, drivetrain) with the electric side
+    (inverter, auxiliaries), and errors of the two can cancel in it; the motor's shaft power (from the
+    logged torque) sees the mechanical side alone. ("motor_power", "battery_energy") therefore fits the road
+    load on the shaft power first, then
+    the electric side on the energy with that road load in place. An effect a stage judged is not a
+    candidate later: not found, the signal that sees it alone has rejected it (on the energy it would stand
+    in for a confounded one, e.g. the drivetrain's efficiency for the inverter's); found, a plant effect is
+    set in the next stage's preset. A found input effect (not a preset parameter) stays a candidate. The last
+    result's `extra["nominal_errors"]` holds the nominal preset's per-drive errors on the last target
+    (held-out drives, or every drive when none is held out), so the stages' gain is measured against the preset itself.
+
+    Arguments: as `calibrate`; targets: TARGETS in the order to fit; candidates: "all" or names, each used
+    at the stages whose library has it.
+    """
+    if not targets:
+        raise ValueError("targets: expected at least one target")
+    named = None if candidates == "all" else list(candidates)
+    if named is not None:
+        known = {n for t in targets for n in library_names(params, t)}
+        unknown = sorted(set(named) - known)
+        if unknown:
+            raise ValueError(f"candidates {unknown} are in no library of targets {list(targets)}; known: "
+                             f"{sorted(known)}")
+    results: list[CalibrationResult] = []
+    p, excluded = params, set()
+    for t in targets:
+        names = [n for n in library_names(p, t) if n not in excluded and (named is None or n in named)]
+        if not names:
+            raise ValueError(f"target {t!r}: no candidate left (judged at earlier stages: {sorted(excluded)})")
+        res = calibrate(p, logs, target=t, candidates=names, folds=folds, train=train, heating=heating,
+                        progress=progress, max_effects=max_effects, seed=seed)
+        res.extra["stage_params"] = p
+        results.append(res)
+        carried = {e.name for e in res.final_model.effects if e.preset_keys is not None}
+        excluded |= (set(names) - set(res.final_effects)) | carried
+        p = stage_params(p, res)
+    if len(targets) > 1:
+        last = results[-1]
+        drives = prepare_drives(params, logs, last.target, heating=heating)
+        scored = [d for d in drives if d.name in set(last.baseline_errors)]
+        preds = F.run_envs(params, scored, [F.EnvSpec.of(i) for i in range(len(scored))], progress=progress)
+        last.extra["nominal_errors"] = {d.name: F.drive_errors([d], [pr.target])[0]
+                                        for d, pr in zip(scored, preds, strict=True)}
+    return results
+
+
+def stages_json(results: Sequence[CalibrationResult]) -> dict:
+    """The `regen calibrate --json` object of staged results: every stage's own object under `stages`; the
+    top level as for one stage, with `baseline` the nominal preset's error on the last target, `findings`
+    every stage's (each with its `target`), `final` the last stage's (all stages' effects in place)."""
+    if len(results) == 1:
+        return results[0].as_json()
+    last = results[-1].as_json()
+    nominal = results[-1].extra["nominal_errors"]
+    findings = [dict(f, target=r.target) for r in results for f in r.as_json()["findings"]]
+    effects = [f["effect"] for f in findings]
+    return {"target": results[-1].target, "targets": [r.target for r in results], "split": last["split"],
+            "baseline": {"metric": results[-1].metric, "per_drive": nominal,
+                         "median_held_out_error": _median_abs(np.array(list(nominal.values())))},
+            "findings": findings, "unexplained": last["unexplained"],
+            "not_separable": [p for r in results for p in r.not_separable],
+            "final": dict(last["final"], effects=effects),
+            "stages": [r.as_json() for r in results], "extended_preset": last["extended_preset"],
+            "report": last["report"]}
+
+
 def _split(all_drives: list[Drive], train: Sequence[str] | None) -> tuple[list[Drive], list[Drive]]:
     """(selection drives, held-out drives) of one set."""
     if train is not None:
@@ -220,12 +303,26 @@ def _select(params: PlantParams, sel: list[Drive], test: list[Drive], lins: list
                                 _gain(base_err, cvs[pick].errors), pvals[pick],
                                 _evidence(lins[pick], sel, base_res, corr_before)))
         current_err = cvs[pick].errors
-        used = {pick}
+        used, current_lin, last_step = {pick}, lins[pick], [0]
+    elif len(lib) >= 2 and max_effects >= 2:
+        # ---- no single finding: two effects whose errors cancel in the data show only together
+        pair = _pair_start(params, sel, screen, lib, base_err, fl, progress, seed, significant)
+        if pair is not None:
+            (a, b), current_cv, current_lin, p_pair = pair
+            params_out = _params_out(current_cv, len(sel))
+            for j, other in ((a, b), (b, a)):
+                findings.append(Finding(
+                    lib[j].name, list(lib[j].signals), [q for q in params_out if q["effect"] == lib[j].name],
+                    _median_abs(base_err), _median_abs(current_cv.errors), _gain(base_err, current_cv.errors),
+                    p_pair, f"found as a pair with {lib[other].name}: neither alone is a finding (screening p "
+                            f"{pvals[j]:.3f} and {pvals[other]:.3f}), together p = {p_pair:.4f}; "
+                            + _evidence(current_lin, sel, base_res, corr_before)))
+            current_err, used, last_step = current_cv.errors, {a, b}, [0, 1]
+    if current_cv is not None:
         pool = [j for j in range(len(lib)) if pvals[j] < SCREEN_P and j not in used
                 and lib[j].name not in {n for pair in not_sep for n in pair}]
         # ---- forward selection: a score step on the current model's linearisation stacked with each remaining
         # candidate's screening columns (no plant run), then the two best confirmed on the plant
-        current_lin = lins[pick]
         while len(findings) < max_effects and pool:
             acvs = [F.cross_validate(F.stack(current_lin, screen[j]), sel, fl) for j in pool]
             ap = [F.paired_bootstrap_p(current_err, cv.errors, seed=seed) for cv in acvs]
@@ -249,13 +346,14 @@ def _select(params: PlantParams, sel: list[Drive], test: list[Drive], lins: list
                                     _evidence(flins[c], sel, [F.predicted(current_lin, current_cv.x_all, q)
                                                               - d.measured for q, d in enumerate(sel)], corr_before)))
             current_cv, current_err, current_lin = fcvs[c], fcvs[c].errors, flins[c]
+            last_step = [len(findings) - 1]
             pool = [q for q in pool if q != j]
 
     # ---- final model: a plain plant run of every held-out drive at its fold's parameters
     final_model = current_cv.model if current_cv is not None else empty
     if current_cv is not None:
         sel_err = F.verify(params, sel, current_cv, fl, progress=progress)
-        for f in findings[-1:]:
+        for f in (findings[i] for i in last_step):  # the step that made the final model (a pair: both)
             f.held_out_error_after = _median_abs(sel_err)
             f.gain_percent = (100.0 * (f.held_out_error_before - f.held_out_error_after)
                               / max(f.held_out_error_before, 1e-12))
@@ -292,6 +390,29 @@ def _select(params: PlantParams, sel: list[Drive], test: list[Drive], lins: list
         final_model=final_model, diagnosis_before=diag_before, diagnosis_after=diag_after, candidates=cand_rows,
         split=split, extra={"sel_drives": sel, "test_drives": test, "base_y": base_y, "final_y": y_after,
                             "base_err": base_err, "sel_err": sel_err})
+
+
+def _pair_start(params: PlantParams, sel: list[Drive], screen: list[F.Linear], lib: list[Effect],
+                base_err: np.ndarray, fl: list[np.ndarray], progress: bool, seed: int, significant):
+    """Every pair of candidates scored on their stacked screening linearisations (no plant run); the two best
+    that are findings (Bonferroni over the pairs) confirmed by a joint linearisation and the nonlinear refit.
+    Returns ((a, b), cv, linear model, p) of the better confirmed pair, or None."""
+    pairs = [(a, b) for a in range(len(lib)) for b in range(a + 1, len(lib))]
+    n = len(pairs)
+    pcv = [F.cross_validate(F.stack(screen[a], screen[b]), sel, fl) for a, b in pairs]
+    pp = [F.paired_bootstrap_p(base_err, cv.errors, seed=seed) for cv in pcv]
+    cand = sorted([i for i in range(n) if significant(base_err, pcv[i], pp[i], n)], key=lambda i: pcv[i].score)[:2]
+    if not cand:
+        return None
+    flins = F.linearise(params, sel, [pcv[i].model for i in cand], progress=progress)
+    fcvs = [F.cross_validate(lin, sel, fl) for lin in flins]
+    _gauss_newton(params, sel, flins, fcvs, range(len(cand)), fl, progress)
+    fp = [F.paired_bootstrap_p(base_err, cv.errors, seed=seed) for cv in fcvs]
+    ok = [c for c in range(len(cand)) if significant(base_err, fcvs[c], fp[c], n)]
+    if not ok:
+        return None
+    c = min(ok, key=lambda c: fcvs[c].score)
+    return pairs[cand[c]], fcvs[c], flins[c], fp[c]
 
 
 def _gauss_newton(params: PlantParams, drives: Sequence[Drive], lins: list[F.Linear], cvs: list[F.CVResult],
@@ -345,6 +466,10 @@ def _gain(before: np.ndarray, after: np.ndarray) -> float:
 
 
 def _metric(target: str) -> str:
-    return ("per-drive battery energy error, percent of the measured energy (predicted - measured)"
-            if target == "battery_energy" else
-            "per-drive RMS torque-wheel torque error while braking, percent of the RMS measured torque")
+    metrics = {"battery_energy": "per-drive battery energy error, percent of the measured energy (predicted - "
+                                 "measured)",
+               "motor_power": "per-drive error of the motor's shaft work in both directions (phases by the measured "
+                               "power's sign), percent of the measured work",
+               "torque_wheel": "per-drive RMS torque-wheel torque error while braking, percent of the RMS measured "
+                               "torque"}
+    return metrics[target]

@@ -19,6 +19,15 @@ Targets (what the calibration scores):
 - "torque_wheel" (the thesis car's brake rig): the torque-wheel torque (sum of the corners the log has) at
   each record instant; the per-drive error is the RMS torque error in percent of the RMS measured torque
   over the samples where the car brakes.
+- "motor_power" (battery-electric cars whose log has the inverter's torque, as the BMW i3 logs do): per
+  record window the mean motor shaft power (W), from the plant's exact shaft energy account and, measured,
+  the logged torque times the motor speed the logged speed gives (the preset's gear ratio and driven
+  rolling radius); the per-drive error is the error of the motor's work in both directions (phases by the
+  measured power's sign; `drive_total`) in percent of the measured work, over the windows in motion. The
+  shaft power sees the mechanical side alone (road load, mass, drivetrain, regen strategy), which battery
+  energy mixes with the electric side (inverter, auxiliaries): errors of the two can cancel in a drive's
+  energy, so a calibration can first fit the road load on the shaft power and then the electric side on
+  the energy (pipeline.calibrate_stages).
 """
 
 from __future__ import annotations
@@ -37,25 +46,36 @@ from vehicle.plant import Plant
 from vehicle.scenario import Scenario
 from vehicle.signals import LOG_INDEX
 
-TARGETS = ("battery_energy", "torque_wheel")
+TARGETS = ("battery_energy", "torque_wheel", "motor_power")
+ELECTRIC_TARGETS = ("battery_energy", "motor_power")  # targets of a battery-electric car
 INPUT_KEYS = ("input.heating_gain", "input.grade_offset")
 TORQUE_WHEEL = tuple(f"torque_wheel_{c}_nm" for c in ("fl", "fr", "rl", "rr"))
 PEDALS = ("brake_pedal_travel_m", "throttle")  # a torque_wheel log with both replays them (_pedal_replay)
 SELECT_WINDOWS = 9  # torque_wheel: windows (0.45 s at 0.05 s) the braking selection averages over
 BRAKING_FRACTION = 0.05  # torque_wheel error counts braking samples above this share of the peak braking torque
+MOVING_SPEED_MPS = 2.0  # motor_power error counts the windows above this mean measured speed
 # plant signals recorded per target (log columns; "meas_*" are the sensor outputs)
 _RECORD = {
     "battery_energy": ("speed_mps", "meas_battery_voltage_v", "meas_battery_current_a", "soc_percent",
                        "motor_torque_nm"),
     "torque_wheel": ("speed_mps", "meas_ehb_pressure_fl_pa", "meas_ehb_pressure_rl_pa", "oem_pressure_front_pa",
                      "disc_temperature_fl_c", "disc_temperature_rl_c") + tuple(f"meas_{n}" for n in TORQUE_WHEEL),
+    "motor_power": ("speed_mps", "meas_motor_torque_nm", "meas_battery_voltage_v", "meas_battery_current_a",
+                    "soc_percent"),
 }
 # measured signal -> predicted signal (for the diagnosis of every signal both sides have)
 PREDICTED_AS = {"speed_mps": "speed_mps", "battery_voltage_v": "meas_battery_voltage_v",
                 "battery_current_a": "meas_battery_current_a", "soc_percent": "soc_percent",
                 "ehb_pressure_fl_pa": "meas_ehb_pressure_fl_pa", "ehb_pressure_rl_pa": "meas_ehb_pressure_rl_pa",
                 "oem_pressure_front_pa": "oem_pressure_front_pa", "disc_temperature_fl_c": "disc_temperature_fl_c",
-                "disc_temperature_rl_c": "disc_temperature_rl_c"}
+                "disc_temperature_rl_c": "disc_temperature_rl_c", "motor_torque_nm": "meas_motor_torque_nm"}
+
+
+def motor_speed_per_speed(params: PlantParams) -> float:
+    """Motor speed per vehicle speed (rad/s per m/s): the gear ratio over the driven axle's rolling radius."""
+    axle = "rear" if params.propulsion.driven_axle == "rear" else "front"
+    radius = float(np.mean(getattr(params.wheel, f"{axle}_rolling_radius_m")))
+    return float(np.mean(params.propulsion.motor_gear_ratio)) / radius
 
 
 def default_target(params: PlantParams) -> str:
@@ -79,7 +99,8 @@ class Drive:
         scenario: follow-mode scenario (measured speed, grade, measured auxiliary load).
         t_s: (W + 1,) record instants from the drive's start; window w is (t_s[w], t_s[w + 1]].
         target: target name (TARGETS).
-        measured: (W,) the measured target per window (W for battery_energy, Nm for torque_wheel).
+        measured: (W,) the measured target per window (W for battery_energy and motor_power, Nm for
+            torque_wheel).
         measured_energy_j: measured battery energy over the drive (battery_energy) or None.
         signals: measured signal name -> (W,) value per window (window mean for battery_energy, the
             value at the window's end for torque_wheel), plus "elapsed_time_s".
@@ -107,8 +128,11 @@ class Drive:
         return float(self.t_s[-1])
 
     @property
-    def braking(self) -> np.ndarray:
-        """(W,) mask of the windows that count for the torque_wheel error (all windows for battery_energy)."""
+    def counted(self) -> np.ndarray:
+        """(W,) mask of the windows that count for the error: braking windows (torque_wheel), windows in
+        motion (motor_power), all windows (battery_energy)."""
+        if self.target == "motor_power":
+            return self.signals["speed_mps"] > MOVING_SPEED_MPS
         if self.target != "torque_wheel":
             return np.ones(self.measured.shape, dtype=bool)
         # the torque wheels read a braking hub torque as negative; the selection uses the measured torque averaged
@@ -135,20 +159,21 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
                    record_period_s: float | None = None, heating: str = "can",
                    dt_s: float | None = None) -> list[Drive]:
     """Drives of the logs for `target` (default: default_target(params)); record_period_s defaults to 2 s
-    (battery_energy) or 0.05 s (torque_wheel), dt_s (the scenario grid) 0.1 s or 0.01 s. A log without the
-    target's signals raises ValueError."""
+    (battery_energy, motor_power) or 0.05 s (torque_wheel), dt_s (the scenario grid) 0.1 s or 0.01 s
+    (torque_wheel). A log without the target's signals raises ValueError."""
     target = target or default_target(params)
     if target not in TARGETS:
         raise ValueError(f"target = {target!r}: expected one of {list(TARGETS)}")
-    if target == "battery_energy" and params.propulsion_kind != "motor":
-        raise ValueError(f"target 'battery_energy' needs a battery-electric preset; {params.name!r} has "
+    if target in ELECTRIC_TARGETS and params.propulsion_kind != "motor":
+        raise ValueError(f"target {target!r} needs a battery-electric preset; {params.name!r} has "
                          f"propulsion.kind {params.propulsion_kind!r}")
-    period = record_period_s or (2.0 if target == "battery_energy" else 0.05)
-    # scenario grid: 0.1 s for energy; a brake rig's EHB requests and pedals change within the actuator's 20 ms
-    dt_s = dt_s or (0.1 if target == "battery_energy" else 0.01)
+    period = record_period_s or (0.05 if target == "torque_wheel" else 2.0)
+    # scenario grid: 0.1 s for a car's drive; a brake rig's EHB requests and pedals change within the actuator's 20 ms
+    dt_s = dt_s or (0.01 if target == "torque_wheel" else 0.1)
     drives = []
     for lg in logs:
-        need = ("battery_voltage_v", "battery_current_a") if target == "battery_energy" else ()
+        need = {"battery_energy": ("battery_voltage_v", "battery_current_a"),
+                "motor_power": ("motor_torque_nm", "speed_mps")}.get(target, ())
         miss = [n for n in need if n not in lg.names]
         if target == "torque_wheel" and not any(n in lg.names for n in TORQUE_WHEEL):
             miss = [f"one of {list(TORQUE_WHEEL)}"]
@@ -167,12 +192,16 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
             raise ValueError(f"log {lg.name!r}: {sc.duration_s:.1f} s is shorter than two record periods ({period} s)")
         t_rec = np.arange(n_w + 1) * period
         t_log = lg.time_s - lg.time_s[0]
-        signals = _window_values(lg, t_rec, mean=target == "battery_energy")
+        signals = _window_values(lg, t_rec, mean=target in ELECTRIC_TARGETS)
         e_meas = None
         if target == "battery_energy":
             e_cum = np.interp(t_rec, t_log, _cumulative(t_log, lg.battery_power_w()))
             measured = np.diff(e_cum) / period
             e_meas = float(e_cum[-1])
+        elif target == "motor_power":
+            p_cum = np.interp(t_rec, t_log, _cumulative(t_log, lg.signal("motor_torque_nm") * lg.signal("speed_mps")
+                                                        * motor_speed_per_speed(params)))
+            measured = np.diff(p_cum) / period
         else:
             measured = sum(signals[n] for n in TORQUE_WHEEL if n in signals)
         start: dict[str, float] = {}
@@ -185,6 +214,8 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
         cond = {"ambient_temperature_c": amb,
                 "battery_temperature_c": float(np.mean(lg.signal("battery_temperature_c")))
                 if "battery_temperature_c" in lg.names else amb}
+        if target == "motor_power":
+            cond["motor_speed_per_speed"] = motor_speed_per_speed(params)
         heat = other = None
         if sc.meta.get("aux_power_w") is not None:
             h_name = {"can": "heating_power_w", "lin": "heating_power_lin_w"}.get(heating)
@@ -264,13 +295,14 @@ def run_envs(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSp
              progress: bool = False, max_envs: int = 4096) -> list[Prediction]:
     """Run every spec as an env of batched plant runs (drives of similar length share a Plant) and return the
     predictions in spec order. physics_dt_s overrides sim.physics_dt_s (default: 5 ms for battery_energy,
-    converged for the energy within 0.01 % of 1 ms, and the preset's step for torque_wheel)."""
+    converged for the energy within 0.01 % of 1 ms, also for motor_power, and the preset's step for
+    torque_wheel)."""
     from tqdm import tqdm
 
     if not specs:
         return []
     target = drives[specs[0].drive].target
-    dt = physics_dt_s or (0.005 if target == "battery_energy" else float(np.max(params.sim.physics_dt_s)))
+    dt = physics_dt_s or (0.005 if target in ELECTRIC_TARGETS else float(np.max(params.sim.physics_dt_s)))
     base = params.replace(**{"sim.physics_dt_s": dt}) if dt != params.sim.physics_dt_s else params
     dur = np.array([drives[s.drive].duration_s for s in specs])
     out: list[Prediction | None] = [None] * len(specs)
@@ -316,6 +348,7 @@ def _run_group(params: PlantParams, drives: Sequence[Drive], specs: Sequence[Env
         raise ValueError(f"record period {period} s is not a multiple of the physics step {dt} s")
     target = drives[specs[0].drive].target
     cols = [LOG_INDEX[c] for c in _RECORD[target]]
+    account = K.E_SHAFT if target == "motor_power" else K.E_BATT_TERMINAL
     n_rec = np.array([len(drives[s.drive].t_s) for s in specs])
     rows = int(n_rec.max())
     rec = np.zeros((n, rows, len(cols)))
@@ -325,7 +358,7 @@ def _run_group(params: PlantParams, drives: Sequence[Drive], specs: Sequence[Env
         lg = plant.new_log(1)
         plant.advance(stride, log=lg, log_stride=stride)
         rec[:, r] = lg[:, 0, cols]
-        energy[:, r] = plant.state["energy_j"][:, K.E_BATT_TERMINAL]
+        energy[:, r] = plant.state["energy_j"][:, account]
         bar.update(stride * n)
     out = []
     names = _RECORD[target]
@@ -336,6 +369,9 @@ def _run_group(params: PlantParams, drives: Sequence[Drive], specs: Sequence[Env
         if target == "battery_energy":
             e = energy[j, :m]
             out.append(Prediction(target=np.diff(e) / np.diff(d.t_s), signals=sig, energy_j=float(e[-1])))
+        elif target == "motor_power":
+            e = energy[j, :m]
+            out.append(Prediction(target=np.diff(e) / np.diff(d.t_s), signals=sig, energy_j=None))
         else:
             tw = sum(sig[f"meas_{nm}"] for nm in TORQUE_WHEEL if nm in d.log.names)
             out.append(Prediction(target=np.asarray(tw)[1:], signals=sig, energy_j=None))
@@ -353,11 +389,29 @@ def _initial(plant: Plant, cols: list[int]) -> np.ndarray:
     return row
 
 
-def drive_error_percent(d: Drive, pred_target: np.ndarray, pred_energy_j: float | None = None) -> float:
-    """Per-drive error in percent: battery energy error (signed) or RMS torque error over braking windows."""
+def drive_total(d: Drive) -> tuple[np.ndarray, float] | None:
+    """The drive's total the per-drive error scores, as weights w on the windows' target and its measured
+    value ref = w @ measured (the total of a prediction y is w @ y): battery_energy, the energy (w = window
+    durations); motor_power, the motor's work in both directions (w = sign(measured power) x window
+    duration on the counted windows: the phases come from the measurement, so noise on a small power does
+    not add up as work). None for torque_wheel (scored by its RMS)."""
     if d.target == "battery_energy":
-        e_pred = pred_energy_j if pred_energy_j is not None else float(np.sum(pred_target * np.diff(d.t_s)))
-        return 100.0 * (e_pred - d.measured_energy_j) / max(abs(d.measured_energy_j), 1e-9)
-    m = d.braking
+        return np.diff(d.t_s), float(d.measured_energy_j)
+    if d.target == "motor_power":
+        w = np.where(d.counted, np.sign(d.measured) * np.diff(d.t_s), 0.0)
+        return w, float(w @ d.measured)
+    return None
+
+
+def drive_error_percent(d: Drive, pred_target: np.ndarray, pred_energy_j: float | None = None) -> float:
+    """Per-drive error in percent: the battery energy error or the motor work error (signed, drive_total),
+    or the RMS torque error over the counted windows (torque_wheel, Drive.counted)."""
+    if d.target == "battery_energy" and pred_energy_j is not None:
+        return 100.0 * (pred_energy_j - d.measured_energy_j) / max(abs(d.measured_energy_j), 1e-9)
+    tot = drive_total(d)
+    if tot is not None:
+        w, ref = tot
+        return 100.0 * (float(w @ pred_target) - ref) / max(abs(ref), 1e-9)
+    m = d.counted
     return 100.0 * float(np.sqrt(np.mean((pred_target[m] - d.measured[m]) ** 2))
                          / max(np.sqrt(np.mean(d.measured[m] ** 2)), 1e-9))

@@ -67,7 +67,7 @@ def extended_preset_text(res: CalibrationResult, params: PlantParams, preset: st
                 text = _set_toml_value(text, key, v)
                 notes.append(f"# {key} = {float(v):.6g} (calibrated: {e.name})")
     name_line = re.compile(r'^name\s*=\s*"([^"]*)"', re.M)
-    text = name_line.sub(lambda m: f'name = "{m.group(1)}-calibrated"', text, count=1)
+    text = name_line.sub(lambda m: f'name = "{m.group(1).removesuffix("-calibrated")}-calibrated"', text, count=1)
     head = ["# Extended by `regen calibrate` (vehicle.identify): "
             + (", ".join(res.final_effects) or "no significant finding"),
             f"# {res.split}"] + notes
@@ -195,6 +195,51 @@ def write_outputs(res: CalibrationResult, params: PlantParams, preset: str, out:
     rep.write_text(markdown(res, plots), encoding="utf-8")
     res.report = str(rep)
     (out / "result.json").write_text(json.dumps(res.as_json(), default=lambda o: None), encoding="utf-8")
+
+
+def write_stage_outputs(results: list[CalibrationResult], params: PlantParams, preset: str, out: Path) -> None:
+    """write_outputs of staged results (pipeline.calibrate_stages): stage k into out/stage<k>-<target>/, its
+    extended preset built on the one before (the last one holds every stage's parameters), and out/report.md
+    with the stages side by side."""
+    if len(results) == 1:
+        write_outputs(results[0], params, preset, out)
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    prev = preset
+    for k, r in enumerate(results, 1):
+        write_outputs(r, r.extra.get("stage_params", params), prev, out / f"stage{k}-{r.target}")
+        prev = r.extended_preset or prev
+    from .pipeline import stages_json
+
+    j = stages_json(results)
+    lines = [f"# Calibration report: {' then '.join(j['targets'])}", "", f"{j['split']}.", "",
+             f"Nominal preset, {j['target']}: median held-out error "
+             f"**{j['baseline']['median_held_out_error']:.2f} %**; "
+             f"all stages' effects ({', '.join(j['final']['effects']) or 'none'}): "
+             f"**{j['final']['median_held_out_error']:.2f} %**.", "",
+             "| stage | target | baseline % | final % | findings | report |", "|---|---|---:|---:|---|---|"]
+    for k, (r, rj) in enumerate(zip(results, j["stages"], strict=True), 1):
+        rel = Path(r.report).relative_to(out) if r.report else ""
+        lines.append(f"| {k} | {r.target} | {rj['baseline']['median_held_out_error']:.2f} | "
+                     f"{rj['final']['median_held_out_error']:.2f} | {', '.join(r.final_effects) or '-'} | "
+                     f"[{rel}]({rel}) |")
+    lines += ["", f"Extended preset (every stage): `{prev}`", ""]
+    (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
+    (out / "result.json").write_text(json.dumps(j, default=lambda o: None), encoding="utf-8")
+
+
+def stages_summary(results: list[CalibrationResult]) -> str:
+    """text_summary of every stage, then the staged result against the nominal preset."""
+    if len(results) == 1:
+        return text_summary(results[0])
+    from .pipeline import stages_json
+
+    j = stages_json(results)
+    parts = [f"stage {k} ({r.target}):\n" + text_summary(r) for k, r in enumerate(results, 1)]
+    parts.append(f"all stages ({', '.join(j['final']['effects']) or 'no finding'}): {j['target']} median held-out "
+                 f"error {j['baseline']['median_held_out_error']:.2f} % (nominal preset) -> "
+                 f"{j['final']['median_held_out_error']:.2f} %")
+    return "\n\n".join(parts)
 
 
 def text_summary(res: CalibrationResult) -> str:
