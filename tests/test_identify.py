@@ -206,7 +206,7 @@ def _toy_drives(true_x, n_windows: int = 5):
     for x in true_x:
         meas = np.full(n_windows, float(x))
         out.append(SimpleNamespace(target="battery_energy", measured=meas, t_s=np.arange(n_windows + 1.0),
-                                   measured_energy_j=float(meas.sum()), braking=np.ones(n_windows, bool)))
+                                   measured_energy_j=float(meas.sum()), counted=np.ones(n_windows, bool)))
     return out
 
 
