@@ -108,7 +108,7 @@ def test_two_effects_that_only_show_together_found_as_a_pair(bev):
     """More drag with a logged heating power that overstates the heater (sizes from the generator's seed):
     neither alone is a finding on the drive energy, the two together are, each within its tolerance."""
     logs, truth = make_drives(21, ("aero_drag", "heating_signal_gain"))
-    j = calibrate(bev, logs).as_json()
+    j = calibrate(bev, logs, max_effects=2).as_json()
     assert sorted(f["effect"] for f in j["findings"]) == ["aero_drag", "heating_signal_gain"], j["findings"]
     for f in j["findings"]:
         assert abs(f["parameters"][0]["value"] - truth["values"][f["effect"]]) <= TOLERANCE[f["effect"]], (f, truth)
@@ -216,6 +216,8 @@ def test_energy_error_is_signed_predicted_minus_measured():
     (d,) = _toy_drives([2.0])
     assert drive_error_percent(d, np.full(5, 2.2)) == pytest.approx(10.0)  # 10 % over-predicted: +10
     assert drive_error_percent(d, np.full(5, 1.5)) == pytest.approx(-25.0)  # 25 % under-predicted: -25
+    # the plant's exact energy account, where given, decides (not the windows)
+    assert drive_error_percent(d, np.full(5, 1.5), pred_energy_j=1.1 * d.measured_energy_j) == pytest.approx(10.0)
 
 
 def test_cross_validation_scores_each_drive_on_a_fit_that_never_saw_it():
