@@ -37,6 +37,11 @@ TRUTH = {
     "regen_charge_power_limit": ("battery.max_charge_c_rate_per_h", 0.5, 0.6),
     "battery_current_sensor": ("current_gain", 1.07, 1.10),
 }
+# effects of the electric-side library (electric_energy target) that the battery_energy library does not have
+ELECTRIC_TRUTH = {
+    "motor_copper_loss": ("motor.winding_resistance_ohm", 0.08, 0.12),
+    "inverter_conduction_loss": ("power_electronics.conduction_drop_v", 4.0, 8.0),
+}
 DRIFT_W = 9000.0
 AMBIENT_C = (-7.0, -3.0, 1.0, 5.0, 9.0, 13.0, 17.0, 21.0, 25.0, 29.0, 33.0, 36.0)
 HEATING_BELOW_C, AIRCON_ABOVE_C = 15.0, 24.0  # heating logged in the cold drives, A/C in the hot ones
@@ -60,9 +65,9 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list
     grade_offset = 0.0
     several = isinstance(effect, tuple)
     for eff in (effect if several else (effect,)):
-        if eff not in TRUTH:
+        if eff not in TRUTH and eff not in ELECTRIC_TRUTH:
             continue
-        how, lo, hi = TRUTH[eff]
+        how, lo, hi = TRUTH.get(eff) or ELECTRIC_TRUTH[eff]
         val = float(rng.uniform(lo, hi))
         truth.setdefault("values", {})[eff] = val
         truth["value"] = val
@@ -125,7 +130,8 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list
                "ambient_temperature_c": np.full(len(t), amb[k]),
                "battery_temperature_c": np.full(len(t), amb[k] + 5.0),
                "soc_percent": np.round(res.signal("soc_percent")[k][m], 1),
-               "motor_torque_nm": res.signal("meas_motor_torque_nm")[k][m]}
+               "motor_torque_nm": res.signal("meas_motor_torque_nm")[k][m],
+               "motor_speed_rad_s": res.signal("meas_motor_speed_rad_s")[k][m]}
         logs.append(MeasuredLog(name=f"drive{k}", time_s=t, signals=sig, meta={"format": "table"}))
     return logs, truth
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from identify_synth import TRUTH, effect_of_seed, make_drives  # noqa: E402
+from identify_synth import ELECTRIC_TRUTH, TRUTH, effect_of_seed, make_drives  # noqa: E402
 
 from vehicle.identify import calibrate, calibrate_many, calibrate_stages, stages_json  # noqa: E402
 from vehicle.identify import fit as F  # noqa: E402
@@ -27,7 +27,8 @@ from vehicle.params import load_preset  # noqa: E402
 TOLERANCE = {"auxiliary_base_load": 80.0, "auxiliary_load_vs_ambient": 10.0, "heating_signal_gain": 0.05,
              "mass": 60.0, "aero_drag": 0.06, "rolling_resistance": 0.0012, "grade_offset": 0.0012,
              "inverter_efficiency": 0.015, "drivetrain_efficiency": 0.015, "regen_lift_off": 0.1,
-             "regen_charge_power_limit": 0.1, "battery_current_sensor": 0.015}
+             "regen_charge_power_limit": 0.1, "battery_current_sensor": 0.015,
+             "motor_copper_loss": 0.005, "inverter_conduction_loss": 0.5}
 
 
 @pytest.fixture(scope="module")
@@ -86,6 +87,30 @@ def test_out_of_library_drift_lands_in_unexplained(effect_free_and_drift):
     j = effect_free_and_drift[-1]
     assert j["findings"] == [], j["findings"]
     assert "elapsed_time_s" in [u["signal"] for u in j["unexplained"]], j["unexplained"]
+
+
+def test_electric_side_alone_finds_each_of_its_effects_exactly(bev):
+    """electric_energy drives the motor at the logged torque and speed: no plant run, no road load. Every
+    effect of its library hidden once (sizes from the generator's seeds), each named (or its not-separable
+    partner) and fitted within its tolerance, the held-out error cut by >= 60 %; three effect-free seeds give
+    no finding, the same models' evaluation within 0.5 % of the plant's own energy."""
+    lib = library_names(bev, "electric_energy")
+    cases = [(s, effect_of_seed(s)) for s in range(len(TRUTH)) if effect_of_seed(s) in lib]
+    cases += [(len(TRUTH) + k, e) for k, e in enumerate(ELECTRIC_TRUTH)]
+    assert {e for _, e in cases} == set(lib)
+    made = [make_drives(s, e) for s, e in cases] + [make_drives(s, None) for s in range(3)]
+    res = [r.as_json() for r in calibrate_many(bev, [m[0] for m in made], target="electric_energy")]
+    for (_, truth), j in zip(made[:len(cases)], res[:len(cases)], strict=True):
+        assert j["findings"], (truth, j["candidates"])
+        top = j["findings"][0]["effect"]
+        partners = {n for pair in j["not_separable"] for n in pair if top in pair}
+        assert top == truth["effect"] or truth["effect"] in partners, (truth, top, j["not_separable"])
+        params = (j["findings"][0]["parameters"] if top == truth["effect"] else
+                  next(c["parameters"] for c in j["candidates"] if c["effect"] == truth["effect"]))
+        assert abs(params[0]["value"] - truth["value"]) <= TOLERANCE[truth["effect"]], (truth, params[0])
+        assert j["final"]["median_held_out_error"] <= 0.4 * j["baseline"]["median_held_out_error"], (truth, j["final"])
+    for j in res[len(cases):]:
+        assert j["findings"] == [] and j["baseline"]["median_held_out_error"] < 0.5, j
 
 
 def test_two_effects_at_once_found_stage_by_stage_each_on_the_signal_that_sees_it(bev):

@@ -22,7 +22,7 @@ from scipy.optimize import lsq_linear
 from vehicle.params import PlantParams
 
 from .library import Effect, apply_sensors, env_values
-from .replay import Drive, EnvSpec, drive_total, run_envs
+from .replay import ENERGY_TARGETS, Drive, EnvSpec, drive_total, run_envs
 
 FD_FRACTION = 0.05  # finite-difference step: this share of a parameter's bound range
 BOOTSTRAP_SAMPLES = 4000
@@ -197,7 +197,7 @@ def stack(current: Linear, screening: Linear) -> Linear:
 
 def _scale(d: Drive) -> float:
     m = d.counted
-    if d.target == "battery_energy":
+    if d.target in ENERGY_TARGETS:
         return max(float(np.mean(np.abs(d.measured))), 1.0)
     return max(float(np.sqrt(np.mean(d.measured[m] ** 2))), 1e-6)
 

@@ -12,6 +12,7 @@ the changes of several effects on one key add up.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -172,6 +173,25 @@ def _road_load(params: PlantParams, t: str, signals: tuple[str, ...]) -> dict[st
     return {e.name: e for e in out}
 
 
+def _electric_side_effects(params: PlantParams) -> list[Effect]:
+    """What the battery sees of a motor driven at the logged torque and speed: auxiliaries, the heating log,
+    the inverter, the motor's copper loss, the current sensor (the battery_energy effects of the electric
+    side, scored on this target)."""
+    t = "electric_energy"
+    bev = {e.name: e for e in _bev_effects(params)}
+    names = ("auxiliary_base_load", "auxiliary_load_vs_ambient", "heating_signal_gain", "inverter_efficiency",
+             "battery_current_sensor")
+    r = _scalar(params, "motor.winding_resistance_ohm")
+    return [dataclasses.replace(bev[n], target=t) for n in names] + [
+        _absolute("motor_copper_loss", "motor.winding_resistance_ohm", 0.25 * r, 6.0 * r, t,
+                  "the DC-equivalent machine's loss growing with torque squared (I^2 R, I = T / k)",
+                  "thesis Eq 3.16 (V = k omega + I R); the lumped R also holds the stator iron's load-dependent part",
+                  params, BEV_SIGNALS),
+        _absolute("inverter_conduction_loss", "power_electronics.conduction_drop_v", 0.0, 15.0, t,
+                  "the inverter's conduction loss V0 |I| on top of its constant efficiency",
+                  "SEMIKRON application manual 3.3.2 (forward voltage of IGBT and diode)", params, BEV_SIGNALS)]
+
+
 def _motor_power_effects(params: PlantParams) -> list[Effect]:
     """What the shaft power from the inverter's torque signal sees: the mechanical side, and the signal's own
     gain and offset."""
@@ -271,6 +291,8 @@ def effects_for(params: PlantParams, target: str) -> list[Effect]:
     """The library's effects that apply to this car and target."""
     if target == "motor_power":
         return _motor_power_effects(params)
+    if target == "electric_energy":
+        return _electric_side_effects(params)
     return _bev_effects(params) if target == "battery_energy" else _brake_effects(params)
 
 

@@ -23,6 +23,7 @@ COLLINEAR = 0.9  # |correlation| of prediction changes above which two candidate
 _TARGET_SIGNALS = {"battery_energy": ("battery_current_a", "battery_voltage_v", "soc_percent", "displayed_soc_percent",
                                       "min_soc_percent", "max_soc_percent"),
                    "torque_wheel": TORQUE_WHEEL, "motor_power": ("motor_torque_nm",)}
+_TARGET_SIGNALS["electric_energy"] = _TARGET_SIGNALS["battery_energy"] + ("motor_torque_nm",)  # an input there
 
 
 @dataclass
@@ -174,7 +175,9 @@ def calibrate_stages(params: PlantParams, logs: Sequence[MeasuredLog], targets: 
     in for a confounded one, e.g. the drivetrain's efficiency for the inverter's); found, a plant effect is
     set in the next stage's preset. A found input effect (not a preset parameter) stays a candidate. The last
     result's `extra["nominal_errors"]` holds the nominal preset's per-drive errors on the last target
-    (held-out drives, or every drive when none is held out), so the stages' gain is measured against the preset itself.
+    (held-out drives, or every drive when none is held out), and for a battery-electric car
+    `extra["battery_energy"]` the speed-driven battery energy errors of the nominal and the extended preset
+    (its plant parameters) on those drives, so the stages' gain is measured against the preset itself.
 
     Arguments: as `calibrate`; targets: TARGETS in the order to fit; candidates: "all" or names, each used
     at the stages whose library has it.
@@ -203,12 +206,22 @@ def calibrate_stages(params: PlantParams, logs: Sequence[MeasuredLog], targets: 
         p = stage_params(p, res)
     if len(targets) > 1:
         last = results[-1]
-        drives = prepare_drives(params, logs, last.target, heating=heating)
-        scored = [d for d in drives if d.name in set(last.baseline_errors)]
-        preds = F.run_envs(params, scored, [F.EnvSpec.of(i) for i in range(len(scored))], progress=progress)
-        last.extra["nominal_errors"] = {d.name: F.drive_errors([d], [pr.target])[0]
-                                        for d, pr in zip(scored, preds, strict=True)}
+        scored = set(last.baseline_errors)
+        last.extra["nominal_errors"] = _scores(params, logs, last.target, heating, scored, progress)
+        if params.propulsion_kind == "motor":  # the whole car, speed-driven: what a user's replay will see
+            nominal = last.extra["nominal_errors"] if last.target == "battery_energy" else \
+                _scores(params, logs, "battery_energy", heating, scored, progress)
+            last.extra["battery_energy"] = {"nominal": nominal,
+                                            "extended": _scores(p, logs, "battery_energy", heating, scored, progress)}
     return results
+
+
+def _scores(params: PlantParams, logs: Sequence[MeasuredLog], target: str, heating: str, names: set[str],
+            progress: bool) -> dict[str, float]:
+    """Per-drive errors of a preset on a target (no fit), over the drives named."""
+    drives = [d for d in prepare_drives(params, logs, target, heating=heating) if d.name in names]
+    preds = F.run_envs(params, drives, [F.EnvSpec.of(i) for i in range(len(drives))], progress=progress)
+    return {d.name: float(F.drive_errors([d], [pr.target])[0]) for d, pr in zip(drives, preds, strict=True)}
 
 
 def stages_json(results: Sequence[CalibrationResult]) -> dict:
@@ -228,7 +241,18 @@ def stages_json(results: Sequence[CalibrationResult]) -> dict:
             "not_separable": [p for r in results for p in r.not_separable],
             "final": dict(last["final"], effects=effects),
             "stages": [r.as_json() for r in results], "extended_preset": last["extended_preset"],
-            "report": last["report"]}
+            "report": last["report"], "battery_energy": _whole_car(results[-1])}
+
+
+def _whole_car(last: CalibrationResult) -> dict | None:
+    """The nominal and the extended preset's battery energy errors, speed-driven (a BEV's staged result)."""
+    be = last.extra.get("battery_energy")
+    if be is None:
+        return None
+    med = lambda d: _median_abs(np.array(list(d.values())))  # noqa: E731
+    return {"metric": _metric("battery_energy") + "; the extended preset's plant parameters only",
+            "per_drive_nominal": be["nominal"], "per_drive_extended": be["extended"],
+            "median_nominal": med(be["nominal"]), "median_extended": med(be["extended"])}
 
 
 def _split(all_drives: list[Drive], train: Sequence[str] | None) -> tuple[list[Drive], list[Drive]]:
@@ -470,6 +494,8 @@ def _metric(target: str) -> str:
                                  "measured)",
                "motor_power": "per-drive error of the motor's shaft work in both directions (phases by the measured "
                                "power's sign), percent of the measured work",
+               "electric_energy": "per-drive battery energy error with the motor at the logged torque and speed "
+                                  "(the electric side alone), percent of the measured energy",
                "torque_wheel": "per-drive RMS torque-wheel torque error while braking, percent of the RMS measured "
                                "torque"}
     return metrics[target]

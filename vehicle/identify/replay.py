@@ -21,13 +21,17 @@ Targets (what the calibration scores):
   over the samples where the car brakes.
 - "motor_power" (battery-electric cars whose log has the inverter's torque, as the BMW i3 logs do): per
   record window the mean motor shaft power (W), from the plant's exact shaft energy account and, measured,
-  the logged torque times the motor speed the logged speed gives (the preset's gear ratio and driven
-  rolling radius); the per-drive error is the error of the motor's work in both directions (phases by the
-  measured power's sign; `drive_total`) in percent of the measured work, over the windows in motion. The
-  shaft power sees the mechanical side alone (road load, mass, drivetrain, regen strategy), which battery
-  energy mixes with the electric side (inverter, auxiliaries): errors of the two can cancel in a drive's
-  energy, so a calibration can first fit the road load on the shaft power and then the electric side on
-  the energy (pipeline.calibrate_stages).
+  the logged torque times the logged motor speed (or, where the log has none, the motor speed the logged
+  speed gives through the preset's gear ratio and driven rolling radius); the per-drive error is the error
+  of the motor's work in both directions (phases by the measured power's sign; `drive_total`) in percent of
+  the measured work, over the windows in motion. The shaft power sees the mechanical side alone (road load,
+  mass, drivetrain, regen strategy), which battery energy mixes with the electric side (inverter,
+  auxiliaries): errors of the two can cancel in a drive's energy, so a calibration can first fit the road
+  load on the shaft power and then the electric side on the energy (pipeline.calibrate_stages).
+- "electric_energy" (the same logs): battery energy as for battery_energy, with the motor driven by the
+  logged torque at the motor speed of the logged speed instead of by the plant's road load: the electric
+  side alone (the motor's electrical model, the inverter, the auxiliary loads; vehicle.driveline's models
+  per sample, no plant run), so a drive's error there is not the mechanical side's.
 """
 
 from __future__ import annotations
@@ -46,8 +50,9 @@ from vehicle.plant import Plant
 from vehicle.scenario import Scenario
 from vehicle.signals import LOG_INDEX
 
-TARGETS = ("battery_energy", "torque_wheel", "motor_power")
-ELECTRIC_TARGETS = ("battery_energy", "motor_power")  # targets of a battery-electric car
+TARGETS = ("battery_energy", "torque_wheel", "motor_power", "electric_energy")
+ELECTRIC_TARGETS = ("battery_energy", "motor_power", "electric_energy")  # targets of a battery-electric car
+ENERGY_TARGETS = ("battery_energy", "electric_energy")  # scored by the drive's battery energy
 INPUT_KEYS = ("input.heating_gain", "input.grade_offset")
 TORQUE_WHEEL = tuple(f"torque_wheel_{c}_nm" for c in ("fl", "fr", "rl", "rr"))
 PEDALS = ("brake_pedal_travel_m", "throttle")  # a torque_wheel log with both replays them (_pedal_replay)
@@ -76,6 +81,14 @@ def motor_speed_per_speed(params: PlantParams) -> float:
     axle = "rear" if params.propulsion.driven_axle == "rear" else "front"
     radius = float(np.mean(getattr(params.wheel, f"{axle}_rolling_radius_m")))
     return float(np.mean(params.propulsion.motor_gear_ratio)) / radius
+
+
+def _logged_motor_speed(log: MeasuredLog, per_speed: float) -> np.ndarray:
+    """The logged motor speed (resolver) where the log has it, else the logged speed times `per_speed`
+    (which misses the driven wheels' slip: about 1 % of the shaft power in town)."""
+    if "motor_speed_rad_s" in log.names:
+        return log.signal("motor_speed_rad_s")
+    return log.signal("speed_mps") * per_speed
 
 
 def default_target(params: PlantParams) -> str:
@@ -173,7 +186,9 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
     drives = []
     for lg in logs:
         need = {"battery_energy": ("battery_voltage_v", "battery_current_a"),
-                "motor_power": ("motor_torque_nm", "speed_mps")}.get(target, ())
+                "motor_power": ("motor_torque_nm", "speed_mps"),
+                "electric_energy": ("battery_voltage_v", "battery_current_a", "motor_torque_nm", "speed_mps")
+                }.get(target, ())
         miss = [n for n in need if n not in lg.names]
         if target == "torque_wheel" and not any(n in lg.names for n in TORQUE_WHEEL):
             miss = [f"one of {list(TORQUE_WHEEL)}"]
@@ -194,13 +209,13 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
         t_log = lg.time_s - lg.time_s[0]
         signals = _window_values(lg, t_rec, mean=target in ELECTRIC_TARGETS)
         e_meas = None
-        if target == "battery_energy":
+        if target in ENERGY_TARGETS:
             e_cum = np.interp(t_rec, t_log, _cumulative(t_log, lg.battery_power_w()))
             measured = np.diff(e_cum) / period
             e_meas = float(e_cum[-1])
         elif target == "motor_power":
-            p_cum = np.interp(t_rec, t_log, _cumulative(t_log, lg.signal("motor_torque_nm") * lg.signal("speed_mps")
-                                                        * motor_speed_per_speed(params)))
+            p_cum = np.interp(t_rec, t_log, _cumulative(t_log, lg.signal("motor_torque_nm") * _logged_motor_speed(
+                lg, motor_speed_per_speed(params))))
             measured = np.diff(p_cum) / period
         else:
             measured = sum(signals[n] for n in TORQUE_WHEEL if n in signals)
@@ -214,7 +229,7 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
         cond = {"ambient_temperature_c": amb,
                 "battery_temperature_c": float(np.mean(lg.signal("battery_temperature_c")))
                 if "battery_temperature_c" in lg.names else amb}
-        if target == "motor_power":
+        if target in ("motor_power", "electric_energy"):
             cond["motor_speed_per_speed"] = motor_speed_per_speed(params)
         heat = other = None
         if sc.meta.get("aux_power_w") is not None:
@@ -302,6 +317,8 @@ def run_envs(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSp
     if not specs:
         return []
     target = drives[specs[0].drive].target
+    if target == "electric_energy":
+        return [_electric_side(params, drives[s.drive], s) for s in specs]
     dt = physics_dt_s or (0.005 if target in ELECTRIC_TARGETS else float(np.max(params.sim.physics_dt_s)))
     base = params.replace(**{"sim.physics_dt_s": dt}) if dt != params.sim.physics_dt_s else params
     dur = np.array([drives[s.drive].duration_s for s in specs])
@@ -378,6 +395,38 @@ def _run_group(params: PlantParams, drives: Sequence[Drive], specs: Sequence[Env
     return out
 
 
+def _electric_side(params: PlantParams, d: Drive, spec: EnvSpec) -> Prediction:
+    """electric_energy: the battery power of the logged motor torque and speed through the one motor
+    electrical model (Eq 4.1, 3.16), inverter (4.6.3) and the auxiliary load the plant adds (its preset base
+    load plus the scenario's measured load), per scenario sample; window means of it, as the battery account
+    would book them at the logged voltage."""
+    from vehicle import driveline as D
+
+    vals = dict(spec.values)
+    plant_keys = {k: v for k, v in vals.items() if not k.startswith("input.")}
+    p = params.replace(**plant_keys) if plant_keys else params
+    sc = _scenario_for(d, {k: v for k, v in vals.items() if k.startswith("input.")})
+    t_log = d.log.time_s - d.log.time_s[0]
+    t = sc.time_s
+    n = t.size
+    torque = np.interp(t, t_log, d.log.signal("motor_torque_nm"))
+    speed = np.interp(t, t_log, _logged_motor_speed(d.log, d.conditions["motor_speed_per_speed"]))
+    volt = np.interp(t, t_log, d.log.signal("battery_voltage_v"))
+    el = np.zeros(n, dtype=D.MOTOR_ELECTRICAL_DTYPE)
+    D.motor_electrical(D.motor_records(p.motor, n), torque, speed, volt, el)
+    batt = np.zeros(n)
+    D.inverter_battery_power(np.full(n, float(np.mean(p.power_electronics.efficiency))),
+                             np.full(n, float(np.mean(p.power_electronics.conduction_drop_v))),
+                             el["electrical_power_w"], el["current_a"], batt)
+    aux = sc.meta.get("aux_power_w")
+    batt += float(np.mean(p.propulsion.auxiliary_power_w)) + (np.asarray(aux, dtype=float) if aux is not None else 0.0)
+    e = np.interp(d.t_s, t, _cumulative(t, batt))
+    sig = {"speed_mps": np.interp(d.t_s, t_log, d.log.signal("speed_mps")),
+           "meas_battery_voltage_v": np.interp(d.t_s, t_log, d.log.signal("battery_voltage_v")),
+           "motor_torque_nm": np.interp(d.t_s, t_log, d.log.signal("motor_torque_nm"))}
+    return Prediction(target=np.diff(e) / np.diff(d.t_s), signals=sig, energy_j=float(e[-1]))
+
+
 def _initial(plant: Plant, cols: list[int]) -> np.ndarray:
     """Record row 0: the initial state (speed, sensors at their reset values, temperatures); NaN-free."""
     row = np.zeros((plant.n, len(cols)))
@@ -395,7 +444,7 @@ def drive_total(d: Drive) -> tuple[np.ndarray, float] | None:
     durations); motor_power, the motor's work in both directions (w = sign(measured power) x window
     duration on the counted windows: the phases come from the measurement, so noise on a small power does
     not add up as work). None for torque_wheel (scored by its RMS)."""
-    if d.target == "battery_energy":
+    if d.target in ENERGY_TARGETS:
         return np.diff(d.t_s), float(d.measured_energy_j)
     if d.target == "motor_power":
         w = np.where(d.counted, np.sign(d.measured) * np.diff(d.t_s), 0.0)
@@ -406,7 +455,7 @@ def drive_total(d: Drive) -> tuple[np.ndarray, float] | None:
 def drive_error_percent(d: Drive, pred_target: np.ndarray, pred_energy_j: float | None = None) -> float:
     """Per-drive error in percent: the battery energy error or the motor work error (signed, drive_total),
     or the RMS torque error over the counted windows (torque_wheel, Drive.counted)."""
-    if d.target == "battery_energy" and pred_energy_j is not None:
+    if d.target in ENERGY_TARGETS and pred_energy_j is not None:
         return 100.0 * (pred_energy_j - d.measured_energy_j) / max(abs(d.measured_energy_j), 1e-9)
     tot = drive_total(d)
     if tot is not None:

@@ -83,7 +83,7 @@ def _plots(res: CalibrationResult, out: Path) -> dict[str, str]:
     paths = {}
     sel = res.extra["sel_drives"]
     base_y, fin_y = res.extra["base_y"], res.extra["final_y"]
-    unit = "W" if res.target == "battery_energy" else "Nm"
+    unit = "Nm" if res.target == "torque_wheel" else "W"
     # residual over time, worst drive
     k = int(np.argmax([np.mean(np.abs(y - d.measured)) for y, d in zip(base_y, sel, strict=True)]))
     d = sel[k]
@@ -223,6 +223,11 @@ def write_stage_outputs(results: list[CalibrationResult], params: PlantParams, p
         lines.append(f"| {k} | {r.target} | {rj['baseline']['median_held_out_error']:.2f} | "
                      f"{rj['final']['median_held_out_error']:.2f} | {', '.join(r.final_effects) or '-'} | "
                      f"[{rel}]({rel}) |")
+    if j.get("battery_energy"):
+        b = j["battery_energy"]
+        lines += ["", f"Whole car (speed-driven replay, battery energy, the extended preset's plant parameters): "
+                  f"median held-out error **{b['median_nominal']:.2f} %** (nominal) "
+                  f"-> **{b['median_extended']:.2f} %**."]
     lines += ["", f"Extended preset (every stage): `{prev}`", ""]
     (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
     (out / "result.json").write_text(json.dumps(j, default=lambda o: None), encoding="utf-8")
@@ -239,6 +244,10 @@ def stages_summary(results: list[CalibrationResult]) -> str:
     parts.append(f"all stages ({', '.join(j['final']['effects']) or 'no finding'}): {j['target']} median held-out "
                  f"error {j['baseline']['median_held_out_error']:.2f} % (nominal preset) -> "
                  f"{j['final']['median_held_out_error']:.2f} %")
+    if j.get("battery_energy"):
+        b = j["battery_energy"]
+        parts.append(f"whole car, speed-driven battery energy: median held-out error {b['median_nominal']:.2f} % "
+                     f"(nominal preset) -> {b['median_extended']:.2f} % (extended preset)")
     return "\n\n".join(parts)
 
 
