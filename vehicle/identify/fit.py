@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import lsq_linear
@@ -73,6 +73,23 @@ class Linear:
     x0: np.ndarray
     y0: list[np.ndarray]
     jac: list[np.ndarray]
+    _rows: dict = field(default_factory=dict, repr=False, compare=False)  # drive -> its weighted fit rows
+
+    def rows(self, drives: Sequence[Drive], i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Drive i's rows of the weighted linear least squares (Jacobian rows and residual at x0), kept: every
+        fold's fit of this model stacks the same rows."""
+        if i not in self._rows:
+            d = drives[i]
+            m = d.counted
+            w = 1.0 / (_scale(d) * math.sqrt(max(int(m.sum()), 1)))
+            y = self.y0[i]
+            jr, rr = [self.jac[i][m] * w], [(y[m] - d.measured[m]) * w]
+            tot = drive_total(d)
+            if tot is not None:
+                jr.append((tot[0] @ self.jac[i])[None, :] / max(abs(tot[1]), 1e-9))
+                rr.append(np.array([(float(tot[0] @ y) - tot[1]) / max(abs(tot[1]), 1e-9)]))
+            self._rows[i] = (np.vstack(jr), np.concatenate(rr))
+        return self._rows[i]
 
 
 _INPUT_NOMINAL = {"input.heating_gain": 1.0, "input.grade_offset": 0.0}
@@ -203,18 +220,10 @@ def _scale(d: Drive) -> float:
 
 
 def residuals(lin: Linear, x: np.ndarray, drives: Sequence[Drive], idx: Sequence[int]) -> np.ndarray:
-    """Stacked fit residuals of drives idx: window errors / (scale sqrt(W)), and the relative error of the
-    drive's total (replay.drive_total: energy or motor work; each drive weighs about equally)."""
-    parts = []
-    for i in idx:
-        d = drives[i]
-        y = lin.y0[i] + lin.jac[i] @ (x - lin.x0)
-        m = d.counted
-        parts.append((y[m] - d.measured[m]) / (_scale(d) * math.sqrt(max(int(m.sum()), 1))))
-        tot = drive_total(d)
-        if tot is not None:
-            parts.append(np.array([(float(tot[0] @ y) - tot[1]) / max(abs(tot[1]), 1e-9)]))
-    return np.concatenate(parts)
+    """Stacked fit residuals of drives idx (Linear.rows): window errors / (scale sqrt(W)), and the relative
+    error of the drive's total (replay.drive_total: energy or motor work; each drive weighs about equally)."""
+    rows = [lin.rows(drives, i) for i in idx]
+    return np.concatenate([r + j @ (x - lin.x0) for j, r in rows])
 
 
 def predicted(lin: Linear, x: np.ndarray, i: int) -> np.ndarray:
@@ -227,16 +236,9 @@ def fit_linear(lin: Linear, drives: Sequence[Drive], idx: Sequence[int]) -> np.n
     lo, hi = lin.model.bounds()
     if lo.size == 0:
         return np.zeros(0)
-    jac_rows = []
-    for i in idx:
-        d = drives[i]
-        m = d.counted
-        jac_rows.append(lin.jac[i][m] / (_scale(d) * math.sqrt(max(int(m.sum()), 1))))
-        tot = drive_total(d)
-        if tot is not None:
-            jac_rows.append((tot[0] @ lin.jac[i])[None, :] / max(abs(tot[1]), 1e-9))
-    jmat = np.vstack(jac_rows)
-    r0 = residuals(lin, lin.x0, drives, idx)
+    rows = [lin.rows(drives, i) for i in idx]
+    jmat = np.vstack([j for j, _ in rows])
+    r0 = np.concatenate([r for _, r in rows])
     # the linearised residual is r0 + J (x - x0): bounded linear least squares (scipy, trust-region reflective)
     res = lsq_linear(jmat, jmat @ lin.x0 - r0, bounds=(lo, hi), method="trf")
     return res.x
