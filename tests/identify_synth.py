@@ -41,6 +41,7 @@ TRUTH = {
 ELECTRIC_TRUTH = {
     "motor_copper_loss": ("motor.winding_resistance_ohm", 0.08, 0.12),
     "inverter_conduction_loss": ("power_electronics.conduction_drop_v", 4.0, 8.0),
+    "inverter_regen_efficiency": ("power_electronics.regen_efficiency", 0.95, 0.99),
 }
 DRIFT_W = 9000.0
 AMBIENT_C = (-7.0, -3.0, 1.0, 5.0, 9.0, 13.0, 17.0, 21.0, 25.0, 29.0, 33.0, 36.0)

@@ -28,7 +28,7 @@ TOLERANCE = {"auxiliary_base_load": 80.0, "auxiliary_load_vs_ambient": 10.0, "he
              "mass": 60.0, "aero_drag": 0.06, "rolling_resistance": 0.0012, "grade_offset": 0.0012,
              "inverter_efficiency": 0.015, "drivetrain_efficiency": 0.015, "regen_lift_off": 0.1,
              "regen_charge_power_limit": 0.1, "battery_current_sensor": 0.015,
-             "motor_copper_loss": 0.005, "inverter_conduction_loss": 0.5}
+             "motor_copper_loss": 0.005, "inverter_conduction_loss": 0.5, "inverter_regen_efficiency": 0.015}
 
 
 @pytest.fixture(scope="module")

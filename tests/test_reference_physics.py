@@ -82,6 +82,20 @@ def test_inverter_conduction_loss_is_v0_times_current_both_ways():
                                [1e4 + 100.0, -8.1e3 + 100.0, 0.0], rtol=1e-12)
 
 
+def test_inverter_regen_efficiency_applies_only_while_regenerating():
+    """One efficiency per direction (power_electronics.regen_efficiency; 0: the motoring one), worked by hand:
+    9 kW motoring / 0.9 = 10 kW drawn; 9 kW regenerating x 0.97 = 8.73 kW charged (x 0.9 = 8.1 kW by default);
+    the battery's charge limit seen at the motor is limit / 0.97."""
+    for eta_r, charged in ((0.97, -8.73e3), (0.0, -8.1e3)):
+        dl = load_driveline_preset("default", **{"power_electronics.efficiency": 0.9,
+                                                 "power_electronics.regen_efficiency": eta_r})
+        pe = PowerElectronics(dl.power_electronics, n_envs=2)
+        np.testing.assert_allclose(pe.battery_power_w([9e3, -9e3], [50.0, -50.0]), [1e4, charged], rtol=1e-12)
+        drive, regen = pe.motor_power_limits_w([1e4, 1e4], [9e3, 9e3])
+        np.testing.assert_allclose(drive, [9e3, 9e3], rtol=1e-12)
+        np.testing.assert_allclose(regen, [9e3 / (eta_r or 0.9)] * 2, rtol=1e-12)
+
+
 def test_inverter_conduction_loss_reaches_the_bev_energy_account():
     """The plant's BEV books V0 |I| as inverter loss: at 10 m/s under part throttle (below base speed, field
     factor 1, so I = T / k), a 3 V drop adds 3 V x the integral of |T| / k over the 500 physics steps to the

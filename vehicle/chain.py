@@ -123,6 +123,8 @@ class EmulationChain:
         ck["aux_w"] = per_env(cp.auxiliary_power_w, n, "chain.auxiliary_power_w")
         ck["w_min"] = per_env(cp.min_wheel_speed_rad_s, n, "chain.min_wheel_speed_rad_s")
         ck["eta"] = per_env(driveline.power_electronics.efficiency, n, "power_electronics.efficiency")
+        ck["eta_r"] = D.regen_efficiencies(driveline.power_electronics.efficiency,
+                                           driveline.power_electronics.regen_efficiency, n)
         ck["inv_vd"] = per_env(driveline.power_electronics.conduction_drop_v, n, "power_electronics.conduction_drop_v")
         ck["book_eta"] = per_env(cp.booked_propulsion_efficiency, n, "chain.booked_propulsion_efficiency")
         ck["regen_rise"] = per_env(cp.regen_rise_limit_nm_per_s, n, "chain.regen_rise_limit_nm_per_s")

@@ -383,30 +383,39 @@ def motor_thermal_limits(mp, ms):
 
 # ---------------------------------------------------------------------------- power electronics kernels
 @nb.njit(cache=True)
-def inverter_battery_power_env(efficiency, conduction_drop_v, motor_electrical_power_w, motor_current_a):
-    """Battery power = motor electrical power / eta when motoring, * eta when regenerating (thesis 4.6.3),
-    plus the conduction loss V0 |I| in both directions (SEMIKRON application manual 3.3.2)."""
+def inverter_battery_power_env(efficiency, regen_efficiency, conduction_drop_v, motor_electrical_power_w,
+                               motor_current_a):
+    """Battery power = motor electrical power / eta when motoring, * eta_regen when regenerating (thesis 4.6.3,
+    one efficiency when eta_regen = eta), plus the conduction loss V0 |I| in both directions (SEMIKRON
+    application manual 3.3.2)."""
     pm = motor_electrical_power_w
-    return (pm / efficiency if pm > 0.0 else pm * efficiency) + conduction_drop_v * abs(motor_current_a)
+    return (pm / efficiency if pm > 0.0 else pm * regen_efficiency) + conduction_drop_v * abs(motor_current_a)
+
+
+def regen_efficiencies(efficiency: Any, regen_efficiency: Any, n: int) -> np.ndarray:
+    """Per-env regenerating efficiency: power_electronics.regen_efficiency, or the efficiency where it is 0."""
+    eta = per_env(efficiency, n, "power_electronics.efficiency")
+    eta_r = per_env(regen_efficiency, n, "power_electronics.regen_efficiency")
+    return np.where(eta_r > 0.0, eta_r, eta)
 
 
 @nb.njit(cache=True)
-def inverter_battery_power(efficiency, conduction_drop_v, motor_electrical_power_w, motor_current_a,
+def inverter_battery_power(efficiency, regen_efficiency, conduction_drop_v, motor_electrical_power_w, motor_current_a,
                            out_battery_power_w):
     """Battery power per env (inverter_battery_power_env)."""
     for i in range(efficiency.shape[0]):
-        out_battery_power_w[i] = inverter_battery_power_env(efficiency[i], conduction_drop_v[i],
+        out_battery_power_w[i] = inverter_battery_power_env(efficiency[i], regen_efficiency[i], conduction_drop_v[i],
                                                             motor_electrical_power_w[i], motor_current_a[i])
 
 
 @nb.njit(cache=True)
-def inverter_motor_power_limits(efficiency, battery_discharge_power_limit_w, battery_charge_power_limit_w,
-                                out_drive_power_limit_w, out_regen_power_limit_w):
+def inverter_motor_power_limits(efficiency, regen_efficiency, battery_discharge_power_limit_w,
+                                battery_charge_power_limit_w, out_drive_power_limit_w, out_regen_power_limit_w):
     """Battery power limits seen at the motor terminals through the inverter efficiency (thesis 4.6.3); the
     conduction loss is not in the limit (a draw beyond it is booked as unserved by the battery step)."""
     for i in range(efficiency.shape[0]):
         out_drive_power_limit_w[i] = battery_discharge_power_limit_w[i] * efficiency[i]
-        out_regen_power_limit_w[i] = battery_charge_power_limit_w[i] / efficiency[i]
+        out_regen_power_limit_w[i] = battery_charge_power_limit_w[i] / regen_efficiency[i]
 
 
 # ---------------------------------------------------------------------------------- battery kernels
@@ -620,6 +629,7 @@ class PowerElectronics:
         self.params = params
         self.n = _n_envs(params, n_envs=n_envs)
         self.efficiency = per_env(params.efficiency, self.n, "power_electronics.efficiency")
+        self.regen_efficiency = regen_efficiencies(params.efficiency, params.regen_efficiency, self.n)
         self.conduction_drop_v = per_env(params.conduction_drop_v, self.n, "power_electronics.conduction_drop_v")
 
     def battery_power_w(self, motor_electrical_power_w: Any, motor_current_a: Any = None) -> np.ndarray:
@@ -631,7 +641,7 @@ class PowerElectronics:
                                  f"{self.conduction_drop_v.tolist()} is not 0 (the conduction loss is V0 |I|)")
             motor_current_a = 0.0
         out = np.zeros(self.n)
-        inverter_battery_power(self.efficiency, self.conduction_drop_v,
+        inverter_battery_power(self.efficiency, self.regen_efficiency, self.conduction_drop_v,
                                _arr(motor_electrical_power_w, self.n, "motor_electrical_power_w"),
                                _arr(motor_current_a, self.n, "motor_current_a"), out)
         return out
@@ -640,7 +650,8 @@ class PowerElectronics:
                              battery_charge_power_limit_w: Any) -> tuple[np.ndarray, np.ndarray]:
         """(drive, regen) electrical power limits at the motor terminals."""
         drive, regen = np.zeros(self.n), np.zeros(self.n)
-        inverter_motor_power_limits(self.efficiency, _arr(battery_discharge_power_limit_w, self.n, "discharge"),
+        inverter_motor_power_limits(self.efficiency, self.regen_efficiency,
+                                    _arr(battery_discharge_power_limit_w, self.n, "discharge"),
                                     _arr(battery_charge_power_limit_w, self.n, "charge"), drive, regen)
         return drive, regen
 

@@ -128,8 +128,8 @@ def kernel_param_dtype() -> np.dtype:
         ("p_quant", f), ("a_noise", f), ("w_noise", f), ("pedal_quant", f),
         ("thermal_steps", "i8"), ("ambient", f), ("seed", "i8"),
         # propulsion: PROP_ENGINE / PROP_MOTOR, driven axle 0 front / 1 rear; the battery-electric drive
-        ("prop_kind", "i8"), ("drive_axle", "i8"), ("m_ratio", f), ("m_eta", f), ("inv_eta", f), ("inv_vd", f),
-        ("aux_w", f), ("lift_decel", f), ("fade_v", f),
+        ("prop_kind", "i8"), ("drive_axle", "i8"), ("m_ratio", f), ("m_eta", f), ("inv_eta", f), ("inv_eta_r", f),
+        ("inv_vd", f), ("aux_w", f), ("lift_decel", f), ("fade_v", f),
         # pad friction temperature: disc surface + mu_pad_w (pad - disc surface)
         ("mu_pad_w", f),
         # OEM pad friction: scale * table(T) * max(1 - fade max(T - 20 degC, 0)^2, 0.1) (oem_brake.pad_mu_*)
@@ -444,7 +444,7 @@ def motor_command(st, kp, mp, ms, bs, ml, w_m, wheel_speed_mps, throttle, ext_re
     """
     ocv = bs.open_circuit_voltage_v
     p_drive = max(bs.discharge_power_limit_w - aux_w, 0.0) * kp.inv_eta
-    p_regen = (bs.charge_power_limit_w + aux_w) / kp.inv_eta
+    p_regen = (bs.charge_power_limit_w + aux_w) / kp.inv_eta_r
     motor_limits_env(mp, max(w_m, 0.0), ocv, ms.thermal_current_limit_a, p_drive, p_regen, ml)
     t_fwd = ml.max_drive_torque_nm
     if w_m < 0.0:
@@ -488,7 +488,8 @@ ACCOUNT_NAMES = ("motor_drive_work", "motor_regen_work", "copper_loss", "inverte
 CHAIN_PARAM_DTYPE = np.dtype([
     ("ambient", "f8"), ("ehb_mu_peak", "f8"), ("ehb_mu_tpeak", "f8"), ("ehb_mu_curv", "f8"), ("ehb_mu_floor", "f8"),
     ("oem_gain", "f8", (4,)), ("ehb_gain", "f8", (4,)), ("ehb_pmax", "f8"), ("gear", "f8"), ("inertia", "f8"),
-    ("share", "f8"), ("aux_w", "f8"), ("w_min", "f8"), ("eta", "f8"), ("inv_vd", "f8"), ("n_motors", "i8"),
+    ("share", "f8"), ("aux_w", "f8"), ("w_min", "f8"), ("eta", "f8"), ("eta_r", "f8"), ("inv_vd", "f8"),
+    ("n_motors", "i8"),
     ("corner_motor", "i8", (4,)), ("corner_share", "f8", (4,)), ("thermal_every", "i8"),
     ("book_eta", "f8"), ("ehb_actuates", "i8"),  # booked propulsion efficiency; 1: the EHB gives the regen
     ("regen_rise", "f8"),  # N m/s at the wheels per motor: rise limit of the regen given; 0: none
@@ -575,7 +576,7 @@ def _chain_env(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_t, mu_v
         cs.acc_j[A_PROP_BOOKED] += booked / ckp.book_eta
         el = me[i, m]
         motor_electrical_env(mp, t_motor, w_motor, v_sup, el)
-        pb = inverter_battery_power_env(ckp.eta, ckp.inv_vd, el.electrical_power_w, el.current_a)
+        pb = inverter_battery_power_env(ckp.eta, ckp.eta_r, ckp.inv_vd, el.electrical_power_w, el.current_a)
         p_batt += pb
         cs.acc_j[A_MOTOR_ELEC] += el.electrical_power_w * dt
         cs.acc_j[A_INVERTER] += (pb - el.electrical_power_w) * dt
@@ -1085,7 +1086,7 @@ def _electric_drive_power(st, kp, mp, bp, bs, me, soc_t, ocv_t, t_m, w_drv_mid, 
     w_m_mid = w_drv_mid * kp.m_ratio
     motor_electrical_env(mp, t_m, w_m_mid, bs.open_circuit_voltage_v, me)
     p_el = me.electrical_power_w
-    p_inv = inverter_battery_power_env(kp.inv_eta, kp.inv_vd, p_el, me.current_a)
+    p_inv = inverter_battery_power_env(kp.inv_eta, kp.inv_eta_r, kp.inv_vd, p_el, me.current_a)
     p_req = p_inv + aux
     battery_step_env(bp, bs, soc_t, ocv_t, p_req, dt)
     e_shaft = t_m * w_m_mid * dt

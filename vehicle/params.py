@@ -392,6 +392,8 @@ class PowerElectronicsParams(_Validated):
 
     SECTION = "power_electronics"
     efficiency: Scalar = _f(0.5, 1.0, "battery power = motor power / eta motoring, * eta regenerating")
+    regen_efficiency: Scalar = _f(0.0, 1.0, "battery power = motor power * this regenerating (a converter's losses "
+                                            "differ by direction); 0: the same as efficiency", default=0.0)
     conduction_drop_v: Scalar = _f(0.0, 20.0, "conduction loss = this * |motor current|, on top of the efficiency "
                                               "(W per A); 0: constant efficiency only", default=0.0)
 

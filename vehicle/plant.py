@@ -77,6 +77,7 @@ def _propulsion_params(kp: np.ndarray, p: PlantParams, n: int, E) -> None:
         kp["lift_decel"] = P("regen_lift_off_decel_mps2")
         kp["fade_v"] = P("regen_fade_speed_mps")
         kp["inv_eta"] = per_env(p.power_electronics.efficiency, n, "power_electronics.efficiency")
+        kp["inv_eta_r"] = D.regen_efficiencies(p.power_electronics.efficiency, p.power_electronics.regen_efficiency, n)
         kp["inv_vd"] = per_env(p.power_electronics.conduction_drop_v, n, "power_electronics.conduction_drop_v")
         kp["n_gears"] = 1
         kp["gears"][:, 0] = 1.0

@@ -189,7 +189,23 @@ def _electric_side_effects(params: PlantParams) -> list[Effect]:
                   params, BEV_SIGNALS),
         _absolute("inverter_conduction_loss", "power_electronics.conduction_drop_v", 0.0, 15.0, t,
                   "the inverter's conduction loss V0 |I| on top of its constant efficiency",
-                  "SEMIKRON application manual 3.3.2 (forward voltage of IGBT and diode)", params, BEV_SIGNALS)]
+                  "SEMIKRON application manual 3.3.2 (forward voltage of IGBT and diode)", params, BEV_SIGNALS),
+        _regen_efficiency(params, t)]
+
+
+def _regen_efficiency(params: PlantParams, t: str) -> Effect:
+    """The inverter's efficiency while regenerating, apart from the motoring one (nominal: the effective value,
+    the motoring efficiency where power_electronics.regen_efficiency is 0)."""
+    key = "power_electronics.regen_efficiency"
+    stored = _scalar(params, key)
+    nom = stored if stored > 0.0 else _scalar(params, "power_electronics.efficiency")
+    return Effect("inverter_regen_efficiency", "plant", t,
+                  "the inverter's efficiency regenerating, apart from motoring (losses differ by direction)",
+                  "thesis 4.6.3 constant efficiency, one per direction (a converter's switching and diode "
+                  "conduction shares differ motoring and regenerating: SEMIKRON application manual 3.3)",
+                  (Param(key, nom, min(0.7, nom), 1.0, "regenerating efficiency"),),
+                  deltas=lambda th, d, p: {key: float(th[0]) - stored},
+                  preset_keys=lambda th, p: {key: float(th[0])}, signals=BEV_SIGNALS)
 
 
 def _motor_power_effects(params: PlantParams) -> list[Effect]:

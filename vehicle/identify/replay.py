@@ -415,8 +415,10 @@ def _electric_side(params: PlantParams, d: Drive, spec: EnvSpec) -> Prediction:
     el = np.zeros(n, dtype=D.MOTOR_ELECTRICAL_DTYPE)
     D.motor_electrical(D.motor_records(p.motor, n), torque, speed, volt, el)
     batt = np.zeros(n)
-    D.inverter_battery_power(np.full(n, float(np.mean(p.power_electronics.efficiency))),
-                             np.full(n, float(np.mean(p.power_electronics.conduction_drop_v))),
+    pe = p.power_electronics
+    D.inverter_battery_power(np.full(n, float(np.mean(pe.efficiency))),
+                             np.full(n, float(np.mean(D.regen_efficiencies(pe.efficiency, pe.regen_efficiency, 1)))),
+                             np.full(n, float(np.mean(pe.conduction_drop_v))),
                              el["electrical_power_w"], el["current_a"], batt)
     aux = sc.meta.get("aux_power_w")
     batt += float(np.mean(p.propulsion.auxiliary_power_w)) + (np.asarray(aux, dtype=float) if aux is not None else 0.0)
