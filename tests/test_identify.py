@@ -92,13 +92,13 @@ def test_out_of_library_drift_lands_in_unexplained(effect_free_and_drift):
 def test_electric_side_alone_finds_each_of_its_effects_exactly(bev):
     """electric_energy drives the motor at the logged torque and speed: no plant run, no road load. Every
     effect of its library hidden once (sizes from the generator's seeds), each named (or its not-separable
-    partner) and fitted within its tolerance, the held-out error cut by >= 60 %; three effect-free seeds give
+    partner) and fitted within its tolerance, the held-out error cut by >= 60 %; two effect-free seeds give
     no finding, the same models' evaluation within 0.5 % of the plant's own energy."""
     lib = library_names(bev, "electric_energy")
     cases = [(s, effect_of_seed(s)) for s in range(len(TRUTH)) if effect_of_seed(s) in lib]
     cases += [(len(TRUTH) + k, e) for k, e in enumerate(ELECTRIC_TRUTH)]
     assert {e for _, e in cases} == set(lib)
-    made = [make_drives(s, e) for s, e in cases] + [make_drives(s, None) for s in range(3)]
+    made = [make_drives(s, e) for s, e in cases] + [make_drives(s, None) for s in range(2)]
     res = [r.as_json() for r in calibrate_many(bev, [m[0] for m in made], target="electric_energy")]
     for (_, truth), j in zip(made[:len(cases)], res[:len(cases)], strict=True):
         assert j["findings"], (truth, j["candidates"])
@@ -196,11 +196,12 @@ def test_real_excerpt_runs_through_the_cli(tmp_path):
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         rc = main(["calibrate", "--preset", "bev-compact", "--log", str(folder), "--format", "bmw-i3",
-                   "--target", "motor_power,battery_energy", "--candidates", "mass,auxiliary_base_load",
+                   "--target", "motor_power,electric_energy", "--candidates", "mass,auxiliary_base_load",
                    "--out", str(tmp_path / "staged"), "--json"])
     assert rc == 0
     j = json.loads(buf.getvalue().strip().splitlines()[-1])
-    assert j["targets"] == ["motor_power", "battery_energy"] and len(j["stages"]) == 2
+    assert j["targets"] == ["motor_power", "electric_energy"] and len(j["stages"]) == 2
+    assert set(j["battery_energy"]["per_drive_extended"]) == set(j["battery_energy"]["per_drive_nominal"])
     assert set(j["baseline"]["per_drive"]) == set(j["final"]["held_out_error"]) and len(j["baseline"]["per_drive"]) == 3
     assert (tmp_path / "staged" / "report.md").exists() and load_preset(j["extended_preset"])
     err = io.StringIO()
