@@ -22,8 +22,9 @@ demo: install
 lint: install
 	$(VENV)/bin/ruff check .
 
+# one pytest worker per core; a file's tests stay on one worker, so its module fixtures are built once
 test: install lint
-	$(VENV)/bin/pytest -q
+	$(VENV)/bin/pytest -q -n auto --dist loadfile
 
 # mutation testing (docs/testing.md): every mutant of mutants/*.toml, or only the CI subset (fast = true)
 mutants: install
