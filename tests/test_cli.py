@@ -29,7 +29,7 @@ def test_validate_json_rows_pass_but_the_documented_ones(capsys):
     # only rows docs/plant.md explains may fail (the model honestly differs there)
     failed = [r for r in rows if r["pass"] is False]
     assert all(any(k in r["check"] for k in (
-        "constant mu", "stopping distance", "20 bar minus at 50 bar", "EHB brakes, mu(T) and heat model",
+        "constant mu", "stopping distance", "EHB brakes, mu(T) and heat model",
         "ch. 7")) for r in failed), failed
     assert rc == (1 if failed else 0)
 

@@ -633,8 +633,9 @@ def test_oem_pad_friction_in_thesis_range(preset: PlantParams) -> None:
         assert np.all((mu[band] >= 0.41 - 1e-9) & (mu[band] <= 0.43 + 1e-9)), stem
 
 
-def test_torque_wheel_lags_tyre_torque_by_thesis_delay(preset: PlantParams) -> None:
-    """Thesis 6.2.2: the wireless torque wheel delivers the hub torque 244 ms late."""
+def test_torque_wheel_reads_the_hub_torque_with_the_thesis_delay(preset: PlantParams) -> None:
+    """Thesis 6.2.2: the wireless torque wheel delivers the hub torque (drive minus brake: the tyre's rolling
+    moment and the wheel's inertia are outboard of it) 244 ms late."""
     plant = Plant(preset)
     plant.reset(cycles.constant_pedal_stop(20.0, 0.06, hold_s=0.5, pedal_rate_mps=0.3))
     per = round(preset.sensors.period_s / preset.sim.physics_dt_s)
@@ -649,10 +650,19 @@ def test_torque_wheel_lags_tyre_torque_by_thesis_delay(preset: PlantParams) -> N
     radius, _ = wheel_arrays(preset)
     lags = np.arange(0.150, 0.350, 0.001)
     for ci, c in enumerate(CORNERS):
-        true_torque = log[0, :, LOG_INDEX[f"tyre_force_{c}_n"]] * radius[ci]
+        true_torque = log[0, :, LOG_INDEX[f"drive_torque_{c}_nm"]] - (log[0, :, LOG_INDEX[f"oem_torque_{c}_nm"]]
+                                                                       + log[0, :, LOG_INDEX[f"ehb_torque_{c}_nm"]])
         assert np.ptp(true_torque) > 200.0  # the brake application is a clear edge
         use = t_meas > 0.4
         err = [np.sum((tw[use, ci] - np.interp(t_meas[use] - lag, t, true_torque)) ** 2) for lag in lags]
         best = float(lags[int(np.argmin(err))])
         assert best == pytest.approx(0.244, abs=0.002), c
         assert min(err) < 1e-3 * np.sum((tw[use, ci] - np.mean(tw[use, ci])) ** 2)
+    # before the pedal moves, an undriven wheel rolls freely: its tyre carries the rolling-resistance moment
+    # (f Fz r, about 12 Nm), which the hub does not transmit, so the torque wheel reads nothing
+    free_meas = (t_meas > 0.3) & (t_meas < 0.5 + 0.2)
+    free_true = (t > 0.1) & (t < 0.45)
+    for ci, c in enumerate(CORNERS[2:], start=2):
+        tyre_moment = log[0, free_true, LOG_INDEX[f"tyre_force_{c}_n"]] * radius[ci]
+        assert np.all(np.abs(tyre_moment) > 5.0), c
+        assert np.max(np.abs(tw[free_meas, ci])) < 0.5, c

@@ -150,7 +150,7 @@ STATE_DTYPE = np.dtype([
     ("h", "f8", (4, N_NODES)), ("temp", "f8", (4, N_NODES)), ("qacc", "f8", (4, 2, N_SECTORS)),
     ("tacc", "f8", (4, N_SECTORS)), ("mu_oem", "f8", (4,)), ("mu_ehb", "f8", (4,)),
     ("energy_j", "f8", (N_ENERGY,)), ("fx", "f8", (4,)), ("fz", "f8", (4,)), ("td", "f8", (4,)),
-    ("t_oem", "f8", (4,)), ("t_ehb", "f8", (4,)), ("slip", "f8", (4,)),
+    ("t_hub", "f8", (4,)), ("t_oem", "f8", (4,)), ("t_ehb", "f8", (4,)), ("slip", "f8", (4,)),
     ("sens_count", "i8"), ("done", "i8"),
     # battery-electric drive (motor and battery state live in the driveline records, see _advance_env)
     ("t_motor", "f8"), ("w_motor", "f8"), ("m_tdmax", "f8"), ("m_trmax", "f8"), ("m_tlift", "f8"),
@@ -1070,6 +1070,7 @@ def _chassis_commit(st, kp, v, dv, fz_n, cap_nm, drive_nm, fx_n, kslip, brake_nm
         st.fx[c] = fnew
         st.fz[c] = fz_n[c]
         st.td[c] = drive_nm[c]
+        st.t_hub[c] = drive_nm[c] - brake_nm[c]  # drive shaft and disc act on the hub; tyre, rim outboard
         st.omega[c] += dw[c]
         st.angle[c] = (st.angle[c] + w_mid * dt) % (2.0 * math.pi)
     st.energy_j[E_DRIVE] += e_drive
@@ -1140,7 +1141,7 @@ def _sensors(i, st, kp, sin_th, bs, ms, sens_buf, meas):
     for c in range(4):
         sens_buf[i, M_EHB + c, kw] = st.p_ehb[c]
         sens_buf[i, M_OMEGA + c, kw] = st.omega[c]
-        sens_buf[i, M_TW + c, kw] = st.fx[c] * kp.radius[c]
+        sens_buf[i, M_TW + c, kw] = st.t_hub[c]  # RoadDyn between hub and rim (6.2.2): not fx r
     sens_buf[i, M_TE, kw] = st.t_engine
     sens_buf[i, M_WE, kw] = st.w_engine
     sens_buf[i, M_TM, kw] = st.t_motor
