@@ -14,7 +14,10 @@ Reported (last line JSON):
     deadline_misses: cycles whose work ended after their deadline, per --cycles cycles;
     cpu_steal_ms: per CPU, the time the hypervisor took the (virtual) CPU away during the run (/proc/stat):
         on a virtual machine this, not the loop, decides the misses; gate_fault_at_cycle, car_late_max_ms:
-        where the gate faulted, and the simulated car's worst lateness against its own 10 ms.
+        where the gate faulted, and the simulated car's worst lateness against its own 10 ms;
+    deadline_misses_without_steal: the misses with no steal on the runner's CPU within +-100 ms of the missed
+        cycle's start (a sampler process on CPU 0 reads /proc/stat every 5 ms; the kernel books steal at its
+        ticks, so the window is wider than a period): misses the host's steal does not explain.
 Targets (idle machine): p99 cycle <= 1000 us, zero misses.
 
     .venv/bin/python benchmarks/runner_latency.py               # 10 000 cycles (100 s)
@@ -24,6 +27,7 @@ Targets (idle machine): p99 cycle <= 1000 us, zero misses.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -62,6 +66,33 @@ def _steal_ms() -> dict[str, float]:
         return {}
 
 
+def _steal_sampler(stop, q, period_s: float = 0.005) -> None:
+    """(monotonic time s, {cpu: steal ms}) every period_s on CPU 0 until stop is set, then put on q."""
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setaffinity(0, {0})
+    rows = []
+    while not stop.is_set():
+        rows.append((time.monotonic(), _steal_ms()))
+        time.sleep(period_s)
+    q.put(rows)
+
+
+def misses_without_steal(miss_times, samples, cpu: int | None, window_s: float = 0.1) -> int | None:
+    """How many misses had no steal on the runner's CPU within +-window_s (None without samples or a CPU)."""
+    if cpu is None or len(samples) < 2 or f"cpu{cpu}" not in samples[0][1]:
+        return None
+    import numpy as np
+
+    t = np.array([r[0] for r in samples])
+    st = np.array([r[1].get(f"cpu{cpu}", 0.0) for r in samples])
+    n = 0
+    for tm in miss_times:
+        lo = max(int(np.searchsorted(t, tm - window_s)) - 1, 0)
+        hi = min(int(np.searchsorted(t, tm + window_s)), t.size - 1)
+        n += int(st[hi] - st[lo] <= 0.0)
+    return n
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=10_000)
@@ -96,6 +127,10 @@ def main() -> int:
     warm.bus.shutdown()
     bus = make_bus(a.interface, channel)
     runner = Runner(bus, a.policy)
+    sctx = mp.get_context("spawn")
+    s_stop, s_q = sctx.Event(), sctx.Queue()
+    sampler = sctx.Process(target=_steal_sampler, args=(s_stop, s_q), daemon=True)
+    sampler.start()  # samples from before the loop's first cycle to after its last
     car.start()
     time.sleep(warm_s + (8.0 if a.interface == "udp_multicast" else 0.0))  # the car process imports and compiles
     settings = None if a.no_realtime else rt.RealtimeSettings(cpu=a.cpu)
@@ -104,6 +139,9 @@ def main() -> int:
     t_start = time.monotonic()
     stats = runner.run(duration_s=duration, realtime=settings)
     steal = {c: round(v - steal0.get(c, 0.0)) for c, v in _steal_ms().items()}
+    s_stop.set()
+    samples = s_q.get(timeout=60)
+    sampler.join(timeout=10)
     car_stats = q.get(timeout=duration + 120)
     car.join(timeout=30)
     bus.shutdown()
@@ -114,6 +152,7 @@ def main() -> int:
         "command_jitter_p99_us": round(stats["command_jitter_p99_us"], 1),
         "deadline_misses": stats["deadline_misses"],
         "deadline_misses_per_10k": round(misses_per_10k, 2),
+        "deadline_misses_without_steal": misses_without_steal(runner.miss_times, samples, stats["realtime_cpu"]),
         "cycles": stats["cycles"], "lagging": stats["lagging"], "final_gate_state": runner.gate.state.name.lower(),
         "gate_fault": runner.gate.fault_name, "gate_fault_reason": runner.gate.fault_reason,
         "gate_fault_at_cycle": next((round((t - t_start) / period) for t, kind, _, _ in runner.events

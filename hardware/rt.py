@@ -31,6 +31,7 @@ class RealtimeSettings:
 class RealtimeState:
     applied: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    cpu: int | None = None  # the core the loop was pinned to, None where pinning failed
     _old_policy: tuple | None = None
     _old_affinity: set[int] | None = None
     _old_switch: float | None = None
@@ -70,6 +71,7 @@ def enter(settings: RealtimeSettings | None = None) -> RealtimeState:
         st._old_affinity = os.sched_getaffinity(0)
         cpu = max(st._old_affinity) if s.cpu is None else int(s.cpu)
         os.sched_setaffinity(0, {cpu})
+        st.cpu = cpu
         st.applied.append(f"pinned to CPU {cpu}")
     except (AttributeError, OSError, ValueError) as e:
         st._old_affinity = None

@@ -282,6 +282,7 @@ class Runner:
         self._hb_counter = 0
         self.cycles = 0
         self.deadline_misses = 0
+        self.miss_times: collections.deque = collections.deque(maxlen=10_000)  # loop-clock start of each missed cycle
         self.lagging = False
         self.last_cycle_us = 0.0
         self.cycle_us: collections.deque = collections.deque(maxlen=100_000)  # runner work per cycle, no policy
@@ -533,6 +534,7 @@ class Runner:
                 remaining = deadline - clock()
                 if remaining < 0.0:
                     self.deadline_misses += 1
+                    self.miss_times.append(now)
                     if remaining < -cfg.period_s:  # far behind: restart the schedule instead of bursting
                         deadline = clock()
                 else:
@@ -553,7 +555,7 @@ class Runner:
                 "runner_cycle_p99_us": float(np.percentile(cyc, 99)),
                 "command_jitter_p99_us": float(np.percentile(jit, 99)), "deadline_misses": self.deadline_misses,
                 "lagging": self.lagging, "backlog_discarded": self.backlog_discarded,
-                "realtime_applied": state.applied if state else [],
+                "realtime_applied": state.applied if state else [], "realtime_cpu": state.cpu if state else None,
                 "realtime_warnings": state.warnings if state else []}
 
     def close(self) -> None:

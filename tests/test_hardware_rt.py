@@ -74,3 +74,35 @@ def test_steal_corrected_clock_never_reads_a_steal_as_work(monkeypatch):
     a, b = real(), time.thread_time()
     sum(range(200_000))
     assert real() - a <= time.thread_time() - b + 1e-4
+
+
+def test_a_cycle_that_overruns_its_period_is_one_miss_stamped_with_its_start(monkeypatch):
+    """On a scripted loop clock (no real time): 2 ms of work a cycle, one cycle of 13 ms at t = 100.05 s. That
+    cycle misses its deadline (100.06 s) and is the only miss; the loop then keeps its schedule."""
+    import time
+
+    from hardware.replay import ReplayBus
+    from hardware.runner import Runner
+
+    class Clock:
+        t = 100.0
+
+        def __call__(self) -> float:
+            return self.t
+
+    clock = Clock()
+    runner = Runner(ReplayBus(), "proportional-0.4")
+    work_s = [0.002] * 5 + [0.013] + [0.002] * 20
+    real_cycle = runner.cycle
+
+    def cycle(now):
+        real_cycle(now)
+        clock.t += work_s[runner.cycles - 1]
+
+    monkeypatch.setattr(runner, "cycle", cycle)
+    monkeypatch.setattr(time, "sleep", lambda s: setattr(clock, "t", clock.t + s))
+    stats = runner.run(should_stop=lambda: runner.cycles >= 12, clock=clock)
+    assert stats["deadline_misses"] == 1
+    assert list(runner.miss_times) == [pytest.approx(100.05)]
+    assert clock.t == pytest.approx(100.12)  # back on the 10 ms grid after the overrun
+    assert stats["realtime_cpu"] is None  # no real-time settings asked for
