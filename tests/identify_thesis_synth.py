@@ -23,6 +23,8 @@ from vehicle.validation import lap_cycle
 
 TORQUE_NOISE_NM = 8.0  # torque-wheel noise (1 sigma) and 1 Nm quantisation
 PRESSURE_NOISE_PA = 0.2e5
+DISC_NOISE_K = 1.0  # IR pyrometer (thesis 6.3.3.1) noise, 1 sigma, and the DBC's 0.5 K steps
+DISC_SENSORS = ("fl", "rl")  # one disc per axle
 TORQUE_WHEELS = ("rl", "rr")  # undriven corners: no engine torque at the hub (see docs/calibration.md)
 BRAKE_SHARE = np.array([0.3, 0.3, 0.15, 0.15])  # of the lap's braking torque per corner; the driver adds the rest
 
@@ -61,13 +63,16 @@ def oem_fade(p: PlantParams) -> float:
 
 
 def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3), system: str = "ehb",
-                    truth: PlantParams | None = None, torque_sensor: Callable | None = None
+                    truth: PlantParams | None = None, torque_sensor: Callable | None = None,
+                    disc_sensor: Callable | None = None, disc_temperatures: bool = False
                     ) -> tuple[list[MeasuredLog], dict]:
     """n_drives logs of the thesis lap on the plant with the thesis friction; the truth {"effect", "value"}.
 
     system "ehb": the thesis software asks the EHB for 90 % of the braking (the EHB case of 6.4.3), rear torque
     wheels; "oem": the driver's OEM brakes alone (the OEM case), front torque wheels. truth: the plant's preset
-    (default saab-93-ehb); torque_sensor: (t_s, true torque) -> what the torque wheel reads, before its noise."""
+    (default saab-93-ehb); torque_sensor: (t_s, true torque) -> what the torque wheel reads, before its noise;
+    disc_temperatures: also log the DISC_SENSORS' disc temperatures (disc_sensor: (true degC, ambient degC) ->
+    what the sensor reads, before its noise)."""
     if system not in ("ehb", "oem"):
         raise ValueError(f"system = {system!r}: expected 'ehb' or 'oem'")
     rng = np.random.default_rng([seed, 6433])
@@ -91,7 +96,9 @@ def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3)
             "oem_pressure_front_pa": LOG_INDEX["meas_oem_pressure_front_pa"],
             "brake_pedal_travel_m": LOG_INDEX["meas_brake_pedal_travel_m"], "throttle": LOG_INDEX["meas_throttle"],
             **{f"torque_wheel_{c}_nm": LOG_INDEX[f"meas_torque_wheel_{c}_nm"] for c in wheels},
-            **{f"ehb_pressure_{c}_pa": LOG_INDEX[f"meas_ehb_pressure_{c}_pa"] for c in ("fl", "rl")}}
+            **{f"ehb_pressure_{c}_pa": LOG_INDEX[f"meas_ehb_pressure_{c}_pa"] for c in ("fl", "rl")},
+            **({f"disc_temperature_{c}_c": LOG_INDEX[f"disc_temperature_{c}_c"] for c in DISC_SENSORS}
+               if disc_temperatures else {})}
     period_s, steps = 0.01, int(round(0.01 / plant.dt_s))
     n_per = int(round(dur / period_s))
     rec = np.zeros((n, n_per, len(cols) + 4))
@@ -121,6 +128,9 @@ def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3)
                 y = np.round(y + rng.normal(0.0, TORQUE_NOISE_NM, y.shape))
             elif name.endswith("_pa"):
                 y = np.maximum(y + rng.normal(0.0, PRESSURE_NOISE_PA, y.shape), 0.0)
+            elif name.startswith("disc_temperature"):
+                y = y if disc_sensor is None else disc_sensor(y, amb[i])
+                y = np.round(2.0 * (y + rng.normal(0.0, DISC_NOISE_K, y.shape))) / 2.0
             sig[name] = y
         for c, name in enumerate(CORNERS):
             sig[f"ehb_request_{name}_pa"] = rec[i, keep, len(cols) + c]
@@ -182,4 +192,46 @@ def make_rig_drives(seed: int, effect: str | None) -> tuple[list[MeasuredLog], d
     if plant_keys:
         truth = p.replace(**plant_keys)
     logs, _ = make_lap_drives(seed, n_drives=RIG_DRIVES, laps=RIG_LAPS, truth=truth, torque_sensor=sensor)
+    return logs, {"effect": effect, "values": values}
+
+
+# ------------------------------------------------------------------------------------------ disc temperatures
+# The heat model's effects, hidden in the EHB campaign with disc temperatures logged (the disc_temperature
+# target): what each injects and its range (the thesis tuned its HIL rig's heat model: 6.3.3.1, figs. 57-58).
+DISC_EFFECTS = ("convection_scale", "disc_heat_capacity", "disc_temperature_sensor")
+
+
+def disc_effect_of_seed(seed: int) -> str:
+    """Seeds 0..2 draw every DISC_EFFECTS entry once, in an order from the generator's own master seed."""
+    order = np.random.default_rng(20261217).permutation(len(DISC_EFFECTS))
+    return DISC_EFFECTS[int(order[seed % len(DISC_EFFECTS)])]
+
+
+def make_disc_drives(seed: int, effect: str | None) -> tuple[list[MeasuredLog], dict]:
+    """RIG_DRIVES EHB-campaign drives of RIG_LAPS laps with disc temperatures and `effect` (DISC_EFFECTS or
+    None) hidden; the truth {"effect", "values"} by parameter name."""
+    rng = np.random.default_rng([seed, 6331])
+    p = load_preset("saab-93-ehb")
+    up = rng.random() < 0.5
+    values: dict[str, float] = {}
+    truth, sensor = p, None
+    if effect == "convection_scale":
+        values["convection_scale"] = float(rng.uniform(1.5, 2.0) if up else rng.uniform(0.5, 0.65))
+        keys = [f"{ax}_disc.{f}_convection_{c}" for ax in ("front", "rear") for f in ("face", "vent")
+                for c in ("x_w_per_m2_k", "y_w_s05_per_m25_k")]
+        truth = p.replace(**{k: values["convection_scale"] * float(np.mean(getattr(getattr(p, k.split(".")[0]),
+                                                                                   k.split(".")[1]))) for k in keys})
+    elif effect == "disc_heat_capacity":
+        values["heat_capacity_scale"] = float(rng.uniform(1.2, 1.35) if up else rng.uniform(0.75, 0.85))
+        truth = p.replace(**{f"{ax}_disc.mass_kg": values["heat_capacity_scale"]
+                             * float(np.mean(getattr(p, f"{ax}_disc").mass_kg)) for ax in ("front", "rear")})
+    elif effect == "disc_temperature_sensor":
+        gain = float(rng.uniform(1.08, 1.15) if up else rng.uniform(0.85, 0.92))
+        offset = float(rng.uniform(4.0, 8.0)) * (1.0 if rng.random() < 0.5 else -1.0)
+        values = {"temperature_gain": gain, "temperature_offset_k": offset}
+        sensor = lambda y, amb: amb + gain * (y - amb) + offset  # noqa: E731
+    elif effect is not None:
+        raise ValueError(f"effect = {effect!r}: expected one of {DISC_EFFECTS} or None")
+    logs, _ = make_lap_drives(seed, n_drives=RIG_DRIVES, laps=RIG_LAPS, truth=truth, disc_sensor=sensor,
+                              disc_temperatures=True)
     return logs, {"effect": effect, "values": values}

@@ -18,9 +18,12 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from identify_thesis_synth import (  # noqa: E402
+    DISC_EFFECTS,
     RIG_EFFECTS,
     constant_friction,
     constant_oem_friction,
+    disc_effect_of_seed,
+    make_disc_drives,
     make_lap_drives,
     make_rig_drives,
     rig_effect_of_seed,
@@ -172,3 +175,57 @@ def test_effect_free_rig_drives_give_no_finding(rig):
     for (truth, j), seed in zip(rig[len(RIG_EFFECTS):], RIG_CONTROL_SEEDS, strict=True):
         assert truth["effect"] is None
         assert not j["findings"], (seed, [(f["effect"], f["p_value"]) for f in j["findings"]])
+
+
+# ------------------------------------------------------------------------------------------ disc temperatures
+# tolerances on the fitted values: the effect-free replay itself is 0.5-0.9 % off the logs (noise, 0.5 K steps,
+# the 0.5 s record grid), which the fit can lean on
+DISC_TOLERANCE = {"convection_scale": 0.1, "heat_capacity_scale": 0.05, "temperature_gain": 0.03,
+                  "temperature_offset_k": 1.5}  # relative for the scales, absolute for the sensor
+
+
+@pytest.fixture(scope="module")
+def disc(thesis_car):
+    """Seeds 0..2 (every DISC_EFFECTS entry once) and one effect-free seed on the disc_temperature target."""
+    made = [make_disc_drives(s, disc_effect_of_seed(s)) for s in range(len(DISC_EFFECTS))]
+    made.append(make_disc_drives(100, None))
+    res = calibrate_many(thesis_car, [m[0] for m in made], target="disc_temperature")
+    return [(truth, r.as_json()) for (_, truth), r in zip(made, res, strict=True)]
+
+
+def test_disc_generator_covers_the_heat_library(thesis_car):
+    """The heat model's and the disc sensor's effects are each hidden once; the friction and actuator effects,
+    which the disc temperature sees too, are hidden on the torque wheel (RIG_EFFECTS)."""
+    assert {disc_effect_of_seed(s) for s in range(len(DISC_EFFECTS))} == set(DISC_EFFECTS)
+    lib = set(library_names(thesis_car, "disc_temperature"))
+    assert set(DISC_EFFECTS) <= lib
+    assert not {"torque_wheel_sensor", "torque_wheel_delay"} & lib  # the torque wheel's sensor is not this one
+    assert set(DISC_EFFECTS) - {"disc_temperature_sensor"} <= set(library_names(thesis_car, "torque_wheel"))
+
+
+@pytest.mark.parametrize("seed", range(len(DISC_EFFECTS)))
+def test_hidden_disc_effect_named_fitted_and_cut(disc, seed):
+    """On the disc temperatures (thesis 6.3.3.1: the HIL rig's IR sensor) the pipeline names the hidden heat
+    model or sensor effect as its only finding, fits it, and cuts the held-out error by at least 60 %."""
+    truth, j = disc[seed]
+    assert [f["effect"] for f in j["findings"]] == [truth["effect"]], (seed, truth, j["findings"])
+    before, after = j["baseline"]["median_held_out_error"], j["final"]["median_held_out_error"]
+    assert after <= 0.4 * before, (seed, truth, before, after)
+    fitted = {q["name"]: q["value"] for q in j["findings"][0]["parameters"]}
+    for name, value in truth["values"].items():
+        tol = DISC_TOLERANCE[name] * (abs(value) if name.endswith("scale") else 1.0)
+        assert abs(fitted[name] - value) <= tol, (seed, name, fitted[name], value)
+
+
+def test_effect_free_disc_drives_give_no_finding(disc):
+    truth, j = disc[-1]
+    assert truth["effect"] is None and not j["findings"], j["findings"]
+    assert j["baseline"]["median_held_out_error"] < 2.0  # the replay's floor: noise and quantisation
+
+
+def test_disc_target_needs_a_disc_temperature(thesis_car):
+    from vehicle.identify.replay import prepare_drives
+
+    logs, _ = make_lap_drives(3, n_drives=1, laps=(1, 1))  # torque wheels, no disc temperatures
+    with pytest.raises(ValueError, match="disc_temperature"):
+        prepare_drives(thesis_car, logs, "disc_temperature")

@@ -51,8 +51,9 @@ def add_calibrate_parser(sub) -> None:
     c.add_argument("--format", default="auto", choices=("auto", "bmw-i3", "signals", "table"),
                    help="log format: bmw-i3, signals (the project's own signal tables; 'table' is the same)")
     c.add_argument("--target", default=None,
-                   help="signal to score: battery_energy, motor_power (a BEV log with the inverter's torque) or "
-                        "torque_wheel; comma-separated targets run as stages, each from the model the ones before "
+                   help="signal to score: battery_energy, motor_power (a BEV log with the inverter's torque), "
+                        "electric_energy, torque_wheel or disc_temperature (a brake rig's disc temperatures); "
+                        "comma-separated targets run as stages, each from the model the ones before "
                         "extended (e.g. motor_power,battery_energy: road load on the shaft power, then the electric "
                         "side on the energy). Default: battery_energy for a BEV, torque_wheel for the thesis car")
     c.add_argument("--candidates", default="all", help="'all' or comma-separated library effect names")

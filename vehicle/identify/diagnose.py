@@ -24,7 +24,7 @@ import numpy as np
 from scipy import stats
 from statsmodels.stats.diagnostic import acorr_ljungbox
 
-from .replay import Drive
+from .replay import ELECTRIC_TARGETS, Drive
 
 MAX_LAG = 5
 SURROGATES = 999
@@ -133,7 +133,7 @@ def where(res: Sequence[np.ndarray], drives: Sequence[Drive]) -> dict:
                                      "mean_residual": float(e[m].mean()),
                                      "share_of_squared_error": float(np.sum(e[m] ** 2) / tot)})
     meas = np.concatenate([d.measured for d in drives])
-    electric = drives[0].target != "torque_wheel"
+    electric = drives[0].target in ELECTRIC_TARGETS
     labels = ("driving", "regenerating") if electric else ("braking", "released")
     masks = (meas > 0, meas <= 0) if electric else (
         np.concatenate([d.counted for d in drives]), ~np.concatenate([d.counted for d in drives]))

@@ -265,8 +265,16 @@ def _oem_friction_vs_temperature(params: PlantParams, t: str) -> Effect:
                           (("oem_brake.pad_mu_fade_per_k2", 0.0, 5e-6), ("oem_brake.pad_mu_scale_ratio", 0.7, 1.3)))
 
 
-def _brake_effects(params: PlantParams) -> list[Effect]:
-    t = "torque_wheel"
+def _scale(name: str, keys: list[str], t: str, meaning: str, source: str, param: Param) -> Effect:
+    """A plant effect that scales several preset parameters by one factor (nominal 1)."""
+    return Effect(name, "plant", t, meaning, source, (param,),
+                  deltas=lambda th, d, p: {k: (float(th[0]) - 1.0) * _scalar(p, k) for k in keys},
+                  preset_keys=lambda th, p: {k: float(th[0]) * _scalar(p, k) for k in keys}, signals=BRAKE_SIGNALS)
+
+
+def _brake_effects(params: PlantParams, t: str = "torque_wheel") -> list[Effect]:
+    """The brake rig's library for the torque wheel or the disc temperature (t): friction, actuator and heat
+    model effects on both, and each target's own sensor effects."""
     out = [_oem_friction_vs_temperature(params, t)]
     if params.has_ehb:
         out += [
@@ -282,15 +290,26 @@ def _brake_effects(params: PlantParams) -> list[Effect]:
                       "thesis 6.3.1 parabolic mu(T)", params, BRAKE_SIGNALS),
             _ehb_friction_vs_temperature(params, t),
         ]
-    conv_keys = [f"{ax}_disc.{f}" for ax in ("front", "rear")
-                 for f in ("face_convection_x_w_per_m2_k", "face_convection_y_w_s05_per_m25_k")]
+    conv_keys = [f"{ax}_disc.{f}_convection_{c}" for ax in ("front", "rear") for f in ("face", "vent")
+                 for c in ("x_w_per_m2_k", "y_w_s05_per_m25_k")]
+    mass_keys = [f"{ax}_disc.mass_kg" for ax in ("front", "rear")]
     out += [
-        Effect("convection_scale", "plant", t, "disc convective cooling scaled by a factor (all faces)",
+        _scale("convection_scale", conv_keys, t, "disc convective cooling scaled by a factor (faces and vents)",
                "thesis Eq 3.7 h = X + Y sqrt(v) - v; the constants from Limpert are estimates",
-               (Param("convection_scale", 1.0, 0.3, 3.0, "factor on X and Y"),),
-               deltas=lambda th, d, p: {k: (float(th[0]) - 1.0) * _scalar(p, k) for k in conv_keys},
-               preset_keys=lambda th, p: {k: float(th[0]) * _scalar(p, k) for k in conv_keys},
-               signals=BRAKE_SIGNALS),
+               Param("convection_scale", 1.0, 0.3, 3.0, "factor on X and Y")),
+        _scale("disc_heat_capacity", mass_keys, t, "the discs' heat capacity m c scaled by a factor (their mass)",
+               "thesis 6.3.3.1: the specific heat needed tuning on the HIL rig (fig. 58); the masses are estimates",
+               Param("heat_capacity_scale", 1.0, 0.5, 2.0, "factor on the disc masses")),
+    ]
+    if t == "disc_temperature":
+        return out + [
+            Effect("disc_temperature_sensor", "sensor", t,
+                   "disc temperature sensor gain and offset: measured rise = gain * rise + offset",
+                   "an IR pyrometer reads with the emissivity it assumes (gain) and its zero (offset), thesis 6.3.3",
+                   (Param("temperature_gain", 1.0, 0.7, 1.3, "measured / true rise"),
+                    Param("temperature_offset_k", 0.0, -30.0, 30.0, "K")),
+                   transform=lambda th, d, pr, y: th[0] * y + th[1], signals=("disc_temperature",))]
+    out += [
         Effect("torque_wheel_sensor", "sensor", t, "torque-wheel gain and offset: measured = gain * torque + offset",
                "torque wheel calibration (Kistler RoadDyn data sheet: gain and zero errors)",
                (Param("torque_gain", 1.0, 0.8, 1.2, "measured / true"),
@@ -309,6 +328,8 @@ def effects_for(params: PlantParams, target: str) -> list[Effect]:
         return _motor_power_effects(params)
     if target == "electric_energy":
         return _electric_side_effects(params)
+    if target == "disc_temperature":
+        return _brake_effects(params, target)
     return _bev_effects(params) if target == "battery_energy" else _brake_effects(params)
 
 

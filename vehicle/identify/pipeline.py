@@ -14,7 +14,7 @@ from vehicle.params import PlantParams
 from . import diagnose as dg
 from . import fit as F
 from .library import Effect, by_name, library_names
-from .replay import TORQUE_WHEEL, Drive, default_target, prepare_drives
+from .replay import DISC_TEMPERATURE, TORQUE_WHEEL, Drive, default_target, prepare_drives
 
 MAX_EFFECTS = 3
 REFINE_TOP = 3  # candidates refined further after the first nonlinear (secant) iteration
@@ -22,7 +22,8 @@ SCREEN_P = 0.2  # candidates with a screening p-value below this are tried in fo
 COLLINEAR = 0.9  # |correlation| of prediction changes above which two candidates are not separable
 _TARGET_SIGNALS = {"battery_energy": ("battery_current_a", "battery_voltage_v", "soc_percent", "displayed_soc_percent",
                                       "min_soc_percent", "max_soc_percent"),
-                   "torque_wheel": TORQUE_WHEEL, "motor_power": ("motor_torque_nm",)}
+                   "torque_wheel": TORQUE_WHEEL, "motor_power": ("motor_torque_nm",),
+                   "disc_temperature": DISC_TEMPERATURE}
 _TARGET_SIGNALS["electric_energy"] = _TARGET_SIGNALS["battery_energy"] + ("motor_torque_nm",)  # an input there
 
 
@@ -115,7 +116,7 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
     Arguments:
         params: the nominal preset.
         logs: measured drives.
-        target: "battery_energy" or "torque_wheel" (default by car).
+        target: one of vehicle.identify.replay.TARGETS (default by car: battery_energy or torque_wheel).
         candidates: "all" or library names.
         folds: k for k-fold by drive (None: leave one drive out up to 12 drives, else 8 folds).
         train: names of the training drives: selection by cross-validation on them only, the final model
@@ -497,5 +498,7 @@ def _metric(target: str) -> str:
                "electric_energy": "per-drive battery energy error with the motor at the logged torque and speed "
                                   "(the electric side alone), percent of the measured energy",
                "torque_wheel": "per-drive RMS torque-wheel torque error while braking, percent of the RMS measured "
-                               "torque"}
+                               "torque",
+               "disc_temperature": "per-drive RMS error of the disc temperatures' rise above ambient, percent of the "
+                                   "RMS measured rise"}
     return metrics[target]

@@ -28,6 +28,11 @@ Targets (what the calibration scores):
   mass, drivetrain, regen strategy), which battery energy mixes with the electric side (inverter,
   auxiliaries): errors of the two can cancel in a drive's energy, so a calibration can first fit the road
   load on the shaft power and then the electric side on the energy (pipeline.calibrate_stages).
+- "disc_temperature" (a brake rig whose log has disc temperatures, as the thesis's HIL rig's IR sensor gave
+  them, 6.3.3.1): the mean rise above ambient of the disc temperatures the log has (`disc_temperature_<c>_c`,
+  against the plant's disc temperature of that corner) every 0.5 s; the per-drive error is the RMS error in
+  percent of the RMS measured rise. It sees the heat model (convection, heat capacity) and, through the brake
+  torque the replayed pressures give, the pad friction, which the torque wheel sees too.
 - "electric_energy" (the same logs): battery energy as for battery_energy, with the motor driven by the
   logged torque at the motor speed of the logged speed instead of by the plant's road load: the electric
   side alone (the motor's electrical model, the inverter, the auxiliary loads; vehicle.driveline's models
@@ -50,11 +55,13 @@ from vehicle.plant import Plant
 from vehicle.scenario import Scenario
 from vehicle.signals import LOG_INDEX
 
-TARGETS = ("battery_energy", "torque_wheel", "motor_power", "electric_energy")
+TARGETS = ("battery_energy", "torque_wheel", "motor_power", "electric_energy", "disc_temperature")
 ELECTRIC_TARGETS = ("battery_energy", "motor_power", "electric_energy")  # targets of a battery-electric car
 ENERGY_TARGETS = ("battery_energy", "electric_energy")  # scored by the drive's battery energy
+BRAKE_TARGETS = ("torque_wheel", "disc_temperature")  # brake-rig logs: pedals and EHB requests replayed
 INPUT_KEYS = ("input.heating_gain", "input.grade_offset")
 TORQUE_WHEEL = tuple(f"torque_wheel_{c}_nm" for c in ("fl", "fr", "rl", "rr"))
+DISC_TEMPERATURE = tuple(f"disc_temperature_{c}_c" for c in ("fl", "fr", "rl", "rr"))
 PEDALS = ("brake_pedal_travel_m", "throttle")  # a torque_wheel log with both replays them (_pedal_replay)
 SELECT_WINDOWS = 9  # torque_wheel: windows (0.45 s at 0.05 s) the braking selection averages over
 BRAKING_FRACTION = 0.05  # torque_wheel error counts braking samples above this share of the peak braking torque
@@ -65,6 +72,8 @@ _RECORD = {
                        "motor_torque_nm"),
     "torque_wheel": ("speed_mps", "meas_ehb_pressure_fl_pa", "meas_ehb_pressure_rl_pa", "oem_pressure_front_pa",
                      "disc_temperature_fl_c", "disc_temperature_rl_c") + tuple(f"meas_{n}" for n in TORQUE_WHEEL),
+    "disc_temperature": ("speed_mps", "meas_ehb_pressure_fl_pa", "meas_ehb_pressure_rl_pa", "oem_pressure_front_pa")
+    + DISC_TEMPERATURE,
     "motor_power": ("speed_mps", "meas_motor_torque_nm", "meas_battery_voltage_v", "meas_battery_current_a",
                     "soc_percent"),
 }
@@ -73,7 +82,8 @@ PREDICTED_AS = {"speed_mps": "speed_mps", "battery_voltage_v": "meas_battery_vol
                 "battery_current_a": "meas_battery_current_a", "soc_percent": "soc_percent",
                 "ehb_pressure_fl_pa": "meas_ehb_pressure_fl_pa", "ehb_pressure_rl_pa": "meas_ehb_pressure_rl_pa",
                 "oem_pressure_front_pa": "oem_pressure_front_pa", "disc_temperature_fl_c": "disc_temperature_fl_c",
-                "disc_temperature_rl_c": "disc_temperature_rl_c", "motor_torque_nm": "meas_motor_torque_nm"}
+                "disc_temperature_rl_c": "disc_temperature_rl_c", "disc_temperature_fr_c": "disc_temperature_fr_c",
+                "disc_temperature_rr_c": "disc_temperature_rr_c", "motor_torque_nm": "meas_motor_torque_nm"}
 
 
 def motor_speed_per_speed(params: PlantParams) -> float:
@@ -113,7 +123,7 @@ class Drive:
         t_s: (W + 1,) record instants from the drive's start; window w is (t_s[w], t_s[w + 1]].
         target: target name (TARGETS).
         measured: (W,) the measured target per window (W for battery_energy and motor_power, Nm for
-            torque_wheel).
+            torque_wheel, K above ambient for disc_temperature).
         measured_energy_j: measured battery energy over the drive (battery_energy) or None.
         signals: measured signal name -> (W,) value per window (window mean for battery_energy, the
             value at the window's end for torque_wheel), plus "elapsed_time_s".
@@ -143,7 +153,7 @@ class Drive:
     @property
     def counted(self) -> np.ndarray:
         """(W,) mask of the windows that count for the error: braking windows (torque_wheel), windows in
-        motion (motor_power), all windows (battery_energy)."""
+        motion (motor_power), all windows (battery_energy, disc_temperature)."""
         if self.target == "motor_power":
             return self.signals["speed_mps"] > MOVING_SPEED_MPS
         if self.target != "torque_wheel":
@@ -172,17 +182,17 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
                    record_period_s: float | None = None, heating: str = "can",
                    dt_s: float | None = None) -> list[Drive]:
     """Drives of the logs for `target` (default: default_target(params)); record_period_s defaults to 2 s
-    (battery_energy, motor_power) or 0.05 s (torque_wheel), dt_s (the scenario grid) 0.1 s or 0.01 s
-    (torque_wheel). A log without the target's signals raises ValueError."""
+    (battery_energy, motor_power), 0.05 s (torque_wheel) or 0.5 s (disc_temperature), dt_s (the scenario grid)
+    0.1 s or, for a brake rig's log, 0.01 s. A log without the target's signals raises ValueError."""
     target = target or default_target(params)
     if target not in TARGETS:
         raise ValueError(f"target = {target!r}: expected one of {list(TARGETS)}")
     if target in ELECTRIC_TARGETS and params.propulsion_kind != "motor":
         raise ValueError(f"target {target!r} needs a battery-electric preset; {params.name!r} has "
                          f"propulsion.kind {params.propulsion_kind!r}")
-    period = record_period_s or (0.05 if target == "torque_wheel" else 2.0)
+    period = record_period_s or {"torque_wheel": 0.05, "disc_temperature": 0.5}.get(target, 2.0)
     # scenario grid: 0.1 s for a car's drive; a brake rig's EHB requests and pedals change within the actuator's 20 ms
-    dt_s = dt_s or (0.01 if target == "torque_wheel" else 0.1)
+    dt_s = dt_s or (0.01 if target in BRAKE_TARGETS else 0.1)
     drives = []
     for lg in logs:
         need = {"battery_energy": ("battery_voltage_v", "battery_current_a"),
@@ -192,12 +202,14 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
         miss = [n for n in need if n not in lg.names]
         if target == "torque_wheel" and not any(n in lg.names for n in TORQUE_WHEEL):
             miss = [f"one of {list(TORQUE_WHEEL)}"]
+        if target == "disc_temperature" and not any(n in lg.names for n in DISC_TEMPERATURE):
+            miss = [f"one of {list(DISC_TEMPERATURE)}"]
         if miss:
             raise ValueError(f"log {lg.name!r}: target {target!r} needs signal(s) {miss}; it has {sorted(lg.names)}")
         sc = lg.to_scenario(dt_s, heating=heating)
-        if target == "torque_wheel" and all(n in lg.names for n in PEDALS):
+        if target in BRAKE_TARGETS and all(n in lg.names for n in PEDALS):
             sc = _pedal_replay(lg, sc)
-        if target == "torque_wheel" and any(f"ehb_request_{c}_pa" in lg.names for c in ("fl", "fr", "rl", "rr")):
+        if target in BRAKE_TARGETS and any(f"ehb_request_{c}_pa" in lg.names for c in ("fl", "fr", "rl", "rr")):
             t = lg.time_s - lg.time_s[0]
             req = np.stack([np.interp(sc.time_s, t, lg.signals.get(f"ehb_request_{c}_pa", np.zeros_like(t)))
                             for c in ("fl", "fr", "rl", "rr")], axis=1)
@@ -217,7 +229,7 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
             p_cum = np.interp(t_rec, t_log, _cumulative(t_log, lg.signal("motor_torque_nm") * _logged_motor_speed(
                 lg, motor_speed_per_speed(params))))
             measured = np.diff(p_cum) / period
-        else:
+        elif target == "torque_wheel":
             measured = sum(signals[n] for n in TORQUE_WHEEL if n in signals)
         start: dict[str, float] = {}
         if params.propulsion_kind == "motor" and "soc_percent" in lg.names:
@@ -226,6 +238,8 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
             float(np.mean(params.sim.ambient_temperature_c))
         if "ambient_temperature_c" in lg.names:
             start["initial_temperature_c"] = amb
+        if target == "disc_temperature":  # the mean rise above ambient of the corners the log has
+            measured = np.mean([signals[n] for n in DISC_TEMPERATURE if n in signals], axis=0) - amb
         cond = {"ambient_temperature_c": amb,
                 "battery_temperature_c": float(np.mean(lg.signal("battery_temperature_c")))
                 if "battery_temperature_c" in lg.names else amb}
@@ -370,7 +384,7 @@ def _run_group(params: PlantParams, drives: Sequence[Drive], specs: Sequence[Env
     rows = int(n_rec.max())
     rec = np.zeros((n, rows, len(cols)))
     energy = np.zeros((n, rows))
-    rec[:, 0] = _initial(plant, cols)
+    rec[:, 0] = _initial(plant, cols, kw.get("initial_temperature_c"))
     for r in range(1, rows):
         lg = plant.new_log(1)
         plant.advance(stride, log=lg, log_stride=stride)
@@ -389,6 +403,10 @@ def _run_group(params: PlantParams, drives: Sequence[Drive], specs: Sequence[Env
         elif target == "motor_power":
             e = energy[j, :m]
             out.append(Prediction(target=np.diff(e) / np.diff(d.t_s), signals=sig, energy_j=None))
+        elif target == "disc_temperature":
+            rise = np.mean([sig[nm] for nm in DISC_TEMPERATURE if nm in d.log.names], axis=0)
+            out.append(Prediction(target=rise[1:] - d.conditions["ambient_temperature_c"], signals=sig,
+                                  energy_j=None))
         else:
             tw = sum(sig[f"meas_{nm}"] for nm in TORQUE_WHEEL if nm in d.log.names)
             out.append(Prediction(target=np.asarray(tw)[1:], signals=sig, energy_j=None))
@@ -429,11 +447,14 @@ def _electric_side(params: PlantParams, d: Drive, spec: EnvSpec) -> Prediction:
     return Prediction(target=np.diff(e) / np.diff(d.t_s), signals=sig, energy_j=float(e[-1]))
 
 
-def _initial(plant: Plant, cols: list[int]) -> np.ndarray:
-    """Record row 0: the initial state (speed, sensors at their reset values, temperatures); NaN-free."""
+def _initial(plant: Plant, cols: list[int], temp0_c: list[float] | None = None) -> np.ndarray:
+    """Record row 0: the initial state (speed, sensors at their reset values, disc temperatures); NaN-free."""
     row = np.zeros((plant.n, len(cols)))
+    disc = {LOG_INDEX[n] for n in DISC_TEMPERATURE}
     for j, c in enumerate(cols):
-        if c == LOG_INDEX["speed_mps"]:
+        if c in disc:
+            row[:, j] = temp0_c if temp0_c is not None else float(np.mean(plant.params.sim.ambient_temperature_c))
+        elif c == LOG_INDEX["speed_mps"]:
             row[:, j] = plant.state["v"]
         elif c == LOG_INDEX.get("soc_percent"):
             row[:, j] = plant.battery["soc_percent"] if plant.is_bev else 0.0
@@ -456,7 +477,8 @@ def drive_total(d: Drive) -> tuple[np.ndarray, float] | None:
 
 def drive_error_percent(d: Drive, pred_target: np.ndarray, pred_energy_j: float | None = None) -> float:
     """Per-drive error in percent: the battery energy error or the motor work error (signed, drive_total),
-    or the RMS torque error over the counted windows (torque_wheel, Drive.counted)."""
+    or the RMS error over the counted windows (torque_wheel: torque while braking, Drive.counted;
+    disc_temperature: the rise above ambient, every window)."""
     if d.target in ENERGY_TARGETS and pred_energy_j is not None:
         return 100.0 * (pred_energy_j - d.measured_energy_j) / max(abs(d.measured_energy_j), 1e-9)
     tot = drive_total(d)
