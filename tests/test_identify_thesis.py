@@ -148,11 +148,13 @@ def rig(thesis_car):
 
 def test_rig_generator_covers_the_brake_library(thesis_car):
     """Every brake-library effect is hidden somewhere: RIG_EFFECTS here, the OEM fade in its own campaign
-    (test_calibrate_names_the_oem_friction_fade); only the convection scale is not (docs/calibration.md)."""
+    (test_calibrate_names_the_oem_friction_fade), the heat model's on the disc temperatures (DISC_EFFECTS),
+    which show them (docs/calibration.md)."""
     drawn = {rig_effect_of_seed(s) for s in range(len(RIG_EFFECTS))}
     assert drawn == set(RIG_EFFECTS)
-    assert set(library_names(thesis_car, "torque_wheel")) - drawn == {"oem_pad_friction_vs_temperature",
-                                                                       "convection_scale"}
+    rest = set(library_names(thesis_car, "torque_wheel")) - drawn
+    assert rest == {"oem_pad_friction_vs_temperature", "convection_scale", "disc_heat_capacity"}
+    assert rest - {"oem_pad_friction_vs_temperature"} <= set(DISC_EFFECTS)
 
 
 @pytest.mark.parametrize("seed", range(len(RIG_EFFECTS)))
