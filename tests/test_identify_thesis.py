@@ -134,14 +134,13 @@ def test_calibrate_names_the_oem_friction_fade(thesis_car):
 RIG_TOLERANCE = {"ehb.dead_time_s": 0.01, "ehb.apply_time_constant_s": 0.01, "ehb.release_time_constant_s": 0.01,
                  "ehb.pad_mu_peak": 0.005, "ehb.pad_mu_curvature_per_k2": 0.15e-6, "torque_gain": 0.015,
                  "torque_offset_nm": 10.0, "torque_delay_s": 0.02}
-RIG_CONTROL_SEEDS = (100, 101)
 
 
 @pytest.fixture(scope="module")
 def rig(thesis_car):
-    """Seeds 0..6 (every RIG_EFFECTS entry once) and three effect-free seeds: one batched screening run."""
+    """Seeds 0..6 (every RIG_EFFECTS entry once): one batched screening run (the effect-free control:
+    tests/test_identify_rig_control.py)."""
     made = [make_rig_drives(s, rig_effect_of_seed(s)) for s in range(len(RIG_EFFECTS))]
-    made += [make_rig_drives(s, None) for s in RIG_CONTROL_SEEDS]
     res = calibrate_many(thesis_car, [m[0] for m in made])
     return [(truth, r.as_json()) for (_, truth), r in zip(made, res, strict=True)]
 
@@ -171,12 +170,6 @@ def test_hidden_rig_effect_named_fitted_and_cut(rig, seed):
     fitted = {q["name"]: q["value"] for q in params}
     for name, value in truth["values"].items():
         assert abs(fitted[name] - value) <= RIG_TOLERANCE[name], (seed, name, fitted[name], value)
-
-
-def test_effect_free_rig_drives_give_no_finding(rig):
-    for (truth, j), seed in zip(rig[len(RIG_EFFECTS):], RIG_CONTROL_SEEDS, strict=True):
-        assert truth["effect"] is None
-        assert not j["findings"], (seed, [(f["effect"], f["p_value"]) for f in j["findings"]])
 
 
 # ------------------------------------------------------------------------------------------ disc temperatures
