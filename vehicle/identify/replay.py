@@ -326,7 +326,8 @@ def run_envs(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSp
     predictions in spec order. physics_dt_s overrides sim.physics_dt_s (default: 5 ms for battery_energy,
     converged for the energy within 0.01 % of 1 ms, also for motor_power; 5 ms for disc_temperature, whose
     calibrations of the hidden-effect sets give the same findings and errors within 0.01 points as at 1 ms, in
-    half the time; the preset's step for torque_wheel, which resolves the EHB's 10-50 ms dynamics)."""
+    half the time; 2 ms for torque_wheel, five steps of the EHB's fastest time constant (10 ms): the brake
+    rig's hidden effects are found with every estimate within its test's tolerance, in half the time of 1 ms)."""
     from tqdm import tqdm
 
     if not specs:
@@ -334,8 +335,8 @@ def run_envs(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSp
     target = drives[specs[0].drive].target
     if target == "electric_energy":
         return [_electric_side(params, drives[s.drive], s) for s in specs]
-    dt = physics_dt_s or {**dict.fromkeys(ELECTRIC_TARGETS, 0.005), "disc_temperature": 0.005}.get(
-        target, float(np.max(params.sim.physics_dt_s)))
+    dt = physics_dt_s or {**dict.fromkeys(ELECTRIC_TARGETS, 0.005), "disc_temperature": 0.005,
+                          "torque_wheel": 0.002}[target]
     base = params.replace(**{"sim.physics_dt_s": dt}) if dt != params.sim.physics_dt_s else params
     dur = np.array([drives[s.drive].duration_s for s in specs])
     out: list[Prediction | None] = [None] * len(specs)
