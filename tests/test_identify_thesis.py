@@ -224,3 +224,36 @@ def test_disc_target_needs_a_disc_temperature(thesis_car):
     logs, _ = make_lap_drives(3, n_drives=1, laps=(1, 1))  # torque wheels, no disc temperatures
     with pytest.raises(ValueError, match="disc_temperature"):
         prepare_drives(thesis_car, logs, "disc_temperature")
+
+
+def test_disc_target_runs_through_the_cli_on_a_signal_table(tmp_path, thesis_car):
+    """A rig's drives written as the project's own signal table (one env per drive): `regen calibrate
+    --target disc_temperature` names the hidden heat capacity, writes its report and an extended preset with
+    the fitted disc masses, which every command accepts."""
+    import contextlib
+    import io
+    import json
+
+    from regen_env.cli import main
+
+    seed = next(s for s in range(len(DISC_EFFECTS)) if disc_effect_of_seed(s) == "disc_heat_capacity")
+    logs, truth = make_disc_drives(seed, "disc_heat_capacity")
+    names = sorted({n for lg in logs for n in lg.names})
+    rows = ["env,time_s," + ",".join(names)]
+    for e, lg in enumerate(logs):
+        rows += [",".join([str(e), f"{t:.3f}", *(f"{lg.signals[n][k]:.6g}" for n in names)])
+                 for k, t in enumerate(lg.time_s)]
+    table = tmp_path / "rig.csv"
+    table.write_text("\n".join(rows) + "\n")
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["calibrate", "--preset", "saab-93-ehb", "--log", str(table), "--format", "signals",
+                   "--target", "disc_temperature", "--candidates", "convection_scale,disc_heat_capacity",
+                   "--out", str(tmp_path / "out"), "--json"])
+    assert rc == 0
+    j = json.loads(buf.getvalue().strip().splitlines()[-1])
+    assert [f["effect"] for f in j["findings"]] == ["disc_heat_capacity"], j["findings"]
+    p = load_preset(j["extended_preset"])
+    scale = float(np.mean(p.front_disc.mass_kg)) / float(np.mean(thesis_car.front_disc.mass_kg))
+    assert abs(scale - truth["values"]["heat_capacity_scale"]) <= 0.05 * truth["values"]["heat_capacity_scale"]
+    assert (tmp_path / "out" / "report.md").exists()
