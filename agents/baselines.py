@@ -31,7 +31,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from agents.policy import ControlSpec, Policy
+from agents.policy import ControlSpec, Policy, check_number, check_spec
 
 __all__ = [
     "BASELINES",
@@ -58,56 +58,6 @@ _RAMP_SLACK = 1.0 + 1e-9
 # argument checks
 
 
-def _number(name: str, value, *, gt: float | None = None, ge: float | None = None, le: float | None = None,
-            lt: float | None = None, bound_name: str | None = None) -> float:
-    """`value` as a finite float within the stated bounds; ValueError naming the argument otherwise.
-
-    `bound_name` names the argument a bound comes from, in the message ("> fade_speed_mps (1)").
-    """
-    parts = []
-    if gt is not None:
-        parts.append(f"> {bound_name} ({gt:g})" if bound_name else f"> {gt:g}")
-    if ge is not None:
-        parts.append(f">= {ge:g}")
-    if lt is not None:
-        parts.append(f"< {lt:g}")
-    if le is not None:
-        parts.append(f"<= {le:g}")
-    expected = "a finite number" + (" " + " and ".join(parts) if parts else "")
-    if isinstance(value, bool | str | bytes):
-        raise ValueError(f"{name} = {value!r}: expected {expected}")
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r}: expected {expected}") from None
-    ok = math.isfinite(x)
-    ok = ok and (gt is None or x > gt) and (ge is None or x >= ge)
-    ok = ok and (lt is None or x < lt) and (le is None or x <= le)
-    if not ok:
-        raise ValueError(f"{name} = {value!r}: expected {expected}")
-    return x
-
-
-def _check_spec(spec: ControlSpec, n_envs) -> int:
-    """Refuse a spec or batch size no strategy here can work with; returns n_envs as an int."""
-    if not isinstance(spec, ControlSpec):
-        raise TypeError(f"spec = {spec!r}: expected an agents.policy.ControlSpec")
-    if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
-        raise ValueError(f"n_envs = {n_envs!r}: expected an integer >= 1")
-    if isinstance(spec.n_motors, bool) or not isinstance(spec.n_motors, int | np.integer) or spec.n_motors < 1:
-        raise ValueError(f"spec.n_motors = {spec.n_motors!r}: expected an integer >= 1")
-    for field in ("peak_wheel_torque_nm", "peak_regen_power_w"):
-        values = getattr(spec, field)
-        if len(values) != spec.n_motors:
-            raise ValueError(f"spec.{field} = {values!r}: expected {spec.n_motors} values (one per motor)")
-    for m, t in enumerate(spec.peak_wheel_torque_nm):
-        _number(f"spec.peak_wheel_torque_nm[{m}]", t, gt=0.0)
-    for m, p in enumerate(spec.peak_regen_power_w):
-        _number(f"spec.peak_regen_power_w[{m}]", p, ge=0.0)
-    _number("spec.wheel_radius_m", spec.wheel_radius_m, gt=0.0)
-    _number("spec.vehicle_mass_kg", spec.vehicle_mass_kg, gt=0.0)
-    _number("spec.control_period_s", spec.control_period_s, gt=0.0)
-    return int(n_envs)
 
 
 def _check_inner(policy) -> Policy:
@@ -162,7 +112,7 @@ class _Strategy:
     # -- Policy protocol
     def bind(self, spec: ControlSpec, n_envs: int) -> _Strategy:
         """Attach to an env's ControlSpec and batch size (sizes the per-env state, resets it); returns self."""
-        n_envs = _check_spec(spec, n_envs)
+        n_envs = check_spec(spec, n_envs)
         self._col = {s: spec.index(s) for s in self._signals(spec)}
         self.spec = spec
         self.n_envs = n_envs
@@ -252,7 +202,7 @@ class ProportionalRegen(_Strategy):
 
     def __init__(self, k: float = 0.4) -> None:
         super().__init__()
-        self.k = _number("k", k, ge=0.0)
+        self.k = check_number("k", k, ge=0.0)
         self.name = f"proportional-{self.k:g}"
 
     def _signals(self, spec: ControlSpec) -> list[str]:
@@ -295,13 +245,13 @@ class CoastRegen(_Strategy):
                  fade_speed_mps: float = 1.0, pedal_threshold_m: float = 0.010,
                  throttle_threshold: float = 0.02) -> None:
         super().__init__()
-        self.decel_mps2 = _number("decel_mps2", decel_mps2, gt=0.0)
-        self.ramp_time_s = _number("ramp_time_s", ramp_time_s, gt=0.0)
-        self.fade_speed_mps = _number("fade_speed_mps", fade_speed_mps, ge=0.0)
-        self.min_speed_mps = _number("min_speed_mps", min_speed_mps, gt=self.fade_speed_mps,
+        self.decel_mps2 = check_number("decel_mps2", decel_mps2, gt=0.0)
+        self.ramp_time_s = check_number("ramp_time_s", ramp_time_s, gt=0.0)
+        self.fade_speed_mps = check_number("fade_speed_mps", fade_speed_mps, ge=0.0)
+        self.min_speed_mps = check_number("min_speed_mps", min_speed_mps, gt=self.fade_speed_mps,
                                      bound_name="fade_speed_mps")
-        self.pedal_threshold_m = _number("pedal_threshold_m", pedal_threshold_m, ge=0.0)
-        self.throttle_threshold = _number("throttle_threshold", throttle_threshold, gt=0.0, le=1.0)
+        self.pedal_threshold_m = check_number("pedal_threshold_m", pedal_threshold_m, ge=0.0)
+        self.throttle_threshold = check_number("throttle_threshold", throttle_threshold, gt=0.0, le=1.0)
 
     def _signals(self, spec: ControlSpec) -> list[str]:
         return ["vehicle_speed_mps", "throttle", "brake_pedal_travel_m",
@@ -360,11 +310,11 @@ class SpeedScheduledRegen(_Strategy):
     def __init__(self, k: float = 0.4, design_speed_mps: float = 33.0, design_decel_mps2: float = 3.0,
                  fade_high_mps: float = 4.0, fade_low_mps: float = 1.0) -> None:
         super().__init__()
-        self.k = _number("k", k, ge=0.0)
-        self.design_speed_mps = _number("design_speed_mps", design_speed_mps, gt=0.0)
-        self.design_decel_mps2 = _number("design_decel_mps2", design_decel_mps2, gt=0.0)
-        self.fade_low_mps = _number("fade_low_mps", fade_low_mps, ge=0.0)
-        self.fade_high_mps = _number("fade_high_mps", fade_high_mps, gt=self.fade_low_mps,
+        self.k = check_number("k", k, ge=0.0)
+        self.design_speed_mps = check_number("design_speed_mps", design_speed_mps, gt=0.0)
+        self.design_decel_mps2 = check_number("design_decel_mps2", design_decel_mps2, gt=0.0)
+        self.fade_low_mps = check_number("fade_low_mps", fade_low_mps, ge=0.0)
+        self.fade_high_mps = check_number("fade_high_mps", fade_high_mps, gt=self.fade_low_mps,
                                      bound_name="fade_low_mps")
         self.k_eff: float | None = None
 
@@ -418,8 +368,8 @@ class RandomToggle(_Strategy):
 
     def __init__(self, k: float = 0.4, mean_period_s: float = 1.0, seed: int = 0) -> None:
         super().__init__()
-        self.k = _number("k", k, ge=0.0)
-        self.mean_period_s = _number("mean_period_s", mean_period_s, gt=0.0)
+        self.k = check_number("k", k, ge=0.0)
+        self.mean_period_s = check_number("mean_period_s", mean_period_s, gt=0.0)
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
             raise ValueError(f"seed = {seed!r}: expected an integer >= 0")
         self.seed = int(seed)
@@ -458,7 +408,7 @@ class ConstantRegen(_Strategy):
 
     def __init__(self, level: float = 1.0) -> None:
         super().__init__()
-        self.level = _number("level", level, ge=0.0, le=1.0)
+        self.level = check_number("level", level, ge=0.0, le=1.0)
         self.name = f"constant-{self.level:g}" if self.level != 1.0 else "constant-1.0"
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
@@ -484,8 +434,8 @@ class RegenUnderThrottle(_Strategy):
 
     def __init__(self, level: float = 1.0, throttle_threshold: float = 0.02) -> None:
         super().__init__()
-        self.level = _number("level", level, ge=0.0, le=1.0)
-        self.throttle_threshold = _number("throttle_threshold", throttle_threshold, gt=0.0, le=1.0)
+        self.level = check_number("level", level, ge=0.0, le=1.0)
+        self.throttle_threshold = check_number("throttle_threshold", throttle_threshold, gt=0.0, le=1.0)
 
     def _signals(self, spec: ControlSpec) -> list[str]:
         return ["throttle"]
@@ -540,7 +490,7 @@ class WithheldUnderThrottle(_Wrapper):
 
     def __init__(self, policy: Policy, throttle_threshold: float = 0.02) -> None:
         super().__init__(policy)
-        self.throttle_threshold = _number("throttle_threshold", throttle_threshold, gt=0.0, le=1.0)
+        self.throttle_threshold = check_number("throttle_threshold", throttle_threshold, gt=0.0, le=1.0)
 
     def _signals(self, spec: ControlSpec) -> list[str]:
         return ["throttle"]
@@ -575,9 +525,9 @@ class SlipRampOut(_Wrapper):
     def __init__(self, policy: Policy, slip_threshold: float = 0.08, ramp_out_s: float = 0.1,
                  ramp_in_s: float = 1.0) -> None:
         super().__init__(policy)
-        self.slip_threshold = _number("slip_threshold", slip_threshold, gt=0.0, lt=1.0)
-        self.ramp_out_s = _number("ramp_out_s", ramp_out_s, gt=0.0)
-        self.ramp_in_s = _number("ramp_in_s", ramp_in_s, gt=0.0)
+        self.slip_threshold = check_number("slip_threshold", slip_threshold, gt=0.0, lt=1.0)
+        self.ramp_out_s = check_number("ramp_out_s", ramp_out_s, gt=0.0)
+        self.ramp_in_s = check_number("ramp_in_s", ramp_in_s, gt=0.0)
 
     def _signals(self, spec: ControlSpec) -> list[str]:
         self._slip_cols = [spec.index("slip_rl"), spec.index("slip_rr")]
@@ -629,10 +579,10 @@ class PanicRampOut(_Wrapper):
     def __init__(self, policy: Policy, pedal_rate_threshold_mps: float = 0.5, ramp_out_s: float = 0.1,
                  release_pedal_m: float = 0.010, ramp_in_s: float = 1.0) -> None:
         super().__init__(policy)
-        self.pedal_rate_threshold_mps = _number("pedal_rate_threshold_mps", pedal_rate_threshold_mps, gt=0.0)
-        self.ramp_out_s = _number("ramp_out_s", ramp_out_s, gt=0.0)
-        self.release_pedal_m = _number("release_pedal_m", release_pedal_m, ge=0.0)
-        self.ramp_in_s = _number("ramp_in_s", ramp_in_s, gt=0.0)
+        self.pedal_rate_threshold_mps = check_number("pedal_rate_threshold_mps", pedal_rate_threshold_mps, gt=0.0)
+        self.ramp_out_s = check_number("ramp_out_s", ramp_out_s, gt=0.0)
+        self.release_pedal_m = check_number("release_pedal_m", release_pedal_m, ge=0.0)
+        self.ramp_in_s = check_number("ramp_in_s", ramp_in_s, gt=0.0)
 
     def _signals(self, spec: ControlSpec) -> list[str]:
         return ["brake_pedal_travel_m", "brake_pedal_rate_mps", "abs_active"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -57,3 +58,55 @@ class Policy(Protocol):
     def reset(self, mask: np.ndarray | None = None) -> None: ...
 
     def act(self, obs: np.ndarray) -> np.ndarray: ...
+
+
+def check_number(name: str, value, *, gt: float | None = None, ge: float | None = None, le: float | None = None,
+                 lt: float | None = None, bound_name: str | None = None) -> float:
+    """`value` as a finite float within the stated bounds; ValueError naming the argument otherwise.
+
+    `bound_name` names the argument a bound comes from, in the message ("> fade_speed_mps (1)").
+    """
+    parts = []
+    if gt is not None:
+        parts.append(f"> {bound_name} ({gt:g})" if bound_name else f"> {gt:g}")
+    if ge is not None:
+        parts.append(f">= {ge:g}")
+    if lt is not None:
+        parts.append(f"< {lt:g}")
+    if le is not None:
+        parts.append(f"<= {le:g}")
+    expected = "a finite number" + (" " + " and ".join(parts) if parts else "")
+    if isinstance(value, bool | str | bytes):
+        raise ValueError(f"{name} = {value!r}: expected {expected}")
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {value!r}: expected {expected}") from None
+    ok = math.isfinite(x)
+    ok = ok and (gt is None or x > gt) and (ge is None or x >= ge)
+    ok = ok and (lt is None or x < lt) and (le is None or x <= le)
+    if not ok:
+        raise ValueError(f"{name} = {value!r}: expected {expected}")
+    return x
+
+
+def check_spec(spec: ControlSpec, n_envs) -> int:
+    """Refuse a spec or batch size no strategy here can work with; returns n_envs as an int."""
+    if not isinstance(spec, ControlSpec):
+        raise TypeError(f"spec = {spec!r}: expected an agents.policy.ControlSpec")
+    if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
+        raise ValueError(f"n_envs = {n_envs!r}: expected an integer >= 1")
+    if isinstance(spec.n_motors, bool) or not isinstance(spec.n_motors, int | np.integer) or spec.n_motors < 1:
+        raise ValueError(f"spec.n_motors = {spec.n_motors!r}: expected an integer >= 1")
+    for field in ("peak_wheel_torque_nm", "peak_regen_power_w"):
+        values = getattr(spec, field)
+        if len(values) != spec.n_motors:
+            raise ValueError(f"spec.{field} = {values!r}: expected {spec.n_motors} values (one per motor)")
+    for m, t in enumerate(spec.peak_wheel_torque_nm):
+        check_number(f"spec.peak_wheel_torque_nm[{m}]", t, gt=0.0)
+    for m, p in enumerate(spec.peak_regen_power_w):
+        check_number(f"spec.peak_regen_power_w[{m}]", p, ge=0.0)
+    check_number("spec.wheel_radius_m", spec.wheel_radius_m, gt=0.0)
+    check_number("spec.vehicle_mass_kg", spec.vehicle_mass_kg, gt=0.0)
+    check_number("spec.control_period_s", spec.control_period_s, gt=0.0)
+    return int(n_envs)

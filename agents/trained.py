@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.policy import ControlSpec
+from agents.policy import ControlSpec, check_spec
 
 ZOO_DIR = Path(__file__).parent / "zoo"
 
@@ -92,9 +92,7 @@ class TrainedPolicy:
 
     def bind(self, spec: ControlSpec, n_envs: int) -> TrainedPolicy:
         """Attach to an env's ControlSpec and batch size; returns self."""
-        from agents.baselines import _check_spec
-
-        n_envs = _check_spec(spec, n_envs)
+        n_envs = check_spec(spec, n_envs)
         names = self.meta.get("observation_names")
         n_obs = int(np.prod(self.model.observation_space.shape))
         have = list(spec.observation_names)
