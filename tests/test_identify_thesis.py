@@ -226,12 +226,10 @@ def test_disc_target_needs_a_disc_temperature(thesis_car):
         prepare_drives(thesis_car, logs, "disc_temperature")
 
 
-def test_disc_target_runs_through_the_cli_on_a_signal_table(tmp_path, thesis_car):
+def test_disc_target_runs_through_the_cli_on_a_signal_table(tmp_path, capsys, thesis_car):
     """A rig's drives written as the project's own signal table (one env per drive): `regen calibrate
     --target disc_temperature` names the hidden heat capacity, writes its report and an extended preset with
     the fitted disc masses, which every command accepts."""
-    import contextlib
-    import io
     import json
 
     from regen_env.cli import main
@@ -245,13 +243,11 @@ def test_disc_target_runs_through_the_cli_on_a_signal_table(tmp_path, thesis_car
                  for k, t in enumerate(lg.time_s)]
     table = tmp_path / "rig.csv"
     table.write_text("\n".join(rows) + "\n")
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        rc = main(["calibrate", "--preset", "saab-93-ehb", "--log", str(table), "--format", "signals",
-                   "--target", "disc_temperature", "--candidates", "convection_scale,disc_heat_capacity",
-                   "--out", str(tmp_path / "out"), "--json"])
+    rc = main(["calibrate", "--preset", "saab-93-ehb", "--log", str(table), "--format", "signals",
+               "--target", "disc_temperature", "--candidates", "convection_scale,disc_heat_capacity",
+               "--out", str(tmp_path / "out"), "--json"])
     assert rc == 0
-    j = json.loads(buf.getvalue().strip().splitlines()[-1])
+    j = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert [f["effect"] for f in j["findings"]] == ["disc_heat_capacity"], j["findings"]
     p = load_preset(j["extended_preset"])
     scale = float(np.mean(p.front_disc.mass_kg)) / float(np.mean(thesis_car.front_disc.mass_kg))

@@ -66,6 +66,8 @@ PEDALS = ("brake_pedal_travel_m", "throttle")  # a torque_wheel log with both re
 SELECT_WINDOWS = 9  # torque_wheel: windows (0.45 s at 0.05 s) the braking selection averages over
 BRAKING_FRACTION = 0.05  # torque_wheel error counts braking samples above this share of the peak braking torque
 MOVING_SPEED_MPS = 2.0  # motor_power error counts the windows above this mean measured speed
+# physics step each target replays at (run_envs): converged for what the target scores
+REPLAY_STEP_S = {**dict.fromkeys(ELECTRIC_TARGETS, 0.005), "disc_temperature": 0.005, "torque_wheel": 0.002}
 # plant signals recorded per target (log columns; "meas_*" are the sensor outputs)
 _RECORD = {
     "battery_energy": ("speed_mps", "meas_battery_voltage_v", "meas_battery_current_a", "soc_percent",
@@ -220,6 +222,8 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
         t_rec = np.arange(n_w + 1) * period
         t_log = lg.time_s - lg.time_s[0]
         signals = _window_values(lg, t_rec, mean=target in ELECTRIC_TARGETS)
+        amb = float(np.mean(lg.signal("ambient_temperature_c"))) if "ambient_temperature_c" in lg.names else \
+            float(np.mean(params.sim.ambient_temperature_c))
         e_meas = None
         if target in ENERGY_TARGETS:
             e_cum = np.interp(t_rec, t_log, _cumulative(t_log, lg.battery_power_w()))
@@ -231,15 +235,13 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
             measured = np.diff(p_cum) / period
         elif target == "torque_wheel":
             measured = sum(signals[n] for n in TORQUE_WHEEL if n in signals)
+        else:  # disc_temperature: the mean rise above ambient of the corners the log has
+            measured = np.mean([signals[n] for n in DISC_TEMPERATURE if n in signals], axis=0) - amb
         start: dict[str, float] = {}
         if params.propulsion_kind == "motor" and "soc_percent" in lg.names:
             start["initial_soc_percent"] = float(lg.signal("soc_percent")[0])
-        amb = float(np.mean(lg.signal("ambient_temperature_c"))) if "ambient_temperature_c" in lg.names else \
-            float(np.mean(params.sim.ambient_temperature_c))
         if "ambient_temperature_c" in lg.names:
             start["initial_temperature_c"] = amb
-        if target == "disc_temperature":  # the mean rise above ambient of the corners the log has
-            measured = np.mean([signals[n] for n in DISC_TEMPERATURE if n in signals], axis=0) - amb
         cond = {"ambient_temperature_c": amb,
                 "battery_temperature_c": float(np.mean(lg.signal("battery_temperature_c")))
                 if "battery_temperature_c" in lg.names else amb}
@@ -323,7 +325,7 @@ class Prediction:
 def run_envs(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSpec], physics_dt_s: float | None = None,
              progress: bool = False, max_envs: int = 4096) -> list[Prediction]:
     """Run every spec as an env of batched plant runs (drives of similar length share a Plant) and return the
-    predictions in spec order. physics_dt_s overrides sim.physics_dt_s (default: 5 ms for battery_energy,
+    predictions in spec order. physics_dt_s overrides sim.physics_dt_s (default REPLAY_STEP_S: 5 ms for battery_energy,
     converged for the energy within 0.01 % of 1 ms, also for motor_power; 5 ms for disc_temperature, whose
     calibrations of the hidden-effect sets give the same findings and errors within 0.01 points as at 1 ms, in
     half the time; 2 ms for torque_wheel, five steps of the EHB's fastest time constant (10 ms): the brake
@@ -335,8 +337,7 @@ def run_envs(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSp
     target = drives[specs[0].drive].target
     if target == "electric_energy":
         return [_electric_side(params, drives[s.drive], s) for s in specs]
-    dt = physics_dt_s or {**dict.fromkeys(ELECTRIC_TARGETS, 0.005), "disc_temperature": 0.005,
-                          "torque_wheel": 0.002}[target]
+    dt = physics_dt_s or REPLAY_STEP_S[target]
     base = params.replace(**{"sim.physics_dt_s": dt}) if dt != params.sim.physics_dt_s else params
     dur = np.array([drives[s.drive].duration_s for s in specs])
     out: list[Prediction | None] = [None] * len(specs)
@@ -407,8 +408,8 @@ def _run_group(params: PlantParams, drives: Sequence[Drive], specs: Sequence[Env
             e = energy[j, :m]
             out.append(Prediction(target=np.diff(e) / np.diff(d.t_s), signals=sig, energy_j=None))
         elif target == "disc_temperature":
-            rise = np.mean([sig[nm] for nm in DISC_TEMPERATURE if nm in d.log.names], axis=0)
-            out.append(Prediction(target=rise[1:] - d.conditions["ambient_temperature_c"], signals=sig,
+            temp = np.mean([sig[nm] for nm in DISC_TEMPERATURE if nm in d.log.names], axis=0)
+            out.append(Prediction(target=temp[1:] - d.conditions["ambient_temperature_c"], signals=sig,
                                   energy_j=None))
         else:
             tw = sum(sig[f"meas_{nm}"] for nm in TORQUE_WHEEL if nm in d.log.names)
@@ -451,12 +452,13 @@ def _electric_side(params: PlantParams, d: Drive, spec: EnvSpec) -> Prediction:
 
 
 def _initial(plant: Plant, cols: list[int], temp0_c: list[float] | None = None) -> np.ndarray:
-    """Record row 0: the initial state (speed, sensors at their reset values, disc temperatures); NaN-free."""
+    """Record row 0: the initial state (speed, sensors at their reset values, disc temperatures: temp0_c, the
+    reset's initial temperatures, or, as the plant starts them without, each env's ambient); NaN-free."""
     row = np.zeros((plant.n, len(cols)))
     disc = {LOG_INDEX[n] for n in DISC_TEMPERATURE}
     for j, c in enumerate(cols):
         if c in disc:
-            row[:, j] = temp0_c if temp0_c is not None else float(np.mean(plant.params.sim.ambient_temperature_c))
+            row[:, j] = temp0_c if temp0_c is not None else plant.kp["ambient"]
         elif c == LOG_INDEX["speed_mps"]:
             row[:, j] = plant.state["v"]
         elif c == LOG_INDEX.get("soc_percent"):
