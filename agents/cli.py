@@ -47,7 +47,8 @@ def _cmd_zoo(a: argparse.Namespace) -> int:
     for r in rows:
         m = r["metrics"].get("policy", {})
         print(f"zoo:{r['name']:24s} car {r['car']:12s} {r['algo']:4s} {r['n_timesteps']} steps, "
-              f"{r['wall_time_s']} s; held-out recovered {m.get('recovered_share', float('nan')):.1f} %")
+              f"{r['wall_time_s']} s; held-out saved {m.get('energy_saved_share', float('nan')):.1f} % of the "
+              f"braking demand (recovered {m.get('recovered_share', float('nan')):.1f} %)")
         print(f"    {r['train_command']}")
     return 0
 
@@ -59,8 +60,8 @@ def _cmd_pareto(a: argparse.Namespace) -> int:
     gains = [float(k) for k in a.gains.split(",") if k.strip()]
     res = run_pareto(car=a.car, suite=a.suite, weights=weights, n_timesteps=a.n_timesteps, algo=a.algo,
                      gains=gains, backend=a.backend, address=a.address, out=a.out, seed=a.seed,
-                     feel_metric=a.feel_metric, workers=a.workers, progress=not (a.quiet or a.json),
-                     format=a.format)
+                     feel_metric=a.feel_metric, energy_metric=a.energy_metric, workers=a.workers,
+                     progress=not (a.quiet or a.json), format=a.format)
     if a.json:
         print(json.dumps(res.as_dict()))
         return 0
@@ -71,6 +72,7 @@ def _cmd_pareto(a: argparse.Namespace) -> int:
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """Add train, zoo and pareto to the `regen` subparsers."""
+    from agents.pareto import DEFAULT_ENERGY_METRIC
     from agents.train import ALGOS
 
     t = sub.add_parser("train", help="train a strategy with stable-baselines3 (rl-zoo3 conventions)")
@@ -119,6 +121,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="proportional gains of the baseline sweep")
     p.add_argument("--feel-metric", default="pedal_map_deviation_mps2",
                    help="the pedal-feel axis (a lower-is-better metric)")
+    p.add_argument("--energy-metric", default=DEFAULT_ENERGY_METRIC,
+                   help="the energy axis (a higher-is-better metric; default: the energy saved against no-regen, "
+                        "net of the propulsion the strategy's braking causes)")
     p.add_argument("--backend", default="local", choices=("local", "ray"))
     p.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray)")
     p.add_argument("--workers", type=int, default=1, help="local backend: trainings at once")

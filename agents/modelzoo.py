@@ -19,7 +19,8 @@ from agents.trained import ZOO_DIR, zoo_names
 ZOO_FILES = ("model.zip", "vecnormalize.pkl", "meta.json", "curve.png", "evaluations.npz")
 MAX_MODEL_BYTES = 1_000_000
 # what `regen zoo --json` reports of each policy's held-out metrics
-ZOO_METRICS = ("regen_energy_kwh", "recovered_share", "consumption_kwh_per_100km", "pedal_map_deviation_mps2",
+ZOO_METRICS = ("energy_saved_share", "energy_saved_kwh_per_100km", "regen_energy_kwh", "recovered_share",
+               "consumption_kwh_per_100km", "pedal_map_deviation_mps2",
                "pedal_predictability", "jerk_rms", "peak_rear_slip", "episode_return")
 OPTIONAL_METRICS = ("braking_reference_kwh", "trace_violation_s", "valid")
 

@@ -21,7 +21,9 @@ from typing import Any
 import numpy as np
 
 FEEL_WEIGHTS = ("decel_error_per_mps2_sq_s", "jerk_per_mps3_sq_s")
-DEFAULT_ENERGY_METRIC = "recovered_share"
+# net of the propulsion a strategy's braking causes (regen_env.evaluate.energy_saved): the recovered share
+# rose for a policy that braked beyond the driver's demand and consumed more than every baseline
+DEFAULT_ENERGY_METRIC = "energy_saved_share"
 
 
 # ------------------------------------------------------------------------------------------ fronts
@@ -241,8 +243,9 @@ def score(summary: list[dict], kinds: dict[str, str], feel_metric: str, energy_m
 def targets(points: list[dict], baseline: str = "proportional-0.4", margin: float = 0.10) -> dict[str, Any]:
     """The issue's targets for the learned points: none dominated by a baseline (valid, and no safety metric
     worse than the baseline's), and >= margin more energy than `baseline` at equal or better feel, without
-    consuming more than it (recovered energy can rise with consumption: braking harder and driving to make
-    it up; a point whose rows lack consumption is judged without it)."""
+    consuming more than it (a gross energy axis such as recovered_share can rise with consumption: braking
+    harder and driving to make it up; a point whose rows lack consumption is judged without it). The energy
+    ratio needs the baseline's energy above 0; it is None otherwise and the 10 % target is not met."""
     base = next((p for p in points if p["name"] == baseline), None)
     baselines = [p for p in points if p["kind"] == "baseline" and p["valid"]]
     out: dict[str, Any] = {}
@@ -257,7 +260,7 @@ def targets(points: list[dict], baseline: str = "proportional-0.4", margin: floa
             entry["safety_no_worse_than_" + baseline] = all(
                 float(p["metrics"].get(s, 0.0)) <= float(base["metrics"].get(s, 0.0)) + 1e-9 for s in safety
                 if s in p["metrics"])
-            entry["energy_vs_" + baseline] = (p["energy"] / base["energy"] - 1.0) if base["energy"] else None
+            entry["energy_vs_" + baseline] = (p["energy"] / base["energy"] - 1.0) if base["energy"] > 0 else None
             entry["feel_no_worse"] = p["feel"] <= base["feel"]
             c_p, c_b = (float(x["metrics"].get("consumption_kwh_per_100km", math.nan)) for x in (p, base))
             entry["consumption_no_worse"] = not (math.isfinite(c_p) and math.isfinite(c_b)) or c_p <= c_b + 1e-12

@@ -28,12 +28,17 @@ from .reward import RewardWeights, reference_decel_trace
 from .scenarios import Drive, Randomisation, evaluation_suite
 
 DEMO_POLICIES = tuple(BASELINES)
-TABLE_COLUMNS = ("rank", "valid", "trace_violation_s", "consumption_kwh_per_100km", "recovered_share",
+TABLE_COLUMNS = ("rank", "valid", "trace_violation_s", "consumption_kwh_per_100km", "energy_saved_share",
+                 "recovered_share",
                  "braking_reference_kwh", "pedal_predictability", "pedal_map_deviation_mps2", "jerk_rms",
                  "jerk_peak", "peak_rear_slip", "episode_return")
-# the evaluation's own columns beside the metrics'
-COLUMN_UNITS = {**METRIC_UNITS, "episode_return": "-", "rank": ""}
-COLUMN_BETTER = {**METRIC_BETTER, "episode_return": "higher"}  # the reward: -energy - feel - safety - trace
+# the strategy every row's saved energy is measured against: the car's own brakes (and its own regen on a BEV)
+REFERENCE_POLICY = "no-regen"
+# the evaluation's own columns beside the metrics' (the saved energy needs the reference's run of each drive)
+SAVED_UNITS = {"energy_saved_kwh_per_100km": "kWh/100 km", "energy_saved_share": "%"}
+COLUMN_UNITS = {**METRIC_UNITS, **SAVED_UNITS, "episode_return": "-", "rank": ""}
+COLUMN_BETTER = {**METRIC_BETTER, **dict.fromkeys(SAVED_UNITS, "higher"),
+                 "episode_return": "higher"}  # the reward: -energy - feel - safety - trace
 
 
 @dataclass
@@ -243,28 +248,54 @@ def trace_braking_demand_w(scenario, kp, tables: tuple, times_s: np.ndarray) -> 
     return np.interp(times_s, scenario.time_s, np.maximum(-force, 0.0) * v)
 
 
+def energy_saved(m: dict[str, float], ref: dict[str, float]) -> dict[str, float]:
+    """The energy a strategy saved on the same drives against REFERENCE_POLICY's run (metrics `m`, `ref`).
+
+    energy_saved_kwh_per_100km: the reference's consumption minus the strategy's [kWh/100 km].
+    energy_saved_share: that saving over the strategy's distance in % of the drives' braking demand,
+        100 x (reference consumption x distance - energy_kwh) / braking_reference_kwh [%] (per distance, so
+        that a run which falls behind the trace is not credited the road it left out); 0 when the drives
+        demand no braking. Net of everything the strategy's braking costs elsewhere (propulsion made up
+        after braking harder than the drive asks, losses of the round trip through the battery), so braking
+        more raises it only where the energy comes back; the reference scores 0, a strategy that costs energy
+        below 0.
+    """
+    saved = ref["consumption_kwh_per_100km"] - m["consumption_kwh_per_100km"]
+    ref_kwh = ref["braking_reference_kwh"]
+    share = 100.0 * saved * m["distance_km"] / 100.0 / ref_kwh if ref_kwh > 0 and math.isfinite(saved) else 0.0
+    return {"energy_saved_kwh_per_100km": saved, "energy_saved_share": share}
+
+
 def evaluate(policies: Sequence[str | Policy] = DEMO_POLICIES, suite: str | Sequence[Drive] = "standard",
              car: str | CarSetup = "saab-93-ehb", control_period_s: float = DEFAULT_CONTROL_PERIOD_S,
              settings: MetricSettings | None = None, reward_weights: RewardWeights | None = None,
              progress: bool = False, seed: int = 0) -> Evaluation:
     """Roll the policies out over the suite and compute their metrics (suite-pooled and per drive).
 
-    Each summary row: the policy, its metrics (regen_env.metrics.suite_metrics), `valid` (bool: within the
+    Each summary row: the policy, its metrics (regen_env.metrics.suite_metrics), the energy it saved against
+    the reference strategy no-regen on the same drives (`energy_saved`; the reference is run beside the
+    policies when it is not one of them, and left out of the rows), `valid` (bool: within the
     drive-trace budget on every drive), `episode_return` (the reward summed over all drives, higher is
     better) and `rank` (1 = highest return among the valid policies; None for an invalid one).
     """
     drives, _ = _suite(suite)
     settings = settings or MetricSettings()
-    traces, returns = rollout(policies, drives, car, control_period_s, reward_weights, seed=seed, progress=progress)
+    pols = [make_policy(p) if isinstance(p, str) else p for p in policies]
+    hidden = REFERENCE_POLICY not in [p.name for p in pols]
+    runs = [*pols, make_policy(REFERENCE_POLICY)] if hidden else pols
+    traces, returns = rollout(runs, drives, car, control_period_s, reward_weights, seed=seed, progress=progress)
+    ref = traces.pop(REFERENCE_POLICY) if hidden else traces[REFERENCE_POLICY]
     ev = Evaluation(car=car if isinstance(car, str) else car.car.name, suite=[d.scenario.name for d in drives],
                     control_period_s=control_period_s, traces=traces)
+    ref_m = suite_metrics(ref, settings)
     for name, tr in traces.items():
         m = suite_metrics(tr, settings)
-        ev.summary.append({"policy": name, "rank": None, **m, "valid": bool(m["valid"]),
+        ev.summary.append({"policy": name, "rank": None, **m, **energy_saved(m, ref_m), "valid": bool(m["valid"]),
                            "episode_return": float(returns[name].sum())})
-        for d, t, ret in zip(drives, tr, returns[name], strict=True):
+        for d, t, t_ref, ret in zip(drives, tr, ref, returns[name], strict=True):
             m = episode_metrics(t, settings)
             ev.per_drive.append({"policy": name, "drive": d.scenario.name, "road": d.roads[0], **m,
+                                 **energy_saved(m, episode_metrics(t_ref, settings)),
                                  "valid": bool(m["valid"]), "episode_return": float(ret)})
     valid = sorted((r for r in ev.summary if r["valid"]), key=lambda r: -r["episode_return"])
     for k, r in enumerate(valid):
@@ -273,7 +304,7 @@ def evaluate(policies: Sequence[str | Policy] = DEMO_POLICIES, suite: str | Sequ
 
 
 def plot_scatter(ev: Evaluation, path: str | Path) -> Path:
-    """Energy against pedal feel: recovered share over predictability and over jerk RMS, one point per policy
+    """Energy against pedal feel: saved energy share over predictability and over jerk RMS, one point per policy
     (marker area grows with the peak rear slip); invalid policies (outside the drive-trace budget) grey, hollow
     and labelled so, not part of the comparison."""
     import matplotlib
@@ -288,12 +319,12 @@ def plot_scatter(ev: Evaluation, path: str | Path) -> Path:
             label = r["policy"] if r["valid"] else f"{r['policy']} (invalid: off the trace)"
             style = dict(color=f"C{k % 10}", alpha=0.8, edgecolor="k") if r["valid"] else \
                 dict(facecolor="none", edgecolor="0.6", alpha=0.6)
-            ax.scatter(r[x_key], r["recovered_share"], s=size, label=label, **style)
-            ax.annotate(label, (r[x_key], r["recovered_share"]), textcoords="offset points",
+            ax.scatter(r[x_key], r["energy_saved_share"], s=size, label=label, **style)
+            ax.annotate(label, (r[x_key], r["energy_saved_share"]), textcoords="offset points",
                         xytext=(6, 6 - 12 * (k % 2)), fontsize=8,  # alternate sides: close points stay legible
                         color="k" if r["valid"] else "0.6")
         ax.set_xlabel(f"{x_key} ({METRIC_UNITS.get(x_key, '')}, lower is better)")
-        ax.set_ylabel("recovered share of the drive's braking demand (%)")
+        ax.set_ylabel(f"energy saved against {REFERENCE_POLICY}, % of the drive's braking demand")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, loc="best")
     fig.suptitle(f"{ev.car}: energy against pedal feel over {len(ev.suite)} drive(s); marker size = peak rear slip")

@@ -93,6 +93,25 @@ def test_braking_more_does_not_raise_the_recovered_share(evaluation):
     assert _summary(evaluation, "regen-under-throttle")["recovered_share"] <= held["recovered_share"] + 1.0
 
 
+def test_saved_energy_is_net_of_what_braking_costs_elsewhere(evaluation):
+    """energy_saved_* is measured against no-regen's run of the same drive: no-regen saves exactly nothing, and
+    regen while the driver propels costs energy on every drive that demands braking (on the thesis car it
+    charges the emulated battery and the engine makes it up; on the BEV it nets against the drive torque).
+    Per distance: constant-1.0 falls behind the trace, and the road it left out is not a saving (an energy
+    difference alone credits it, on the BEV +520 % of the braking demand at 1.7 kWh/100 km more)."""
+    for r in _rows(evaluation, "no-regen"):
+        assert r["energy_saved_share"] == 0.0 and r["energy_saved_kwh_per_100km"] == 0.0
+    for r in _rows(evaluation, "regen-under-throttle"):
+        if r["braking_reference_kwh"] > 0.0:  # (the highway window demands none; far behind the trace, invalid,
+            assert r["energy_saved_share"] < 0.0, r["drive"]  # it saves drag there)
+            assert r["regen_energy_kwh"] > 0.0 or evaluation.car == "bev-compact", r["drive"]
+    for r in [*evaluation.summary, *evaluation.per_drive]:
+        if r["braking_reference_kwh"] > 0.0:
+            assert np.sign(r["energy_saved_share"]) == np.sign(r["energy_saved_kwh_per_100km"]), r["policy"]
+    full = _summary(evaluation, "constant-1.0")
+    assert full["energy_saved_share"] < 0.0 and full["distance_km"] < _summary(evaluation, "no-regen")["distance_km"]
+
+
 def test_reward_terms_sum_to_the_metric_totals(evaluation):
     w = RewardWeights()
     for r in evaluation.per_drive:

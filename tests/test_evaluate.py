@@ -110,6 +110,23 @@ def test_regen_evaluate_json_prints_one_object_per_policy(tmp_path, capsys):
     assert (tmp_path / "energy_vs_pedal_feel.png").exists()
 
 
+def test_saved_energy_is_measured_against_no_regen_run_beside_the_policies():
+    """The reference strategy runs with the policies when it is not one of them (and is no row then); a
+    policy's saving is the same either way, and over its distance closes on the reference's consumption."""
+    drive = [Drive(cycles.synthetic_cycle(seed=5, duration_s=240.0))]
+    alone = evaluate(["proportional-0.4"], drive, control_period_s=0.05)
+    both = evaluate(["no-regen", "proportional-0.4"], drive, control_period_s=0.05)
+    assert [r["policy"] for r in alone.summary] == ["proportional-0.4"]
+    assert [r["policy"] for r in alone.per_drive] == ["proportional-0.4"]
+    a, ref = alone.summary[0], both.summary[0]
+    assert ref["energy_saved_share"] == 0.0
+    assert a["energy_saved_share"] == both.summary[1]["energy_saved_share"] > 1.0
+    assert a["energy_saved_kwh_per_100km"] == pytest.approx(
+        ref["consumption_kwh_per_100km"] - a["consumption_kwh_per_100km"], rel=1e-12)
+    saved_kwh = ref["consumption_kwh_per_100km"] * a["distance_km"] / 100.0 - a["energy_kwh"]
+    assert a["energy_saved_share"] == pytest.approx(100.0 * saved_kwh / a["braking_reference_kwh"], rel=1e-9)
+
+
 def test_regen_evaluate_refuses_unknown_policies(capsys):
     from regen_env.cli import main
 

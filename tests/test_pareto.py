@@ -98,6 +98,7 @@ def test_pareto_end_to_end_on_a_folder(tmp_path):
     assert res.plot_path.is_file() and res.plot_path.stat().st_size > 10_000
     saved = json.loads(res.json_path.read_text())
     assert saved["feel_metric"] == "pedal_map_deviation_mps2" and len(saved["points"]) == 5
+    assert saved["energy_metric"] == "energy_saved_share"  # net of the propulsion braking causes
     front = [p for p in res.points if p["on_front"]]
     assert front and all(not p["dominated"] for p in front)
     by = {p["name"]: p for p in res.points}
