@@ -110,3 +110,11 @@ def check_spec(spec: ControlSpec, n_envs) -> int:
     check_number("spec.vehicle_mass_kg", spec.vehicle_mass_kg, gt=0.0)
     check_number("spec.control_period_s", spec.control_period_s, gt=0.0)
     return int(n_envs)
+
+
+def residual_action(base: np.ndarray, residual: np.ndarray, scale: float) -> np.ndarray:
+    """A residual policy's action (Silver et al. 2018, "Residual Policy Learning"; Johannink et al. 2019):
+    the base strategy's action in [0, 1] plus `scale` x the learned residual in [-1, 1], clipped to [0, 1].
+    One composition for training (agents.train.ResidualActions) and deployment (agents.trained)."""
+    r = np.clip(np.asarray(residual, dtype=np.float64), -1.0, 1.0)
+    return np.clip(np.asarray(base, dtype=np.float64) + float(scale) * r, 0.0, 1.0)

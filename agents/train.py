@@ -10,6 +10,7 @@ curve.png (the evaluation callback on held-out drives). Why SB3 directly and not
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import shlex
@@ -28,7 +29,8 @@ ENV_IDS = {"saab-93-ehb": "RegenBraking-v0", "bev-compact": "RegenBrakingBEV-v0"
 CARS = {v: k for k, v in ENV_IDS.items()}
 # keys of a hyper-parameter entry that are not arguments of the algorithm's constructor (rl-zoo3's own)
 _ZOO_KEYS = ("n_timesteps", "policy", "n_envs", "normalize", "env_kwargs", "noise_type", "noise_std",
-             "initial_action")
+             "initial_action", "residual_of", "residual_scale")
+DEFAULT_RESIDUAL_SCALE = 0.5  # the residual's full range, +- half of peak regen torque
 HELD_OUT_WINDOW_S = 120.0
 
 
@@ -188,8 +190,24 @@ def held_out_windows(window_s: float = HELD_OUT_WINDOW_S):
     return drives
 
 
-def make_venv(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any] | None = None):
-    """SB3 VecEnv on the native vector env (one batched core for all n_envs), symmetric actions, VecMonitor."""
+def residual_spec(hp: dict[str, Any]) -> tuple[str, float] | None:
+    """(base strategy, scale) of a residual run's hyper-parameters (`residual_of`, `residual_scale`), or None."""
+    base = hp.get("residual_of")
+    if base in (None, "", "none"):
+        return None
+    from agents.baselines import make_policy
+
+    make_policy(str(base))  # a clear error for an unknown strategy before any training
+    scale = float(hp.get("residual_scale", DEFAULT_RESIDUAL_SCALE))
+    if not (math.isfinite(scale) and 0.0 < scale <= 1.0):
+        raise ValueError(f"residual_scale = {hp.get('residual_scale')!r}: expected a number in (0, 1]")
+    return str(base), scale
+
+
+def make_venv(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any] | None = None,
+              residual: tuple[str, float] | None = None):
+    """SB3 VecEnv on the native vector env (one batched core for all n_envs), symmetric actions, VecMonitor;
+    with `residual` (base strategy, scale) the model's actions are residuals on that strategy's."""
     import gymnasium as gym
     from stable_baselines3.common.vec_env import VecMonitor
 
@@ -198,9 +216,57 @@ def make_venv(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any] | 
 
     vec = gym.make_vec(env_id, num_envs=int(n_envs), vectorization_mode="vector_entry_point", seed=int(seed),
                        **(env_kwargs or {}))
-    venv = VecMonitor(SB3VecEnv(vec, symmetric_actions=True))
+    inner = SB3VecEnv(vec, symmetric_actions=True)
+    venv = VecMonitor(residual_actions(inner, *residual) if residual else inner)
     venv.seed(int(seed))
     return venv
+
+
+@functools.cache
+def _residual_wrapper_class():
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class ResidualActions(VecEnvWrapper):
+        """The model's action in [-1, 1] is a residual on a base strategy's (agents.policy.residual_action),
+        which sees the raw observation and is reset with each episode; the inner SB3VecEnv gets the sum in
+        its symmetric box. A fresh model starting at residual 0 drives as its base does."""
+
+        def __init__(self, venv, base: str, scale: float) -> None:
+            from agents.baselines import make_policy
+
+            super().__init__(venv)
+            self.base = make_policy(base)
+            self.base.bind(venv.vector_env.unwrapped.core.spec, venv.num_envs)
+            self.scale = float(scale)
+            self._obs: np.ndarray | None = None
+
+        def reset(self):
+            self._obs = self.venv.reset()
+            self.base.reset()
+            return self._obs
+
+        def step_async(self, actions: np.ndarray) -> None:
+            from agents.policy import residual_action
+            from regen_env.sb3 import to_symmetric
+
+            a = residual_action(self.base.act(self._obs), np.asarray(actions).reshape(self.num_envs, -1),
+                                self.scale)
+            self.venv.step_async(to_symmetric(a, 0.0, 1.0))
+
+        def step_wait(self):
+            obs, rewards, dones, infos = self.venv.step_wait()
+            if np.any(dones):  # SB3 autoresets: obs of a done env is its next episode's first
+                self.base.reset(mask=np.asarray(dones, dtype=bool))
+            self._obs = obs
+            return obs, rewards, dones, infos
+
+    return ResidualActions
+
+
+def residual_actions(venv, base: str, scale: float):
+    """`venv` (an SB3VecEnv) with its actions as residuals on the strategy `base` (ResidualActions; the class
+    subclasses SB3's VecEnvWrapper, so it is built on first use: stable-baselines3 is the rl extra)."""
+    return _residual_wrapper_class()(venv, base, scale)
 
 
 @dataclass
@@ -257,7 +323,8 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(int(torch_threads))
 
-    venv = make_venv(env_id, n_envs, seed, ekw)
+    residual = residual_spec(hp)
+    venv = make_venv(env_id, n_envs, seed, ekw, residual)
     norm = _normalize_kwargs(hp)
     start_steps = 0
     if resume is not None:
@@ -274,7 +341,9 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
         model = cls(hp.get("policy", "MlpPolicy"), venv, seed=seed, device="cpu", verbose=verbose,
                     tensorboard_log=str(out / "tb") if tensorboard else None,
                     **algo_kwargs(algo, hp, venv.action_space.shape[0]))
-        if hp.get("initial_action") is not None:
+        if residual:  # a residual run starts at its base (the box's middle: residual 0); initial_action is not used
+            set_initial_action(model, 0.5)
+        elif hp.get("initial_action") is not None:
             set_initial_action(model, hp["initial_action"])
 
     callbacks = []
@@ -287,7 +356,7 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
 
         n_eval = int(n_eval_episodes or len(windows))
         eval_env = make_venv(env_id, max(min(len(windows), n_eval, 16), 1), seed + 10_000,
-                             {**ekw, "suite": windows, "randomisation": Randomisation.none()})
+                             {**ekw, "suite": windows, "randomisation": Randomisation.none()}, residual)
         if norm is not None:
             eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
                                     **{k: v for k, v in norm.items() if k not in ("norm_reward", "gamma")})
@@ -302,6 +371,14 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
         callbacks.append(EvalCallback(eval_env, n_eval_episodes=n_eval, eval_freq=max(eval_freq // n_envs, 1),
                                       log_path=str(out), best_model_save_path=str(out / "best"),
                                       deterministic=True, verbose=verbose, callback_after_eval=_Reseed()))
+    if checkpoint_freq > 0:  # the run's settings beside its checkpoints (a residual model needs its base to act)
+        (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+        pre = run_meta(_core_of(venv), env_id, algo, hp, ekw, seed, n_envs, norm is not None,
+                       [d.scenario.name for d in windows],
+                       command or _default_command(env_id, algo, total, seed, n_envs, hyperparams, out), 0.0,
+                       int(model.num_timesteps), start_steps, resume)
+        pre["checkpoints_note"] = "the run's meta at its start; each checkpoint's timesteps are in its file name"
+        (out / "checkpoints" / "meta.json").write_text(json.dumps(pre, indent=1))
     t0 = time.perf_counter()
     model.learn(total_timesteps=total, callback=CallbackList(callbacks), progress_bar=progress,
                 reset_num_timesteps=resume is None, tb_log_name=f"{algo}_{env_id}")

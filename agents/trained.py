@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.policy import ControlSpec, check_spec
+from agents.policy import ControlSpec, Policy, check_spec, residual_action
 
 ZOO_DIR = Path(__file__).parent / "zoo"
 
@@ -60,7 +60,10 @@ class TrainedPolicy:
         clip; not updated), asks the model for its deterministic action in its action box and maps that box
         affinely onto [0, 1] (for `regen train`'s models, SB3's symmetric [-1, 1]: a = (a_sb3 + 1) / 2).
         `bind` refuses an env whose observation names or motor count differ from the training env's (from
-        meta.json) and warns when its control period does. The policy is stateless (reset does nothing).
+        meta.json) and warns when its control period does. A residual run's model (hyper-parameter
+        `residual_of`) gives a residual in [-1, 1] on its base strategy's action (agents.policy.
+        residual_action, the composition its training used), and the base, loaded by its name, travels inside
+        the policy; reset resets the base. A plain model is stateless (reset does nothing).
 
     Arguments:
         path: a run directory of `regen train` (model.zip, vecnormalize.pkl, meta.json) or a model .zip
@@ -87,6 +90,17 @@ class TrainedPolicy:
         self._low = np.asarray(box.low, dtype=np.float64)
         self._high = np.asarray(box.high, dtype=np.float64)
         self.name = name or f"sb3:{path}"
+        from agents.train import residual_spec
+
+        self.residual = residual_spec(self.meta.get("hyperparams") or {})
+        self.base: Policy | None = None
+        if self.residual is not None:
+            from agents.baselines import make_policy
+
+            self.base = make_policy(self.residual[0])
+            if not (np.all(self._low == -1.0) and np.all(self._high == 1.0)):
+                raise ValueError(f"model {str(path)!r}: a residual model acts in [-1, 1], its box is "
+                                 f"[{self._low}, {self._high}]")
         self.spec: ControlSpec | None = None
         self.n_envs = 0
 
@@ -111,15 +125,20 @@ class TrainedPolicy:
         if period is not None and abs(float(period) - spec.control_period_s) > 1e-9:
             warnings.warn(f"{self.name}: trained at a control period of {period} s, run at "
                           f"{spec.control_period_s} s", stacklevel=2)
+        if self.base is not None:
+            self.base.bind(spec, n_envs)
         self.spec, self.n_envs = spec, n_envs
         return self
 
     def reset(self, mask: np.ndarray | None = None) -> None:
-        """Stateless: nothing to clear (checks the mask's shape)."""
+        """Reset a residual model's base strategy (where mask is True; all without a mask); a plain model has
+        nothing to clear (the mask's shape is checked)."""
         if self.spec is None:
             raise RuntimeError(f"{type(self).__name__}.reset() before bind(spec, n_envs)")
         if mask is not None and np.shape(mask) != (self.n_envs,):
             raise ValueError(f"mask: expected a ({self.n_envs},) bool array, got shape {np.shape(mask)}")
+        if self.base is not None:
+            self.base.reset(mask)
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         """Raw (n_envs, n_obs) observations as the model saw them in training (float32)."""
@@ -147,6 +166,8 @@ class TrainedPolicy:
                              f"(n_envs, n_obs), got {obs.shape}")
         a = self._predict(self.normalize(obs))
         a = np.asarray(a, dtype=np.float64).reshape(self.n_envs, -1)
+        if self.base is not None:
+            return residual_action(self.base.act(obs), np.nan_to_num(a, nan=0.0), self.residual[1])
         out = (a - self._low) / (self._high - self._low)
         np.nan_to_num(out, copy=False, nan=0.0)
         return np.clip(out, 0.0, 1.0, out=out)

@@ -75,7 +75,7 @@ def test_train_writes_model_normalisation_meta_logs_checkpoints_and_curve(ppo_ru
     for f in ("model.zip", "vecnormalize.pkl", "meta.json", "evaluations.npz", "curve.png"):
         assert (out / f).is_file(), f
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
-        "model_128_steps.zip", "model_256_steps.zip", "model_vecnormalize_128_steps.pkl",
+        "meta.json", "model_128_steps.zip", "model_256_steps.zip", "model_vecnormalize_128_steps.pkl",
         "model_vecnormalize_256_steps.pkl"]
     assert list((out / "tb").rglob("events.out.tfevents.*"))
     meta = json.loads((out / "meta.json").read_text())
@@ -192,3 +192,51 @@ def test_initial_action_starts_every_algorithm_at_that_share_of_peak_regen(algo)
     with pytest.raises(ValueError, match=r"initial_action = 1.5: expected a fraction of peak regen torque"):
         set_initial_action(model, 1.5)
     venv.close()
+
+
+def test_a_residual_run_drives_as_its_base_at_residual_zero_and_deploys_the_same_composition(tmp_path):
+    """`residual_of`: the model's action is a residual on a baseline's. A zero residual drives exactly as
+    the baseline does through the plain env; +-1 moves the request by the scale, clipped to [0, 1]; the
+    saved model, run as a policy, composes its base and its residual as the training env did."""
+    from agents.baselines import ProportionalRegen
+    from agents.policy import residual_action
+    from agents.train import make_venv, residual_spec
+    from agents.trained import TrainedPolicy
+
+    res_env = make_venv("RegenBrakingBEV-v0", 4, seed=3, residual=("proportional-0.2", 0.5))
+    plain = make_venv("RegenBrakingBEV-v0", 4, seed=3)
+    base = ProportionalRegen(0.2).bind(plain.venv.vector_env.unwrapped.core.spec, 4)
+    obs_r, obs_p = res_env.reset(), plain.reset()
+    base.reset()
+    braked = 0.0
+    for _ in range(300):
+        a = base.act(obs_p)
+        braked = max(braked, float(a.max()))
+        obs_p, _, done_p, _ = plain.step(to_symmetric(a, 0.0, 1.0))
+        obs_r, _, done_r, _ = res_env.step(np.zeros((4, 1)))
+        np.testing.assert_array_equal(obs_r, obs_p)
+        np.testing.assert_array_equal(done_r, done_p)
+    assert braked > 0.0  # the stretch holds braking: the base acted
+    np.testing.assert_allclose(residual_action(np.array([[0.1], [0.9]]), np.array([[1.0], [-3.0]]), 0.5),
+                               [[0.6], [0.4]])
+    assert residual_action(np.array([[0.9]]), np.array([[1.0]]), 0.5)[0, 0] == 1.0
+    res_env.close(), plain.close()
+    with pytest.raises(ValueError, match="residual_scale"):
+        residual_spec({"residual_of": "proportional-0.2", "residual_scale": 2.0})
+    with pytest.raises(ValueError, match="no-such"):
+        residual_spec({"residual_of": "no-such"})
+
+    run = train_run("RegenBrakingBEV-v0", "ppo", 128, 3, 4, {**TINY_PPO, "residual_of": "proportional-0.2"},
+                    tmp_path / "res", eval_freq=0, checkpoint_freq=64, progress=False, tensorboard=False)
+    pol = TrainedPolicy(run.out_dir)
+    assert pol.residual == ("proportional-0.2", 0.5)
+    # a checkpoint acts as a residual too: the run's meta lies beside its checkpoints from the start
+    assert TrainedPolicy(run.out_dir / "checkpoints" / "model_64_steps.zip").residual == pol.residual
+    env = RegenBrakingVectorEnv(num_envs=2, car="bev-compact", control_period_s=pol.meta["control_period_s"])
+    obs, _ = env.reset(seed=0)
+    pol.bind(env.control_spec, 2)
+    ref = ProportionalRegen(0.2).bind(env.control_spec, 2)
+    for _ in range(20):
+        model_a = pol.model.predict(pol.normalize(obs), deterministic=True)[0]
+        np.testing.assert_allclose(pol.act(obs), residual_action(ref.act(obs), model_a, 0.5), atol=1e-6)
+        obs, *_ = env.step(pol.act(obs))
