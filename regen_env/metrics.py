@@ -348,8 +348,8 @@ def suite_metrics(traces: Sequence[Trace], settings: MetricSettings = MetricSett
         rear_share_excess_max: max of that excess over the same samples; 0 if none.
     The reward's terms (regen_env.reward; each term's episode sum is its weight times one of these), over the
     samples after the first, k = 1..T-1, each weighted by dt_s:
-        decel_error_sq_s: sum of (-accel - reference_decel)^2 dt where pedal > braking_pedal_min_m
-            [(m/s^2)^2 s].
+        decel_error_sq_s: sum of (-accel - reference_decel)^2 dt where pedal > braking_pedal_min_m and speed
+            >= min_speed_mps (a car at rest cannot follow the map) [(m/s^2)^2 s].
         jerk_sq_s: sum of ((accel_k - accel_k-L) / (L dt))^2 dt, L = regen_env.reward.jerk_lag(dt), accel
             before the first sample 0 [(m/s^3)^2 s].
         rear_slip_excess_s: sum of max(s - slip_threshold, 0) dt [s].
@@ -463,7 +463,7 @@ def _episode_parts(t: Trace, s: MetricSettings) -> dict:
     parts["reference_j"] = float(np.sum(demand[1:])) * dt
     # the reward's terms
     a = t.accel_mps2[1:]
-    braking = pedal[1:] > s.braking_pedal_min_m
+    braking = (pedal[1:] > s.braking_pedal_min_m) & (t.speed_mps[1:] >= s.min_speed_mps)
     err = -a[braking] - t.reference_decel_mps2[1:][braking]
     parts["decel_error_sq_s"] = float(np.sum(err * err)) * dt
     lag = jerk_lag(dt)

@@ -43,6 +43,9 @@ class RewardWeights:
         slip_threshold: rear braking slip above which the safety term counts (thesis 2.2).
         braking_pedal_min_m: pedal travel above which the driver brakes (past the OEM dead travel).
         reference_gain: the reference map is this times the car's own OEM pedal-to-deceleration map.
+        feel_min_speed_mps: the decel error counts from this speed up (the metrics' min_speed_mps): a car held
+            at rest on the pedal cannot follow the map, and that error, the same for every strategy, was 99.9 %
+            of the term on the held-out drives and hid the pedal feel a strategy changes.
     """
 
     energy_per_kj: float = 1.0
@@ -53,6 +56,7 @@ class RewardWeights:
     braking_pedal_min_m: float = 0.012
     reference_gain: float = 1.0
     trace_per_s: float = 100.0
+    feel_min_speed_mps: float = 1.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -174,7 +178,7 @@ def reward_env(i, state, kp, cs, bev, w, period_s, sc_row, sc_grade, sc_dt, sc_l
     prev_a[i, slot] = a
     feel = w[2] * jerk * jerk * period_s
     row = sc_row[i]
-    if st.pedal > w[5]:
+    if st.pedal > w[5] and st.v >= w[8]:
         grade = K.sample(sc_grade, row, st.t, sc_dt[row], sc_len[row])
         err = -a - reference_decel(st.pedal, st.throttle, st.v, grade, w[6], kp[i], pedal_x, pedal_y)
         feel += w[1] * err * err * period_s
