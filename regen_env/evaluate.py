@@ -252,18 +252,25 @@ def energy_saved(m: dict[str, float], ref: dict[str, float]) -> dict[str, float]
     """The energy a strategy saved on the same drives against REFERENCE_POLICY's run (metrics `m`, `ref`).
 
     energy_saved_kwh_per_100km: the reference's consumption minus the strategy's [kWh/100 km].
-    energy_saved_share: that saving over the strategy's distance in % of the drives' braking demand,
-        100 x (reference consumption x distance - energy_kwh) / braking_reference_kwh [%] (per distance, so
-        that a run which falls behind the trace is not credited the road it left out); 0 when the drives
-        demand no braking. Net of everything the strategy's braking costs elsewhere (propulsion made up
-        after braking harder than the drive asks, losses of the round trip through the battery), so braking
-        more raises it only where the energy comes back; the reference scores 0, a strategy that costs energy
-        below 0.
+    energy_saved_share [% of the drives' braking demand, braking_reference_kwh; 0 when they demand none]:
+        the smaller of two savings, each honest where the other can be gamed:
+        net: 100 x (reference consumption x distance - energy_kwh) / braking_reference_kwh, all the energy
+            the strategy's run did not use, net of what its braking costs elsewhere (propulsion made up after
+            braking harder than the drive asks, the battery's round trip); per distance, so that a run behind
+            the trace is not credited the road it left out. It also credits driving slower inside the trace
+            tolerance (less drag): a BEV residual policy learned to, 8.9 % "saved" at 1 % less distance.
+        regen: recovered_share - the reference's, the extra charge the drive's braking demand accounts for,
+            which the speed profile cannot raise (but braking beyond the demand can: it is gross).
+        So the reference scores 0, a strategy that costs energy below 0, and one that recovers more only where
+        that energy comes back.
     """
     saved = ref["consumption_kwh_per_100km"] - m["consumption_kwh_per_100km"]
     ref_kwh = ref["braking_reference_kwh"]
-    share = 100.0 * saved * m["distance_km"] / 100.0 / ref_kwh if ref_kwh > 0 and math.isfinite(saved) else 0.0
-    return {"energy_saved_kwh_per_100km": saved, "energy_saved_share": share}
+    if not (ref_kwh > 0 and math.isfinite(saved)):
+        return {"energy_saved_kwh_per_100km": saved, "energy_saved_share": 0.0}
+    net = 100.0 * saved * m["distance_km"] / 100.0 / ref_kwh
+    regen = m["recovered_share"] - ref["recovered_share"]
+    return {"energy_saved_kwh_per_100km": saved, "energy_saved_share": min(net, regen)}
 
 
 def evaluate(policies: Sequence[str | Policy] = DEMO_POLICIES, suite: str | Sequence[Drive] = "standard",

@@ -20,7 +20,7 @@ CARS = ("saab-93-ehb", "bev-compact")
 # proportional-0.4 first: env 0 of the evaluation, which test_evaluate_return_is_the_sum_of_the_env_rewards
 # repeats as a single env
 POLICIES = ("proportional-0.4", "no-regen", "coast", "constant-1.0", "constant-1.0+no-throttle",
-            "regen-under-throttle", "random-toggle")
+            "regen-under-throttle", "random-toggle", "constant-0.1")
 
 
 def drives() -> list[Drive]:
@@ -98,18 +98,25 @@ def test_saved_energy_is_net_of_what_braking_costs_elsewhere(evaluation):
     regen while the driver propels costs energy on every drive that demands braking (on the thesis car it
     charges the emulated battery and the engine makes it up; on the BEV it nets against the drive torque).
     Per distance: constant-1.0 falls behind the trace, and the road it left out is not a saving (an energy
-    difference alone credits it, on the BEV +520 % of the braking demand at 1.7 kWh/100 km more)."""
+    difference alone credits it, on the BEV +520 % of the braking demand at 1.7 kWh/100 km more). And not
+    above the extra charge recovered: constant-0.1 drives the BEV slower inside the tolerance and saves drag."""
     for r in _rows(evaluation, "no-regen"):
         assert r["energy_saved_share"] == 0.0 and r["energy_saved_kwh_per_100km"] == 0.0
     for r in _rows(evaluation, "regen-under-throttle"):
         if r["braking_reference_kwh"] > 0.0:  # (the highway window demands none; far behind the trace, invalid,
             assert r["energy_saved_share"] < 0.0, r["drive"]  # it saves drag there)
             assert r["regen_energy_kwh"] > 0.0 or evaluation.car == "bev-compact", r["drive"]
-    for r in [*evaluation.summary, *evaluation.per_drive]:
-        if r["braking_reference_kwh"] > 0.0:
-            assert np.sign(r["energy_saved_share"]) == np.sign(r["energy_saved_kwh_per_100km"]), r["policy"]
+    ref = _summary(evaluation, "no-regen")
+    for r in evaluation.summary:  # never more than either the net saving or the extra charge braking recovered
+        net = r["energy_saved_kwh_per_100km"] * r["distance_km"] / r["braking_reference_kwh"]
+        assert r["energy_saved_share"] <= min(net, r["recovered_share"] - ref["recovered_share"]) + 1e-9
     full = _summary(evaluation, "constant-1.0")
-    assert full["energy_saved_share"] < 0.0 and full["distance_km"] < _summary(evaluation, "no-regen")["distance_km"]
+    assert full["energy_saved_share"] < 0.0 and full["distance_km"] < ref["distance_km"]
+    if evaluation.car == "bev-compact":
+        # a little regen all the time slows the BEV inside the tolerance: less drag, not braking energy
+        slow = _summary(evaluation, "constant-0.1")
+        assert slow["valid"] and slow["distance_km"] < ref["distance_km"] - 0.02
+        assert slow["energy_saved_kwh_per_100km"] > 0.03 and slow["energy_saved_share"] < 0.0
 
 
 def test_reward_terms_sum_to_the_metric_totals(evaluation):

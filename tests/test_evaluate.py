@@ -124,7 +124,10 @@ def test_saved_energy_is_measured_against_no_regen_run_beside_the_policies():
     assert a["energy_saved_kwh_per_100km"] == pytest.approx(
         ref["consumption_kwh_per_100km"] - a["consumption_kwh_per_100km"], rel=1e-12)
     saved_kwh = ref["consumption_kwh_per_100km"] * a["distance_km"] / 100.0 - a["energy_kwh"]
-    assert a["energy_saved_share"] == pytest.approx(100.0 * saved_kwh / a["braking_reference_kwh"], rel=1e-9)
+    net = 100.0 * saved_kwh / a["braking_reference_kwh"]
+    regen = a["recovered_share"] - ref["recovered_share"]
+    assert a["energy_saved_share"] == pytest.approx(min(net, regen), rel=1e-9)
+    assert abs(net - regen) < 0.1 * regen  # a strategy that follows the trace: the two savings agree
 
 
 def test_regen_evaluate_refuses_unknown_policies(capsys):
