@@ -33,9 +33,9 @@ def test_hypervolume_of_a_staircase():
     assert hypervolume([1.0], [2.0], 3.0, 0.5) == pytest.approx(2.0 * 1.5)
 
 
-def _row(name, feel, energy, valid=True, slip=0.01, consumption=17.0):
+def _row(name, feel, energy, valid=True, slip=0.01, consumption=17.0, rear_excess=-0.05):
     return {"policy": name, "pedal_map_deviation_mps2": feel, "recovered_share": energy, "valid": valid,
-            "peak_rear_slip": slip, "consumption_kwh_per_100km": consumption}
+            "peak_rear_slip": slip, "consumption_kwh_per_100km": consumption, "rear_share_excess_max": rear_excess}
 
 
 def test_score_fronts_dominance_invalid_and_targets():
@@ -63,6 +63,13 @@ def test_score_fronts_dominance_invalid_and_targets():
     # ppo-d recovers as much as ppo-a at its feel but consumes more than the baseline: no target
     assert t["ppo-a"]["consumption_no_worse"] and not t["ppo-d"]["consumption_no_worse"]
     assert not t["ppo-d"]["target_10pct_met"]
+    # the rear brake share: more rear-biased than the baseline but still under the ideal is no worse; over it is
+    base = _row("proportional-0.4", 0.5, 20.0)
+    for excess, ok in ((-0.01, True), (0.02, False)):
+        pts, *_ = score([base, _row("ppo-e", 0.45, 23.0, rear_excess=excess)],
+                        {"proportional-0.4": "baseline", "ppo-e": "trained"}, "pedal_map_deviation_mps2",
+                        "recovered_share")
+        assert targets(pts)["ppo-e"]["safety_no_worse_than_proportional-0.4"] is ok
 
 
 def _trace_folder(tmp_path: Path) -> Path:
