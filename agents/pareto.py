@@ -254,6 +254,11 @@ def targets(points: list[dict], baseline: str = "proportional-0.4", margin: floa
     # signed (regen_env.metrics): > 0 is the rear over-braked against the ideal share; below 0 the rear is
     # under-braked, the stable side, so only an excess above both the baseline's and 0 is worse
     rear_share = ("rear_share_excess", "rear_share_excess_max")
+
+    def safety_no_worse(m: dict, b: dict) -> bool:
+        return (all(float(m[s]) <= float(b.get(s, 0.0)) + 1e-9 for s in safety if s in m)
+                and all(float(m[s]) <= max(float(b[s]), 0.0) + 1e-9 for s in rear_share if s in m and s in b))
+
     for p in points:
         if p["kind"] not in ("trained", "zoo"):
             continue
@@ -261,11 +266,7 @@ def targets(points: list[dict], baseline: str = "proportional-0.4", margin: floa
                         and (b["feel"] < p["feel"] or b["energy"] > p["energy"])]
         entry: dict[str, Any] = {"valid": p["valid"], "dominated_by_baselines": dominated_by}
         if base is not None:
-            entry["safety_no_worse_than_" + baseline] = all(
-                float(p["metrics"].get(s, 0.0)) <= float(base["metrics"].get(s, 0.0)) + 1e-9 for s in safety
-                if s in p["metrics"]) and all(
-                float(p["metrics"][s]) <= max(float(base["metrics"][s]), 0.0) + 1e-9 for s in rear_share
-                if s in p["metrics"] and s in base["metrics"])
+            entry["safety_no_worse_than_" + baseline] = safety_no_worse(p["metrics"], base["metrics"])
             entry["energy_vs_" + baseline] = (p["energy"] / base["energy"] - 1.0) if base["energy"] > 0 else None
             entry["feel_no_worse"] = p["feel"] <= base["feel"]
             c_p, c_b = (float(x["metrics"].get("consumption_kwh_per_100km", math.nan)) for x in (p, base))

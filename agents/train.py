@@ -371,12 +371,15 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
         callbacks.append(EvalCallback(eval_env, n_eval_episodes=n_eval, eval_freq=max(eval_freq // n_envs, 1),
                                       log_path=str(out), best_model_save_path=str(out / "best"),
                                       deterministic=True, verbose=verbose, callback_after_eval=_Reseed()))
+    def meta_now(wall_s: float) -> dict[str, Any]:
+        return run_meta(_core_of(model.get_env()), env_id, algo, hp, ekw, seed, n_envs, norm is not None,
+                        [d.scenario.name for d in windows],
+                        command or _default_command(env_id, algo, total, seed, n_envs, hyperparams, out), wall_s,
+                        int(model.num_timesteps), start_steps, resume)
+
     if checkpoint_freq > 0:  # the run's settings beside its checkpoints (a residual model needs its base to act)
         (out / "checkpoints").mkdir(parents=True, exist_ok=True)
-        pre = run_meta(_core_of(venv), env_id, algo, hp, ekw, seed, n_envs, norm is not None,
-                       [d.scenario.name for d in windows],
-                       command or _default_command(env_id, algo, total, seed, n_envs, hyperparams, out), 0.0,
-                       int(model.num_timesteps), start_steps, resume)
+        pre = meta_now(0.0)
         pre["checkpoints_note"] = "the run's meta at its start; each checkpoint's timesteps are in its file name"
         (out / "checkpoints" / "meta.json").write_text(json.dumps(pre, indent=1))
     t0 = time.perf_counter()
@@ -390,10 +393,7 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
     if isinstance(model.get_env(), VecNormalize):
         vn_path = out / "vecnormalize.pkl"
         model.get_env().save(str(vn_path))
-    meta = run_meta(_core_of(model.get_env()), env_id, algo, hp, ekw, seed, n_envs, norm is not None,
-                    [d.scenario.name for d in windows],
-                    command or _default_command(env_id, algo, total, seed, n_envs, hyperparams, out), wall,
-                    int(model.num_timesteps), start_steps, resume)
+    meta = meta_now(wall)
     (out / "meta.json").write_text(json.dumps(meta, indent=1))
     if (out / "evaluations.npz").exists():
         plot_curve(out / "evaluations.npz", out / "curve.png", title=f"{algo.upper()} on {env_id}",

@@ -295,14 +295,15 @@ def evaluate(policies: Sequence[str | Policy] = DEMO_POLICIES, suite: str | Sequ
     ev = Evaluation(car=car if isinstance(car, str) else car.car.name, suite=[d.scenario.name for d in drives],
                     control_period_s=control_period_s, traces=traces)
     ref_m = suite_metrics(ref, settings)
+    ref_per_drive = [episode_metrics(t, settings) for t in ref]
     for name, tr in traces.items():
         m = suite_metrics(tr, settings)
         ev.summary.append({"policy": name, "rank": None, **m, **energy_saved(m, ref_m), "valid": bool(m["valid"]),
                            "episode_return": float(returns[name].sum())})
-        for d, t, t_ref, ret in zip(drives, tr, ref, returns[name], strict=True):
+        for d, t, m_ref, ret in zip(drives, tr, ref_per_drive, returns[name], strict=True):
             m = episode_metrics(t, settings)
             ev.per_drive.append({"policy": name, "drive": d.scenario.name, "road": d.roads[0], **m,
-                                 **energy_saved(m, episode_metrics(t_ref, settings)),
+                                 **energy_saved(m, m_ref),
                                  "valid": bool(m["valid"]), "episode_return": float(ret)})
     valid = sorted((r for r in ev.summary if r["valid"]), key=lambda r: -r["episode_return"])
     for k, r in enumerate(valid):
