@@ -112,9 +112,18 @@ def check_spec(spec: ControlSpec, n_envs) -> int:
     return int(n_envs)
 
 
-def residual_action(base: np.ndarray, residual: np.ndarray, scale: float) -> np.ndarray:
-    """A residual policy's action (Silver et al. 2018, "Residual Policy Learning"; Johannink et al. 2019):
-    the base strategy's action in [0, 1] plus `scale` x the learned residual in [-1, 1], clipped to [0, 1].
+RESIDUAL_MODES = ("add", "gain")
+
+
+def residual_action(base: np.ndarray, residual: np.ndarray, scale: float, mode: str = "add") -> np.ndarray:
+    """A residual policy's action (Silver et al. 2018, "Residual Policy Learning"; Johannink et al. 2019) on
+    the base strategy's action b in [0, 1], from the learned residual r in [-1, 1], clipped to [0, 1]:
+    mode "add": b + scale x r; mode "gain": b x (1 + scale x r), the base's torque rescaled by a learned,
+    state-dependent factor in [1 - scale, 1 + scale] (zero wherever the base asks for none: on a proportional
+    base it schedules the proportional gain, and adds no regen where the driver's friction brakes do not act).
     One composition for training (agents.train.ResidualActions) and deployment (agents.trained)."""
-    r = np.clip(np.asarray(residual, dtype=np.float64), -1.0, 1.0)
-    return np.clip(np.asarray(base, dtype=np.float64) + float(scale) * r, 0.0, 1.0)
+    if mode not in RESIDUAL_MODES:
+        raise ValueError(f"residual mode = {mode!r}: expected one of {RESIDUAL_MODES}")
+    r = float(scale) * np.clip(np.asarray(residual, dtype=np.float64), -1.0, 1.0)
+    b = np.asarray(base, dtype=np.float64)
+    return np.clip(b + r if mode == "add" else b * (1.0 + r), 0.0, 1.0)

@@ -167,7 +167,7 @@ class TrainedPolicy:
         a = self._predict(self.normalize(obs))
         a = np.asarray(a, dtype=np.float64).reshape(self.n_envs, -1)
         if self.base is not None:
-            return residual_action(self.base.act(obs), np.nan_to_num(a, nan=0.0), self.residual[1])
+            return residual_action(self.base.act(obs), np.nan_to_num(a, nan=0.0), *self.residual[1:])
         out = (a - self._low) / (self._high - self._low)
         np.nan_to_num(out, copy=False, nan=0.0)
         return np.clip(out, 0.0, 1.0, out=out)

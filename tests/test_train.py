@@ -203,7 +203,7 @@ def test_a_residual_run_drives_as_its_base_at_residual_zero_and_deploys_the_same
     from agents.train import make_venv, residual_spec
     from agents.trained import TrainedPolicy
 
-    res_env = make_venv("RegenBrakingBEV-v0", 4, seed=3, residual=("proportional-0.2", 0.5))
+    res_env = make_venv("RegenBrakingBEV-v0", 4, seed=3, residual=("proportional-0.2", 0.5, "add"))
     plain = make_venv("RegenBrakingBEV-v0", 4, seed=3)
     base = ProportionalRegen(0.2).bind(plain.venv.vector_env.unwrapped.core.spec, 4)
     obs_r, obs_p = res_env.reset(), plain.reset()
@@ -225,11 +225,13 @@ def test_a_residual_run_drives_as_its_base_at_residual_zero_and_deploys_the_same
         residual_spec({"residual_of": "proportional-0.2", "residual_scale": 2.0})
     with pytest.raises(ValueError, match="no-such"):
         residual_spec({"residual_of": "no-such"})
+    with pytest.raises(ValueError, match="residual_mode"):
+        residual_spec({"residual_of": "proportional-0.2", "residual_mode": "times"})
 
     run = train_run("RegenBrakingBEV-v0", "ppo", 128, 3, 4, {**TINY_PPO, "residual_of": "proportional-0.2"},
                     tmp_path / "res", eval_freq=0, checkpoint_freq=64, progress=False, tensorboard=False)
     pol = TrainedPolicy(run.out_dir)
-    assert pol.residual == ("proportional-0.2", 0.5)
+    assert pol.residual == ("proportional-0.2", 0.5, "add")
     # a checkpoint acts as a residual too: the run's meta lies beside its checkpoints from the start
     assert TrainedPolicy(run.out_dir / "checkpoints" / "model_64_steps.zip").residual == pol.residual
     env = RegenBrakingVectorEnv(num_envs=2, car="bev-compact", control_period_s=pol.meta["control_period_s"])
@@ -240,3 +242,37 @@ def test_a_residual_run_drives_as_its_base_at_residual_zero_and_deploys_the_same
         model_a = pol.model.predict(pol.normalize(obs), deterministic=True)[0]
         np.testing.assert_allclose(pol.act(obs), residual_action(ref.act(obs), model_a, 0.5), atol=1e-6)
         obs, *_ = env.step(pol.act(obs))
+
+
+def test_a_gain_residual_rescales_its_base_and_adds_no_regen_where_the_base_asks_none(tmp_path):
+    """`residual_mode: gain`: a = b (1 + scale r), so on proportional-0.4 at scale 1 the learned residual
+    schedules the proportional gain between 0 and 0.8 and, where the driver's friction brakes do not act (the
+    base asks for 0), adds nothing whatever the model outputs; the deployed policy composes it the same way."""
+    from agents.baselines import ProportionalRegen
+    from agents.policy import residual_action
+    from agents.trained import TrainedPolicy
+
+    b = np.array([[0.0], [0.2], [0.2], [0.2], [0.7]])
+    np.testing.assert_allclose(residual_action(b, np.array([[1.0], [1.0], [-1.0], [0.5], [1.0]]), 1.0, "gain"),
+                               [[0.0], [0.4], [0.0], [0.3], [1.0]])
+    with pytest.raises(ValueError, match="residual mode"):
+        residual_action(b, np.zeros_like(b), 1.0, "times")
+    run = train_run("RegenBrakingBEV-v0", "ppo", 128, 3, 4,
+                    {**TINY_PPO, "residual_of": "proportional-0.4", "residual_scale": 1.0, "residual_mode": "gain"},
+                    tmp_path / "gain", eval_freq=0, checkpoint_freq=0, progress=False, tensorboard=False)
+    pol = TrainedPolicy(run.out_dir)
+    assert pol.residual == ("proportional-0.4", 1.0, "gain")
+    env = RegenBrakingVectorEnv(num_envs=2, car="bev-compact", control_period_s=pol.meta["control_period_s"])
+    obs, _ = env.reset(seed=0)
+    pol.bind(env.control_spec, 2)
+    ref = ProportionalRegen(0.4).bind(env.control_spec, 2)
+    asked = idle = 0
+    for _ in range(400):
+        model_a = pol.model.predict(pol.normalize(obs), deterministic=True)[0]
+        base_a = ref.act(obs)
+        a = pol.act(obs)
+        np.testing.assert_allclose(a, residual_action(base_a, model_a, 1.0, "gain"), atol=1e-6)
+        assert np.all(a[base_a == 0.0] == 0.0)
+        idle, asked = idle + int(np.sum(base_a == 0.0)), asked + int(np.sum(base_a > 0.0))
+        obs, *_ = env.step(a)
+    assert idle > 0 and asked > 0  # the stretch holds both: the driver braking and not
