@@ -242,15 +242,16 @@ def score(summary: list[dict], kinds: dict[str, str], feel_metric: str, energy_m
 
 def targets(points: list[dict], baseline: str = "proportional-0.4", margin: float = 0.10) -> dict[str, Any]:
     """The issue's targets for the learned points: none dominated by a baseline (valid, and no safety metric
-    worse than the baseline's: rear slip, ABS, time above the slip threshold, and the rear brake share beyond
-    the ideal where it is above 0), and >= margin more energy than `baseline` at equal or better feel, without
+    worse than the baseline's: rear slip, ABS, time above the slip threshold, the rear axle's adhesion
+    utilisation beyond the front's (UN R13-H), and the rear brake share beyond the ideal where it is above 0),
+    and >= margin more energy than `baseline` at equal or better feel, without
     consuming more than it (a gross energy axis such as recovered_share can rise with consumption: braking
     harder and driving to make it up; a point whose rows lack consumption is judged without it). The energy
     ratio needs the baseline's energy above 0; it is None otherwise and the 10 % target is not met."""
     base = next((p for p in points if p["name"] == baseline), None)
     baselines = [p for p in points if p["kind"] == "baseline" and p["valid"]]
     out: dict[str, Any] = {}
-    safety = ("peak_rear_slip", "abs_interventions", "time_above_slip_threshold_s")
+    safety = ("peak_rear_slip", "abs_interventions", "time_above_slip_threshold_s", "rear_adhesion_excess_s")
     # signed (regen_env.metrics): > 0 is the rear over-braked against the ideal share; below 0 the rear is
     # under-braked, the stable side, so only an excess above both the baseline's and 0 is worse
     rear_share = ("rear_share_excess", "rear_share_excess_max")

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .reward import TRACE_TIME_TOLERANCE_S, jerk_lag
+from .reward import TRACE_TIME_TOLERANCE_S, jerk_lag, rear_adhesion_excess_trace
 
 J_PER_KWH = 3.6e6
 
@@ -254,6 +254,7 @@ METRIC_UNITS: dict[str, str] = {
     "decel_error_sq_s": "(m/s^2)^2 s",
     "jerk_sq_s": "(m/s^3)^2 s",
     "rear_slip_excess_s": "s",
+    "rear_adhesion_excess_s": "s",
 }
 METRIC_BETTER: dict[str, str] = {
     "valid": "higher",
@@ -281,6 +282,7 @@ METRIC_BETTER: dict[str, str] = {
     "decel_error_sq_s": "lower",
     "jerk_sq_s": "lower",
     "rear_slip_excess_s": "lower",
+    "rear_adhesion_excess_s": "lower",
 }
 # keys that describe the scenario more than the controller: tabulate them, do not rank on them
 CONTEXT_METRICS = frozenset({"available_braking_energy_kwh", "distance_km", "n_brake_applications",
@@ -353,6 +355,8 @@ def suite_metrics(traces: Sequence[Trace], settings: MetricSettings = MetricSett
         jerk_sq_s: sum of ((accel_k - accel_k-L) / (L dt))^2 dt, L = regen_env.reward.jerk_lag(dt), accel
             before the first sample 0 [(m/s^3)^2 s].
         rear_slip_excess_s: sum of max(s - slip_threshold, 0) dt [s].
+        rear_adhesion_excess_s: sum of the rear axle's adhesion utilisation beyond the front's at braking rates
+            0.15-0.8 g (regen_env.reward.rear_adhesion_excess, UN R13-H Annex 5, 3.1.1) dt [s].
     """
     traces = list(traces)
     if not traces:
@@ -407,7 +411,7 @@ def suite_metrics(traces: Sequence[Trace], settings: MetricSettings = MetricSett
     out["rear_share_excess"] = float(np.mean(excess)) if excess.size else 0.0
     out["rear_share_excess_max"] = float(np.max(excess)) if excess.size else 0.0
     # the reward's terms
-    for key in ("decel_error_sq_s", "jerk_sq_s", "rear_slip_excess_s"):
+    for key in ("decel_error_sq_s", "jerk_sq_s", "rear_slip_excess_s", "rear_adhesion_excess_s"):
         out[key] = total(key)
     return {k: float(out[k]) for k in METRIC_UNITS}
 
@@ -471,6 +475,9 @@ def _episode_parts(t: Trace, s: MetricSettings) -> dict:
     parts["jerk_sq_s"] = float(np.sum(jerk * jerk)) * dt
     slip_excess = np.maximum(np.maximum(np.maximum(-t.slip_rl[1:], -t.slip_rr[1:]), 0.0) - s.slip_threshold, 0.0)
     parts["rear_slip_excess_s"] = float(np.sum(slip_excess)) * dt
+    adhesion = rear_adhesion_excess_trace(-a, t.brake_force_front_n[1:], t.brake_force_rear_n[1:],
+                                          t.front_static_load_fraction, t.cg_height_m, t.wheelbase_m, t.gravity_mps2)
+    parts["rear_adhesion_excess_s"] = float(np.sum(adhesion)) * dt
 
     # pedal-feel samples (thesis 2.1, 7)
     feel = ((pedal >= s.braking_pedal_min_m) & (t.speed_mps >= s.min_speed_mps)

@@ -4,7 +4,7 @@ Every term is an integral over the control period of a rate (per second), so an 
 depend on the control period, and each term's episode sum is a metric that regen_env.metrics reports from the
 same signals: energy: -energy_per_kj x the account's consumed energy (`energy_kwh`); pedal feel:
 decel_error_per_mps2_sq_s x `decel_error_sq_s` + jerk_per_mps3_sq_s x `jerk_sq_s`; safety: slip_per_s x
-`rear_slip_excess_s`; trace: trace_per_s x `trace_violation_s`.
+`rear_slip_excess_s` + rear_adhesion_per_s x `rear_adhesion_excess_s`; trace: trace_per_s x `trace_violation_s`.
 """
 
 from __future__ import annotations
@@ -26,6 +26,9 @@ TRACE_TIME_TOLERANCE_S = 1.0
 # jerk is the change of acceleration over this window (or the control period, if longer), so its scale does
 # not grow as the control period shrinks (a step in acceleration would otherwise cost 1/period)
 JERK_WINDOW_S = 0.1
+# braking distribution of type approval (UN R13-H Annex 5, 3.1.1, category M1): for braking rates z between 0.15
+# and 0.8 the rear axle's adhesion utilisation curve shall not lie above the front axle's
+R13_Z_MIN, R13_Z_MAX = 0.15, 0.8
 
 
 @dataclass(frozen=True)
@@ -46,6 +49,10 @@ class RewardWeights:
         feel_min_speed_mps: the decel error counts from this speed up (the metrics' min_speed_mps): a car held
             at rest on the pedal cannot follow the map, and that error, the same for every strategy, was 99.9 %
             of the term on the held-out drives and hid the pedal feel a strategy changes.
+        rear_adhesion_per_s: cost per second and unit of the rear axle's adhesion utilisation beyond the
+            front's at braking rates 0.15-0.8 g (rear_adhesion_excess, UN R13-H Annex 5): the rear locking
+            first, the unstable side, long before any wheel slips past slip_threshold on a dry road (there the
+            slip term never fires, and a policy was free to brake the rear alone at 2 m/s^2).
     """
 
     energy_per_kj: float = 1.0
@@ -57,6 +64,7 @@ class RewardWeights:
     reference_gain: float = 1.0
     trace_per_s: float = 100.0
     feel_min_speed_mps: float = 1.0
+    rear_adhesion_per_s: float = 100.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -84,7 +92,8 @@ class RewardWeights:
         its step rewards, term by term."""
         return (-self.energy_per_kj * m["energy_kwh"] * 3600.0
                 - self.decel_error_per_mps2_sq_s * m["decel_error_sq_s"] - self.jerk_per_mps3_sq_s * m["jerk_sq_s"]
-                - self.slip_per_s * m["rear_slip_excess_s"] - self.trace_per_s * m["trace_violation_s"])
+                - self.slip_per_s * m["rear_slip_excess_s"] - self.rear_adhesion_per_s * m["rear_adhesion_excess_s"]
+                - self.trace_per_s * m["trace_violation_s"])
 
 
 def jerk_lag(control_period_s: float) -> int:
@@ -138,6 +147,34 @@ def reference_decel_trace(pedal_m, throttle, v, grade, gain, kp, pedal_x, pedal_
 
 
 @nb.njit(cache=True)
+def rear_adhesion_excess(decel, force_front_n, force_rear_n, front_frac, cg_height_m, wheelbase_m, g):
+    """The rear axle's adhesion utilisation minus the front's, where > 0 and the braking rate z = decel / g is
+    within [R13_Z_MIN, R13_Z_MAX] (UN R13-H Annex 5, 3.1.1), else 0: f_i = z share_i / psi_i, share_i the
+    axle's share of the brake force (friction and regen), psi_i its share of the load with the load transfer
+    of a flat road (front: front_frac + h / L z; rear: 1 - that)."""
+    z = decel / g
+    total = force_front_n + force_rear_n
+    if z < R13_Z_MIN or z > R13_Z_MAX or total <= 0.0:
+        return 0.0
+    psi_f = min(front_frac + cg_height_m / wheelbase_m * z, 1.0)
+    if psi_f >= 1.0:
+        return 0.0  # the rear axle has lifted: no rear adhesion to use
+    f_front = z * force_front_n / total / psi_f
+    f_rear = z * force_rear_n / total / (1.0 - psi_f)
+    return max(f_rear - f_front, 0.0)
+
+
+@nb.njit(cache=True)
+def rear_adhesion_excess_trace(decel, force_front_n, force_rear_n, front_frac, cg_height_m, wheelbase_m, g):
+    """rear_adhesion_excess over arrays of one env."""
+    out = np.empty(decel.shape[0])
+    for k in range(out.shape[0]):
+        out[k] = rear_adhesion_excess(decel[k], force_front_n[k], force_rear_n[k], front_frac, cg_height_m,
+                                      wheelbase_m, g)
+    return out
+
+
+@nb.njit(cache=True)
 def consumed_energy_j(st, cs, bev):
     """The emulated car's energy account since reset (J at the battery terminals; > 0 consumed).
 
@@ -184,6 +221,17 @@ def reward_env(i, state, kp, cs, bev, w, period_s, sc_row, sc_grade, sc_dt, sc_l
         feel += w[1] * err * err * period_s
     s_rear = max(-st.slip[2], -st.slip[3], 0.0)
     safety = w[3] * max(s_rear - w[4], 0.0) * period_s
+    if w[9] > 0.0:
+        k = kp[i]
+        f_front = f_rear = 0.0
+        for c in range(4):  # friction and regen (the brake force metrics.Trace gets: regen_env.evaluate)
+            f = (st.t_oem[c] + st.t_ehb[c] + max(-st.td[c], 0.0)) / k.radius[c]
+            if c < 2:
+                f_front += f
+            else:
+                f_rear += f
+        safety += w[9] * rear_adhesion_excess(-a, f_front, f_rear, k.front_frac, k.cg_height, k.wheelbase,
+                                              k.g) * period_s
     lo = K.sample(band[0], row, st.t, sc_dt[row], sc_len[row])
     hi = K.sample(band[1], row, st.t, sc_dt[row], sc_len[row])
     out_band[i, 0] = lo

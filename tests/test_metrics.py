@@ -254,6 +254,32 @@ def test_rear_share_ideal_gives_zero_excess_and_all_rear_positive():
     assert m["rear_share_excess"] == pytest.approx(-ideal, rel=1e-12)
 
 
+def test_rear_adhesion_excess_is_the_r13_utilisation_gap_by_hand():
+    """UN R13-H Annex 5, 3.1.1: at braking rates z of 0.15-0.8 the rear axle's adhesion utilisation f = z share /
+    load share must not exceed the front's. All-rear braking at 2 m/s^2 (z = 0.204) counts f_rear in full;
+    the ideal split and all-front count nothing; all-rear below z = 0.15 and above 0.8 are outside the rule."""
+    g, f0, hl = 9.81, 0.6, 0.55 / 2.7
+    segments = [(2.0, 1.0), (2.0, None), (2.0, 0.0), (1.2, 1.0), (8.5, 1.0)]  # (decel, rear share; None: ideal)
+    decel, rear_share = [], []
+    for d, share in segments:
+        ideal = 1.0 - f0 - hl * d / g
+        decel += [d] * 100
+        rear_share += [ideal if share is None else share] * 100
+    decel, rear_share = np.array(decel), np.array(rear_share)
+    force = MASS * decel
+    tr = make(decel.size, accel_mps2=-decel, brake_force_front_n=(1 - rear_share) * force,
+              brake_force_rear_n=rear_share * force)
+    z = 2.0 / g
+    by_hand = z / (1.0 - f0 - hl * z)  # all-rear: f_rear = z / psi_rear, f_front = 0
+    # the first sample is the start row, not counted (the reward counts after each step): 99 of 100
+    assert episode_metrics(tr)["rear_adhesion_excess_s"] == pytest.approx(99 * by_hand * DT, rel=1e-12)
+    w = RewardWeights(rear_adhesion_per_s=50.0)
+    m = episode_metrics(tr)
+    m.update(energy_kwh=0.0, trace_violation_s=0.0)
+    assert w.episode_return(m) == pytest.approx(-50.0 * 99 * by_hand * DT - w.jerk_per_mps3_sq_s * m["jerk_sq_s"],
+                                                rel=1e-12)
+
+
 def test_ideal_rear_share_clips_at_zero():
     # at 2 g the load transfer takes all load off the rear (ideal share 0): all-front braking is ideal
     m = episode_metrics(make(100, accel_mps2=-2 * 9.81, brake_force_front_n=1e4, brake_force_rear_n=0.0))
@@ -328,6 +354,7 @@ def test_reward_term_totals_are_hand_sums():
     m.update(energy_kwh=0.5, trace_violation_s=2.0)
     assert w.episode_return(m) == pytest.approx(-1800.0 - 2.0 * 300 * 0.25 * dt - 0.05 * 5 * 400 * dt
                                                 - 100.0 * 50 * 0.15 * dt - 200.0, rel=1e-12)
+    assert m["rear_adhesion_excess_s"] == 0.0  # no brake force in this trace
 
 
 def test_economy_is_the_energy_account_over_distance():

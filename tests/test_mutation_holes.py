@@ -134,7 +134,8 @@ def _reward_once(core: RegenCore, **state) -> np.ndarray:
 def test_each_reward_term_alone_on_a_scripted_period(car):
     """Each term w x^2 dt by hand: rear braking slip 0.25 (threshold 0.10) costs slip_per_s x 0.15 x period;
     the same slip on the front wheels costs nothing; a jump of 2 m/s^2 within the jerk window, pedal released,
-    costs jerk_per_mps3_sq_s x (2 / window)^2 x period and no deceleration-error term."""
+    costs jerk_per_mps3_sq_s x (2 / window)^2 x period and no deceleration-error term; all-rear braking at
+    2 m/s^2 costs the rear axle's adhesion utilisation beyond the front's (UN R13-H), the ideal split nothing."""
     from regen_env.reward import JERK_WINDOW_S, RewardWeights
 
     core = RegenCore(car_setup(car), 1, control_period_s=0.05)
@@ -153,6 +154,22 @@ def test_each_reward_term_alone_on_a_scripted_period(car):
     jerk = _reward_once(core, slip=np.zeros(4), a=-2.0, pedal=0.0)
     assert jerk[1] == pytest.approx(w.jerk_per_mps3_sq_s * (2.0 / window) ** 2 * period, rel=1e-12)
     assert jerk[2] == 0.0
+    # UN R13-H: all-rear braking at 2 m/s^2 costs rear_adhesion_per_s x f_rear x period, f_rear = z / psi_rear;
+    # the ideal split costs nothing, and so does all-rear at 1 m/s^2 (z = 0.10, below the rule's 0.15)
+    ch = core.setup.car.chassis
+    f0, hl, g = (float(np.mean(x)) for x in (ch.front_static_load_fraction, ch.cg_height_m / ch.wheelbase_m,
+                                             ch.gravity_mps2))
+    z = 2.0 / g
+    psi_f = f0 + hl * z
+    torque = lambda front, rear: np.array([front, front, rear, rear])  # noqa: E731
+    rear_only = _reward_once(core, a=-2.0, t_oem=torque(0.0, 300.0), t_ehb=np.zeros(4), td=np.zeros(4))
+    assert rear_only[2] == pytest.approx(w.rear_adhesion_per_s * z / (1.0 - psi_f) * period, rel=1e-9)
+    r = np.asarray(core.plant.kp["radius"][0])  # the ideal split of the force: rear share 1 - psi_f
+    front_t, rear_t = psi_f * 300.0 * r[0], (1.0 - psi_f) * 300.0 * r[2]
+    ideal = _reward_once(core, a=-2.0, t_oem=torque(front_t, rear_t))
+    assert ideal[2] == pytest.approx(0.0, abs=1e-9)
+    low = _reward_once(core, a=-1.0, t_oem=torque(0.0, 300.0))
+    assert low[2] == 0.0
 
 
 def test_every_curated_mutant_still_applies_to_the_tree():

@@ -33,9 +33,10 @@ def test_hypervolume_of_a_staircase():
     assert hypervolume([1.0], [2.0], 3.0, 0.5) == pytest.approx(2.0 * 1.5)
 
 
-def _row(name, feel, energy, valid=True, slip=0.01, consumption=17.0, rear_excess=-0.05):
+def _row(name, feel, energy, valid=True, slip=0.01, consumption=17.0, rear_excess=-0.05, adhesion=0.2):
     return {"policy": name, "pedal_map_deviation_mps2": feel, "recovered_share": energy, "valid": valid,
-            "peak_rear_slip": slip, "consumption_kwh_per_100km": consumption, "rear_share_excess_max": rear_excess}
+            "peak_rear_slip": slip, "consumption_kwh_per_100km": consumption, "rear_share_excess_max": rear_excess,
+            "rear_adhesion_excess_s": adhesion}
 
 
 def test_score_fronts_dominance_invalid_and_targets():
@@ -70,6 +71,12 @@ def test_score_fronts_dominance_invalid_and_targets():
                         {"proportional-0.4": "baseline", "ppo-e": "trained"}, "pedal_map_deviation_mps2",
                         "recovered_share")
         assert targets(pts)["ppo-e"]["safety_no_worse_than_proportional-0.4"] is ok
+    # the rear axle's adhesion utilisation beyond the front's (UN R13-H): more seconds of it are worse
+    for adhesion, ok in ((0.1, True), (0.3, False)):
+        pts, *_ = score([base, _row("ppo-f", 0.45, 23.0, adhesion=adhesion)],
+                        {"proportional-0.4": "baseline", "ppo-f": "trained"}, "pedal_map_deviation_mps2",
+                        "recovered_share")
+        assert targets(pts)["ppo-f"]["safety_no_worse_than_proportional-0.4"] is ok
 
 
 def _trace_folder(tmp_path: Path) -> Path:
