@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -114,8 +113,6 @@ def check_spec(spec: ControlSpec, n_envs) -> int:
 
 
 RESIDUAL_MODES = ("add", "gain")
-RESIDUAL_SHIELDS = ("none", "r13")
-SHIELD_FRONT_PRESSURE_PA = 1e5  # below this the front circuit holds no braking pressure (1 bar)
 
 
 def residual_action(base: np.ndarray, residual: np.ndarray, scale: float, mode: str = "add") -> np.ndarray:
@@ -130,27 +127,3 @@ def residual_action(base: np.ndarray, residual: np.ndarray, scale: float, mode: 
     r = float(scale) * np.clip(np.asarray(residual, dtype=np.float64), -1.0, 1.0)
     b = np.asarray(base, dtype=np.float64)
     return np.clip(b + r if mode == "add" else b * (1.0 + r), 0.0, 1.0)
-
-
-def r13_shield(action: np.ndarray, base: np.ndarray, obs: np.ndarray, names: Sequence[str]) -> np.ndarray:
-    """A safety layer (Alshiekh et al. 2018, "Safe Reinforcement Learning via Shielding") after UN R13-H Annex 5,
-    3.1.1 (from 0.15 g the rear axle must not brake first): where the front circuit holds no pressure (below
-    SHIELD_FRONT_PRESSURE_PA: the rear motor brakes alone) and the accelerometer reads a deceleration of 0.15 g
-    or more, the action is capped at the base strategy's, so a residual never adds rear-only braking there."""
-    from regen_env.reward import R13_Z_MIN
-
-    i_p, i_a = list(names).index("oem_pressure_front_pa"), list(names).index("longitudinal_accel_mps2")
-    o = np.asarray(obs, dtype=np.float64)
-    barred = (o[:, i_p] < SHIELD_FRONT_PRESSURE_PA) & (-o[:, i_a] >= R13_Z_MIN * 9.81)
-    a = np.asarray(action, dtype=np.float64)
-    return np.where(barred[:, None], np.minimum(a, np.asarray(base, dtype=np.float64)), a)
-
-
-def residual_policy_action(base: np.ndarray, residual: np.ndarray, obs: np.ndarray, names: Sequence[str],
-                           scale: float, mode: str = "add", shield: str = "none") -> np.ndarray:
-    """A residual run's action (residual_action), with its shield ("r13": r13_shield; "none"). The one
-    composition for training (agents.train.ResidualActions) and deployment (agents.trained.TrainedPolicy)."""
-    if shield not in RESIDUAL_SHIELDS:
-        raise ValueError(f"residual shield = {shield!r}: expected one of {RESIDUAL_SHIELDS}")
-    a = residual_action(base, residual, scale, mode)
-    return r13_shield(a, base, obs, names) if shield == "r13" else a

@@ -29,8 +29,7 @@ ENV_IDS = {"saab-93-ehb": "RegenBraking-v0", "bev-compact": "RegenBrakingBEV-v0"
 CARS = {v: k for k, v in ENV_IDS.items()}
 # keys of a hyper-parameter entry that are not arguments of the algorithm's constructor (rl-zoo3's own)
 _ZOO_KEYS = ("n_timesteps", "policy", "n_envs", "normalize", "env_kwargs", "noise_type", "noise_std",
-             "initial_action", "residual_of", "residual_scale", "residual_mode",
-             "residual_shield")
+             "initial_action", "residual_of", "residual_scale", "residual_mode")
 DEFAULT_RESIDUAL_SCALE = 0.5  # the residual's full range, +- half of peak regen torque
 HELD_OUT_WINDOW_S = 120.0
 
@@ -191,14 +190,14 @@ def held_out_windows(window_s: float = HELD_OUT_WINDOW_S):
     return drives
 
 
-def residual_spec(hp: dict[str, Any]) -> tuple[str, float, str, str] | None:
-    """(base strategy, scale, mode, shield) of a residual run's hyper-parameters (`residual_of`,
-    `residual_scale`, `residual_mode`, `residual_shield`: agents.policy.residual_policy_action), or None."""
+def residual_spec(hp: dict[str, Any]) -> tuple[str, float, str] | None:
+    """(base strategy, scale, mode) of a residual run's hyper-parameters (`residual_of`, `residual_scale`,
+    `residual_mode`: agents.policy.residual_action), or None."""
     base = hp.get("residual_of")
     if base in (None, "", "none"):
         return None
     from agents.baselines import make_policy
-    from agents.policy import RESIDUAL_MODES, RESIDUAL_SHIELDS
+    from agents.policy import RESIDUAL_MODES
 
     make_policy(str(base))  # a clear error for an unknown strategy before any training
     scale = float(hp.get("residual_scale", DEFAULT_RESIDUAL_SCALE))
@@ -207,16 +206,13 @@ def residual_spec(hp: dict[str, Any]) -> tuple[str, float, str, str] | None:
     mode = str(hp.get("residual_mode", "add"))
     if mode not in RESIDUAL_MODES:
         raise ValueError(f"residual_mode = {mode!r}: expected one of {RESIDUAL_MODES}")
-    shield = str(hp.get("residual_shield", "none"))
-    if shield not in RESIDUAL_SHIELDS:
-        raise ValueError(f"residual_shield = {shield!r}: expected one of {RESIDUAL_SHIELDS}")
-    return str(base), scale, mode, shield
+    return str(base), scale, mode
 
 
 def make_venv(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any] | None = None,
-              residual: tuple[str, float, str, str] | None = None):
+              residual: tuple[str, float, str] | None = None):
     """SB3 VecEnv on the native vector env (one batched core for all n_envs), symmetric actions, VecMonitor;
-    with `residual` (base strategy, scale, mode, shield) the model's actions are residuals on that strategy's."""
+    with `residual` (base strategy, scale, mode) the model's actions are residuals on that strategy's."""
     import gymnasium as gym
     from stable_baselines3.common.vec_env import VecMonitor
 
@@ -240,15 +236,13 @@ def _residual_wrapper_class():
         which sees the raw observation and is reset with each episode; the inner SB3VecEnv gets the sum in
         its symmetric box. A fresh model starting at residual 0 drives as its base does."""
 
-        def __init__(self, venv, base: str, scale: float, mode: str = "add", shield: str = "none") -> None:
+        def __init__(self, venv, base: str, scale: float, mode: str = "add") -> None:
             from agents.baselines import make_policy
 
             super().__init__(venv)
             self.base = make_policy(base)
-            spec = venv.vector_env.unwrapped.core.spec
-            self.base.bind(spec, venv.num_envs)
-            self.names = tuple(spec.observation_names)
-            self.scale, self.mode, self.shield = float(scale), str(mode), str(shield)
+            self.base.bind(venv.vector_env.unwrapped.core.spec, venv.num_envs)
+            self.scale, self.mode = float(scale), str(mode)
             self._obs: np.ndarray | None = None
 
         def reset(self):
@@ -257,11 +251,11 @@ def _residual_wrapper_class():
             return self._obs
 
         def step_async(self, actions: np.ndarray) -> None:
-            from agents.policy import residual_policy_action
+            from agents.policy import residual_action
             from regen_env.sb3 import to_symmetric
 
-            a = residual_policy_action(self.base.act(self._obs), np.asarray(actions).reshape(self.num_envs, -1),
-                                       self._obs, self.names, self.scale, self.mode, self.shield)
+            a = residual_action(self.base.act(self._obs), np.asarray(actions).reshape(self.num_envs, -1),
+                                self.scale, self.mode)
             self.venv.step_async(to_symmetric(a, 0.0, 1.0))
 
         def step_wait(self):
@@ -274,10 +268,10 @@ def _residual_wrapper_class():
     return ResidualActions
 
 
-def residual_actions(venv, base: str, scale: float, mode: str = "add", shield: str = "none"):
+def residual_actions(venv, base: str, scale: float, mode: str = "add"):
     """`venv` (an SB3VecEnv) with its actions as residuals on the strategy `base` (ResidualActions; the class
     subclasses SB3's VecEnvWrapper, so it is built on first use: stable-baselines3 is the rl extra)."""
-    return _residual_wrapper_class()(venv, base, scale, mode, shield)
+    return _residual_wrapper_class()(venv, base, scale, mode)
 
 
 @dataclass

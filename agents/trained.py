@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.policy import ControlSpec, Policy, check_spec, residual_policy_action
+from agents.policy import ControlSpec, Policy, check_spec, residual_action
 
 ZOO_DIR = Path(__file__).parent / "zoo"
 
@@ -62,7 +62,7 @@ class TrainedPolicy:
         `bind` refuses an env whose observation names or motor count differ from the training env's (from
         meta.json) and warns when its control period does. A residual run's model (hyper-parameter
         `residual_of`) gives a residual in [-1, 1] on its base strategy's action (agents.policy.
-        residual_policy_action, the composition its training used), and the base, loaded by its name, travels inside
+        residual_action, the composition its training used), and the base, loaded by its name, travels inside
         the policy; reset resets the base. A plain model is stateless (reset does nothing).
 
     Arguments:
@@ -167,8 +167,7 @@ class TrainedPolicy:
         a = self._predict(self.normalize(obs))
         a = np.asarray(a, dtype=np.float64).reshape(self.n_envs, -1)
         if self.base is not None:
-            return residual_policy_action(self.base.act(obs), np.nan_to_num(a, nan=0.0), obs,
-                                          self.spec.observation_names, *self.residual[1:])
+            return residual_action(self.base.act(obs), np.nan_to_num(a, nan=0.0), *self.residual[1:])
         out = (a - self._low) / (self._high - self._low)
         np.nan_to_num(out, copy=False, nan=0.0)
         return np.clip(out, 0.0, 1.0, out=out)

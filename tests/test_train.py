@@ -203,7 +203,7 @@ def test_a_residual_run_drives_as_its_base_at_residual_zero_and_deploys_the_same
     from agents.train import make_venv, residual_spec
     from agents.trained import TrainedPolicy
 
-    res_env = make_venv("RegenBrakingBEV-v0", 4, seed=3, residual=("proportional-0.2", 0.5, "add", "none"))
+    res_env = make_venv("RegenBrakingBEV-v0", 4, seed=3, residual=("proportional-0.2", 0.5, "add"))
     plain = make_venv("RegenBrakingBEV-v0", 4, seed=3)
     base = ProportionalRegen(0.2).bind(plain.venv.vector_env.unwrapped.core.spec, 4)
     obs_r, obs_p = res_env.reset(), plain.reset()
@@ -231,7 +231,7 @@ def test_a_residual_run_drives_as_its_base_at_residual_zero_and_deploys_the_same
     run = train_run("RegenBrakingBEV-v0", "ppo", 128, 3, 4, {**TINY_PPO, "residual_of": "proportional-0.2"},
                     tmp_path / "res", eval_freq=0, checkpoint_freq=64, progress=False, tensorboard=False)
     pol = TrainedPolicy(run.out_dir)
-    assert pol.residual == ("proportional-0.2", 0.5, "add", "none")
+    assert pol.residual == ("proportional-0.2", 0.5, "add")
     # a checkpoint acts as a residual too: the run's meta lies beside its checkpoints from the start
     assert TrainedPolicy(run.out_dir / "checkpoints" / "model_64_steps.zip").residual == pol.residual
     env = RegenBrakingVectorEnv(num_envs=2, car="bev-compact", control_period_s=pol.meta["control_period_s"])
@@ -261,7 +261,7 @@ def test_a_gain_residual_rescales_its_base_and_adds_no_regen_where_the_base_asks
                     {**TINY_PPO, "residual_of": "proportional-0.4", "residual_scale": 1.0, "residual_mode": "gain"},
                     tmp_path / "gain", eval_freq=0, checkpoint_freq=0, progress=False, tensorboard=False)
     pol = TrainedPolicy(run.out_dir)
-    assert pol.residual == ("proportional-0.4", 1.0, "gain", "none")
+    assert pol.residual == ("proportional-0.4", 1.0, "gain")
     env = RegenBrakingVectorEnv(num_envs=2, car="bev-compact", control_period_s=pol.meta["control_period_s"])
     obs, _ = env.reset(seed=0)
     pol.bind(env.control_spec, 2)
@@ -276,38 +276,3 @@ def test_a_gain_residual_rescales_its_base_and_adds_no_regen_where_the_base_asks
         idle, asked = idle + int(np.sum(base_a == 0.0)), asked + int(np.sum(base_a > 0.0))
         obs, *_ = env.step(a)
     assert idle > 0 and asked > 0  # the stretch holds both: the driver braking and not
-
-
-def test_the_r13_shield_bars_added_rear_only_braking_from_015_g_in_training_and_deployment(tmp_path):
-    """`residual_shield: r13` (UN R13-H Annex 5: from 0.15 g the rear must not brake first): with the front
-    circuit unpressurised and the accelerometer at 0.15 g or more, a residual cannot raise the action above its
-    base's; with front pressure, or below 0.15 g, it acts as without the shield. The trained policy composes the
-    same way as its training env."""
-    from agents.baselines import ProportionalRegen
-    from agents.policy import r13_shield, residual_action, residual_policy_action
-    from agents.trained import TrainedPolicy
-
-    names = ["longitudinal_accel_mps2", "oem_pressure_front_pa"]
-    obs = np.array([[-2.0, 0.0], [-2.0, 5e5], [-1.0, 0.0], [-0.15 * 9.81, 0.0], [-2.0, 0.0]])
-    base = np.array([[0.1], [0.1], [0.1], [0.1], [0.3]])
-    a = np.array([[0.4], [0.4], [0.4], [0.4], [0.2]])
-    np.testing.assert_allclose(r13_shield(a, base, obs, names), [[0.1], [0.4], [0.4], [0.1], [0.2]])
-    with pytest.raises(ValueError, match="residual shield"):
-        residual_policy_action(base, a, obs, names, 0.5, "add", "abs")
-    run = train_run("RegenBrakingBEV-v0", "ppo", 128, 3, 4,
-                    {**TINY_PPO, "residual_of": "proportional-0.2", "residual_shield": "r13"},
-                    tmp_path / "shield", eval_freq=0, checkpoint_freq=0, progress=False, tensorboard=False)
-    pol = TrainedPolicy(run.out_dir)
-    assert pol.residual == ("proportional-0.2", 0.5, "add", "r13")
-    env = RegenBrakingVectorEnv(num_envs=2, car="bev-compact", control_period_s=pol.meta["control_period_s"])
-    obs, _ = env.reset(seed=0)
-    pol.bind(env.control_spec, 2)
-    ref = ProportionalRegen(0.2).bind(env.control_spec, 2)
-    names = list(env.control_spec.observation_names)
-    for _ in range(200):
-        model_a = pol.model.predict(pol.normalize(obs), deterministic=True)[0]
-        base_a = ref.act(obs)
-        act = pol.act(obs)
-        np.testing.assert_allclose(act, r13_shield(residual_action(base_a, model_a, 0.5), base_a, obs, names),
-                                   atol=1e-6)
-        obs, *_ = env.step(act)
