@@ -21,7 +21,8 @@ MAX_MODEL_BYTES = 1_000_000
 # what `regen zoo --json` reports of each policy's held-out metrics
 ZOO_METRICS = ("energy_saved_share", "energy_saved_kwh_per_100km", "regen_energy_kwh", "recovered_share",
                "consumption_kwh_per_100km", "pedal_map_deviation_mps2",
-               "pedal_predictability", "jerk_rms", "peak_rear_slip", "episode_return")
+               "pedal_predictability", "jerk_rms", "peak_rear_slip", "rear_adhesion_excess_s",
+               "rear_share_excess_max", "episode_return")
 OPTIONAL_METRICS = ("braking_reference_kwh", "trace_violation_s", "valid")
 
 
