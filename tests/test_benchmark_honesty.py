@@ -125,6 +125,8 @@ def test_reward_terms_sum_to_the_metric_totals(evaluation):
         assert w.episode_return(r) == pytest.approx(r["episode_return"], rel=1e-9, abs=1e-9), (r["policy"], r["drive"])
     for r in evaluation.summary:
         assert w.episode_return(r) == pytest.approx(r["episode_return"], rel=1e-9)
+    if evaluation.car == "bev-compact":  # its rear regen brakes the rear alone: the R13 term is in every sum
+        assert all(r["rear_adhesion_excess_s"] > 0.0 for r in evaluation.summary)
 
 
 def test_evaluate_return_is_the_sum_of_the_env_rewards(evaluation):
