@@ -24,7 +24,7 @@ from vehicle.signals import LOG_INDEX
 
 from .core import DEFAULT_CONTROL_PERIOD_S, CarSetup, RegenCore, car_setup
 from .metrics import METRIC_BETTER, METRIC_UNITS, MetricSettings, Trace, episode_metrics, json_safe, suite_metrics
-from .reward import RewardWeights, reference_decel_trace
+from .reward import RewardWeights, corner_brake_force_n, reference_decel_trace
 from .scenarios import Drive, Randomisation, evaluation_suite
 
 DEMO_POLICIES = tuple(BASELINES)
@@ -212,9 +212,8 @@ class _Recorder:
         corners = ("fl", "fr", "rl", "rr")
         force = np.zeros((n_rows + 1, 4))
         for k, cn in enumerate(corners):
-            drive = col(f"drive_torque_{cn}_nm")
-            brake = col(f"oem_torque_{cn}_nm") + col(f"ehb_torque_{cn}_nm") + np.maximum(-drive, 0.0)
-            force[1:, k] = brake / self.radius[i, k]
+            force[1:, k] = corner_brake_force_n(col(f"oem_torque_{cn}_nm"), col(f"ehb_torque_{cn}_nm"),
+                                                col(f"drive_torque_{cn}_nm"), float(self.radius[i, k]))
         if c.setup.is_bev:
             regen = sum(np.maximum(-col(f"drive_torque_{cn}_nm"), 0.0) for cn in corners)
         else:

@@ -146,6 +146,13 @@ def reference_decel_trace(pedal_m, throttle, v, grade, gain, kp, pedal_x, pedal_
     return out
 
 
+@nb.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
+def corner_brake_force_n(t_oem_nm, t_ehb_nm, t_drive_nm, radius_m):
+    """A wheel's braking force: OEM and EHB friction torque plus regen (negative drive torque), over its
+    rolling radius (the brake force of the reward's R13 term and of regen_env.metrics.Trace)."""
+    return (t_oem_nm + t_ehb_nm + max(-t_drive_nm, 0.0)) / radius_m
+
+
 @nb.njit(cache=True)
 def rear_adhesion_excess(decel, force_front_n, force_rear_n, front_frac, cg_height_m, wheelbase_m, g):
     """The rear axle's adhesion utilisation minus the front's, where > 0 and the braking rate z = decel / g is
@@ -224,8 +231,8 @@ def reward_env(i, state, kp, cs, bev, w, period_s, sc_row, sc_grade, sc_dt, sc_l
     if w[9] > 0.0:
         k = kp[i]
         f_front = f_rear = 0.0
-        for c in range(4):  # friction and regen (the brake force metrics.Trace gets: regen_env.evaluate)
-            f = (st.t_oem[c] + st.t_ehb[c] + max(-st.td[c], 0.0)) / k.radius[c]
+        for c in range(4):
+            f = corner_brake_force_n(st.t_oem[c], st.t_ehb[c], st.td[c], k.radius[c])
             if c < 2:
                 f_front += f
             else:
