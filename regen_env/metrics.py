@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .reward import TRACE_TIME_TOLERANCE_S, jerk_lag, rear_adhesion_excess_trace
+from .reward import TRACE_TIME_TOLERANCE_S, jerk_lag, rear_adhesion_excess
 
 J_PER_KWH = 3.6e6
 
@@ -475,8 +475,8 @@ def _episode_parts(t: Trace, s: MetricSettings) -> dict:
     parts["jerk_sq_s"] = float(np.sum(jerk * jerk)) * dt
     slip_excess = np.maximum(np.maximum(np.maximum(-t.slip_rl[1:], -t.slip_rr[1:]), 0.0) - s.slip_threshold, 0.0)
     parts["rear_slip_excess_s"] = float(np.sum(slip_excess)) * dt
-    adhesion = rear_adhesion_excess_trace(-a, t.brake_force_front_n[1:], t.brake_force_rear_n[1:],
-                                          t.front_static_load_fraction, t.cg_height_m, t.wheelbase_m, t.gravity_mps2)
+    adhesion = rear_adhesion_excess(-a, t.brake_force_front_n[1:], t.brake_force_rear_n[1:],
+                                    t.front_static_load_fraction, t.cg_height_m, t.wheelbase_m, t.gravity_mps2)
     parts["rear_adhesion_excess_s"] = float(np.sum(adhesion)) * dt
 
     # pedal-feel samples (thesis 2.1, 7)

@@ -153,7 +153,7 @@ def corner_brake_force_n(t_oem_nm, t_ehb_nm, t_drive_nm, radius_m):
     return (t_oem_nm + t_ehb_nm + max(-t_drive_nm, 0.0)) / radius_m
 
 
-@nb.njit(cache=True)
+@nb.vectorize(["float64(float64, float64, float64, float64, float64, float64, float64)"], cache=True)
 def rear_adhesion_excess(decel, force_front_n, force_rear_n, front_frac, cg_height_m, wheelbase_m, g):
     """The rear axle's adhesion utilisation minus the front's, where > 0 and the braking rate z = decel / g is
     within [R13_Z_MIN, R13_Z_MAX] (UN R13-H Annex 5, 3.1.1), else 0: f_i = z share_i / psi_i, share_i the
@@ -169,16 +169,6 @@ def rear_adhesion_excess(decel, force_front_n, force_rear_n, front_frac, cg_heig
     f_front = z * force_front_n / total / psi_f
     f_rear = z * force_rear_n / total / (1.0 - psi_f)
     return max(f_rear - f_front, 0.0)
-
-
-@nb.njit(cache=True)
-def rear_adhesion_excess_trace(decel, force_front_n, force_rear_n, front_frac, cg_height_m, wheelbase_m, g):
-    """rear_adhesion_excess over arrays of one env."""
-    out = np.empty(decel.shape[0])
-    for k in range(out.shape[0]):
-        out[k] = rear_adhesion_excess(decel[k], force_front_n[k], force_rear_n[k], front_frac, cg_height_m,
-                                      wheelbase_m, g)
-    return out
 
 
 @nb.njit(cache=True)
