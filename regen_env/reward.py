@@ -218,8 +218,8 @@ def reward_env(i, state, kp, cs, bev, w, period_s, sc_row, sc_grade, sc_dt, sc_l
         feel += w[1] * err * err * period_s
     s_rear = max(-st.slip[2], -st.slip[3], 0.0)
     safety = w[3] * max(s_rear - w[4], 0.0) * period_s
-    if w[9] > 0.0:
-        k = kp[i]
+    k = kp[i]
+    if w[9] > 0.0 and R13_Z_MIN * k.g <= -a <= R13_Z_MAX * k.g:  # (the hot path: most steps brake less)
         f_front = f_rear = 0.0
         for c in range(4):
             f = corner_brake_force_n(st.t_oem[c], st.t_ehb[c], st.td[c], k.radius[c])
