@@ -4,6 +4,7 @@
 from agents.baselines import (
     BASELINES,
     NEGATIVE_CONTROLS,
+    BrakingOnly,
     CoastRegen,
     ConstantRegen,
     NoRegen,
@@ -22,6 +23,7 @@ from agents.trained import TrainedPolicy
 __all__ = [
     "BASELINES",
     "NEGATIVE_CONTROLS",
+    "BrakingOnly",
     "CoastRegen",
     "ConstantRegen",
     "ControlSpec",

@@ -500,6 +500,35 @@ class WithheldUnderThrottle(_Wrapper):
         return _finish(np.asarray(self.inner.act(obs), dtype=np.float64) * off[:, None])
 
 
+class BrakingOnly(_Wrapper):
+    """The inner strategy with its regen withheld while the brake pedal is released ("+braking-only").
+
+    Description:
+        Passes the inner action through while brake_pedal_travel_m is above `pedal_threshold_m` and requests
+        nothing at or below it (NaN travel: nothing): additive regen strictly on top of the driver's own
+        braking, none on lift-off. "zoo:NAME+braking-only" beside "zoo:NAME" splits a strategy's saving into
+        what it adds while the driver brakes and what it adds off both pedals (coast regen beyond the car's
+        own lift-off regen, which on a rear-driven car brakes the rear axle alone).
+
+    Arguments:
+        policy: the inner strategy.
+        pedal_threshold_m: pedal travel at or below which the driver is off the brake (>= 0).
+    """
+
+    suffix = "+braking-only"
+
+    def __init__(self, policy: Policy, pedal_threshold_m: float = 0.002) -> None:
+        super().__init__(policy)
+        self.pedal_threshold_m = check_number("pedal_threshold_m", pedal_threshold_m, ge=0.0)
+
+    def _signals(self, spec: ControlSpec) -> list[str]:
+        return ["brake_pedal_travel_m"]
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        on = self._column(obs, "brake_pedal_travel_m") > self.pedal_threshold_m  # NaN compares False: withheld
+        return _finish(np.asarray(self.inner.act(obs), dtype=np.float64) * on[:, None])
+
+
 class SlipRampOut(_Wrapper):
     """Thesis 2.2: ramp regen out when a rear wheel slips or the ABS acts; ramp it back in once clear.
 
@@ -629,7 +658,7 @@ NEGATIVE_CONTROLS: dict[str, Callable[[], Policy]] = {
 baselines leave them out."""
 
 _WRAPPERS: dict[str, Callable[[Policy], Policy]] = {"slip": SlipRampOut, "panic": PanicRampOut,
-                                                    "no-throttle": WithheldUnderThrottle}
+                                                    "no-throttle": WithheldUnderThrottle, "braking-only": BrakingOnly}
 # name patterns with one number: (pattern, class, what the number must be)
 _PARAMETRISED = ((re.compile(r"proportional-(.+)"), ProportionalRegen,
                   "the gain of 'proportional-<k>' must be a finite number >= 0"),
@@ -649,11 +678,12 @@ def make_policy(name: str) -> Policy:
     Description:
         Knows the names of BASELINES and NEGATIVE_CONTROLS, "proportional-<k>" for any k >= 0,
         "constant-<level>" for any level in [0, 1], and the wrapper suffixes "+slip" (SlipRampOut), "+panic"
-        (PanicRampOut) and "+no-throttle" (WithheldUnderThrottle), applied left to right, so
-        "proportional-0.3+slip+panic" is PanicRampOut(SlipRampOut(ProportionalRegen(0.3))). A policy's name
-        given back to make_policy builds the same strategy (with default wrapper settings). "sb3:PATH" (a
-        `regen train` run directory or model .zip) and "zoo:NAME" (a shipped model, `regen zoo`) load a
-        trained model with its normalisation (agents.trained.TrainedPolicy).
+        (PanicRampOut), "+no-throttle" (WithheldUnderThrottle) and "+braking-only" (BrakingOnly), applied
+        left to right, so "proportional-0.3+slip+panic" is PanicRampOut(SlipRampOut(ProportionalRegen(0.3))).
+        A policy's name given back to make_policy builds the same strategy (with default wrapper settings).
+        "sb3:PATH" (a `regen train` run directory or model .zip) and "zoo:NAME" (a shipped model, `regen zoo`)
+        load a trained model with its normalisation (agents.trained.TrainedPolicy); wrapper suffixes apply to
+        them too ("zoo:NAME+braking-only"; only known suffixes are taken off a path's end).
 
     Arguments:
         name: the strategy's name.
@@ -662,12 +692,17 @@ def make_policy(name: str) -> Policy:
         raise ValueError(f"name = {name!r}: expected a strategy name, one of {_known_names()}")
     if name in BASELINES:
         return BASELINES[name]()
-    if name.startswith(("sb3:", "zoo:")):  # trained models (agents.trained; needs the rl extra)
+    if name.startswith(("sb3:", "zoo:")):  # a path may hold "+": peel only known suffixes off its end
+        base, suffixes = name, []
+        while (cut := base.rpartition("+"))[1] and cut[2] in _WRAPPERS:
+            base, suffixes = cut[0], [cut[2], *suffixes]
+    else:
+        base, *suffixes = name.strip().split("+")
+    if base.startswith(("sb3:", "zoo:")):  # trained models (agents.trained; needs the rl extra)
         from agents.trained import load_trained
 
-        return load_trained(name)
-    base, *suffixes = name.strip().split("+")
-    if base in BASELINES:
+        policy = load_trained(base)
+    elif base in BASELINES:
         policy = BASELINES[base]()
     elif base in NEGATIVE_CONTROLS:
         policy = NEGATIVE_CONTROLS[base]()

@@ -10,6 +10,7 @@ import pytest
 from agents import (
     BASELINES,
     NEGATIVE_CONTROLS,
+    BrakingOnly,
     CoastRegen,
     ConstantRegen,
     ControlSpec,
@@ -69,7 +70,7 @@ def make_obs(spec: ControlSpec, n: int = 1, avail=PEAK_NM, **signals) -> np.ndar
 def all_policies() -> list:
     return [factory() for factory in BASELINES.values()] + [
         RandomToggle(), SlipRampOut(CoastRegen()), PanicRampOut(SpeedScheduledRegen()), ConstantRegen(),
-        RegenUnderThrottle(), WithheldUnderThrottle(ConstantRegen(0.7)),
+        RegenUnderThrottle(), WithheldUnderThrottle(ConstantRegen(0.7)), BrakingOnly(CoastRegen()),
         PanicRampOut(SlipRampOut(ProportionalRegen())), make_policy("proportional-0.3+panic")]
 
 
@@ -468,6 +469,20 @@ def test_adversaries_regen_always_only_under_throttle_or_only_off_it(n_motors):
     held = WithheldUnderThrottle(ConstantRegen()).bind(spec, 5).act(obs)
     np.testing.assert_array_equal(held[:, 0], [1.0, 1.0, 0.0, 0.0, 0.0])  # NaN throttle: withheld
     assert np.all(held[:, -1] == held[:, 0]) and np.all(under[:, -1] == under[:, 0])
+
+
+def test_braking_only_passes_the_inner_action_only_while_the_brake_pedal_is_pressed():
+    spec = make_spec(2)
+    pedal = np.array([0.0, 0.0019, 0.0021, 0.05, np.nan])
+    obs = make_obs(spec, 5, brake_pedal_travel_m=pedal, throttle=0.0)
+    held = BrakingOnly(ConstantRegen(0.6)).bind(spec, 5).act(obs)
+    np.testing.assert_array_equal(held, np.array([[0.0, 0.0, 0.6, 0.6, 0.0]] * 2).T)  # NaN travel: withheld
+    p = make_policy("coast+braking-only")
+    assert isinstance(p, BrakingOnly) and isinstance(p.inner, CoastRegen) and p.name == "coast+braking-only"
+    assert make_policy(p.name).name == p.name
+    assert np.all(BrakingOnly(ConstantRegen(), pedal_threshold_m=0.0).bind(spec, 5).act(obs)[:4, 0] == [0, 1, 1, 1])
+    with pytest.raises(ValueError, match="pedal_threshold_m"):
+        BrakingOnly(ConstantRegen(), pedal_threshold_m=-0.001)
 
 
 def test_adversaries_are_make_policy_names_and_refuse_bad_levels():

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
 import yaml
 
-from agents.baselines import make_policy
+from agents.baselines import BrakingOnly, make_policy
 from agents.train import ALGOS, HYPERPARAMS_DIR, algo_kwargs, find_model_files, load_hyperparams, parse_overrides
 from agents.train import train as train_run
 from regen_env.envs import RegenBrakingVectorEnv
@@ -114,6 +115,22 @@ def test_trained_model_is_a_policy_with_its_normalisation_inside(ppo_run):
     # normalisation is applied: raw observations differ from normalised ones by orders of magnitude
     assert np.abs(pol.normalize(obs)).max() <= pol.normalizer.clip_obs
     assert not np.allclose(pol.normalize(obs), obs)
+
+
+def test_wrapper_suffixes_apply_to_trained_models_and_a_path_may_hold_a_plus(ppo_run, tmp_path):
+    plus = tmp_path / "run+seed1"
+    shutil.copytree(ppo_run.out_dir, plus)
+    env = RegenBrakingVectorEnv(num_envs=2, seed=1)
+    obs, _ = env.reset(seed=2)
+    obs[0, env.control_spec.index("brake_pedal_travel_m")] = 0.0
+    obs[1, env.control_spec.index("brake_pedal_travel_m")] = 0.05
+    inner = make_policy(f"sb3:{plus}")  # "+seed1" is no wrapper: it stays in the path
+    wrapped = make_policy(f"sb3:{plus}+braking-only")
+    assert isinstance(wrapped, BrakingOnly) and wrapped.name == f"sb3:{plus}+braking-only"
+    a, b = (p.bind(env.control_spec, 2).act(obs) for p in (inner, wrapped))
+    assert b[0, 0] == 0.0 and b[1, 0] == a[1, 0]
+    with pytest.raises(ValueError, match=r"'.*/nope': no nope.zip there"):  # the path without the suffix
+        make_policy(f"sb3:{tmp_path}/nope+braking-only")
 
 
 def test_trained_policy_refuses_another_env_and_bad_names(ppo_run, tmp_path):
