@@ -243,7 +243,9 @@ def score(summary: list[dict], kinds: dict[str, str], feel_metric: str, energy_m
 def targets(points: list[dict], baseline: str = "proportional-0.4", margin: float = 0.10) -> dict[str, Any]:
     """The issue's targets for the learned points: none dominated by a baseline (valid, and no safety metric
     worse than the baseline's: rear slip, ABS, time above the slip threshold, the rear axle's adhesion
-    utilisation beyond the front's (UN R13-H), and the rear brake share beyond the ideal where it is above 0),
+    utilisation beyond the front's (UN R13-H), and the rear brake share beyond the ideal where it is above 0;
+    each judged against the larger of the baseline's figure and the car's own, no-regen's, where no-regen is a
+    point: regen only adds braking, so a baseline below the car alone is the drive's noise, not a safer rule),
     and >= margin more energy than `baseline` at equal or better feel, without
     consuming more than it (a gross energy axis such as recovered_share can rise with consumption: braking
     harder and driving to make it up; a point whose rows lack consumption is judged without it). The energy
@@ -256,9 +258,14 @@ def targets(points: list[dict], baseline: str = "proportional-0.4", margin: floa
     # under-braked, the stable side, so only an excess above both the baseline's and 0 is worse
     rear_share = ("rear_share_excess", "rear_share_excess_max")
 
+    own = next((p["metrics"] for p in points if p["name"] == "no-regen"), {})
+
+    def limit(b: dict, s: str, floor: float) -> float:
+        return max(float(b.get(s, floor)), float(own.get(s, floor)), floor)
+
     def safety_no_worse(m: dict, b: dict) -> bool:
-        return (all(float(m[s]) <= float(b.get(s, 0.0)) + 1e-9 for s in safety if s in m)
-                and all(float(m[s]) <= max(float(b[s]), 0.0) + 1e-9 for s in rear_share if s in m and s in b))
+        return (all(float(m[s]) <= limit(b, s, 0.0) + 1e-9 for s in safety if s in m)
+                and all(float(m[s]) <= limit(b, s, 0.0) + 1e-9 for s in rear_share if s in m and s in b))
 
     for p in points:
         if p["kind"] not in ("trained", "zoo"):

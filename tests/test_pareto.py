@@ -77,6 +77,17 @@ def test_score_fronts_dominance_invalid_and_targets():
                         {"proportional-0.4": "baseline", "ppo-f": "trained"}, "pedal_map_deviation_mps2",
                         "recovered_share")
         assert targets(pts)["ppo-f"]["safety_no_worse_than_proportional-0.4"] is ok
+    # the car alone is the floor: a baseline whose largest rear share lies below the car's own (no-regen's, the
+    # BEV's lift-off regen at a speed the drive differs by) does not make the car's own figure a worse one
+    kinds = {"no-regen": "baseline", "proportional-0.4": "baseline", "ppo-g": "trained", "ppo-h": "trained"}
+    rows = [_row("no-regen", 0.3, 0.0, rear_excess=0.51235), _row("proportional-0.4", 0.5, 20.0, rear_excess=0.51229),
+            _row("ppo-g", 0.45, 23.0, rear_excess=0.51235), _row("ppo-h", 0.45, 23.0, rear_excess=0.5187)]
+    t = targets(score(rows, kinds, "pedal_map_deviation_mps2", "recovered_share")[0])
+    key = "safety_no_worse_than_proportional-0.4"
+    assert t["ppo-g"][key] and not t["ppo-h"][key]
+    rows = [r for r in rows if r["policy"] != "no-regen"]  # without the car alone: the baseline's figure decides
+    t = targets(score(rows, kinds, "pedal_map_deviation_mps2", "recovered_share")[0])
+    assert not t["ppo-g"][key]
 
 
 def _trace_folder(tmp_path: Path) -> Path:
