@@ -220,8 +220,9 @@ def build_parser() -> argparse.ArgumentParser:
             e.add_argument("--policies", default=",".join(BASELINES),
                            help="comma-separated strategy names: " + ", ".join(BASELINES)
                                 + ", proportional-<k>, and the adversaries constant-1.0, regen-under-throttle, "
-                                "random-toggle, each optionally with +slip, +panic and +no-throttle; "
-                                "trained models: sb3:RUN_DIR_OR_ZIP, zoo:NAME (regen zoo)")
+                                "random-toggle; trained models: sb3:RUN_DIR_OR_ZIP, zoo:NAME (regen zoo); each "
+                                "optionally with +slip, +panic, +no-throttle and +braking-only (regen only while "
+                                "the brake pedal is pressed)")
             e.add_argument("--suite", default="standard", choices=SUITES)
             e.add_argument("--car", default="saab-93-ehb", help="saab-93-ehb (EHB emulation) or bev-compact")
             add_preset_args(e, None)
