@@ -43,7 +43,8 @@ _DOC = """
     integral over the period, so the return does not depend on the control period: minus the energy the
     emulated car's account consumes, per kJ (battery out - in, unserved draws, on the thesis car every
     propulsion joule through the emulated motor: regen under throttle nets against the drive and saves
-    nothing); squared deviation of the deceleration from the reference pedal map while braking plus squared
+    nothing); squared deviation of the deceleration from the reference pedal map (the car's own deceleration
+    without added regen, regen_env.reward.reference_decel) while braking plus squared
     jerk over 0.1 s; rear braking slip beyond a threshold and the rear axle's adhesion utilisation beyond the
     front's at 0.15-0.8 g (UN R13-H); 100 per second outside the drive-trace tolerance
     (WLTP: +-2 km/h, +-1 s), which outweighs any energy saved by not following the drive.

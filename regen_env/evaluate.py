@@ -24,7 +24,7 @@ from vehicle.signals import LOG_INDEX
 
 from .core import DEFAULT_CONTROL_PERIOD_S, CarSetup, RegenCore, car_setup
 from .metrics import METRIC_BETTER, METRIC_UNITS, MetricSettings, Trace, episode_metrics, json_safe, suite_metrics
-from .reward import RewardWeights, corner_brake_force_n, reference_decel_trace
+from .reward import RewardWeights, corner_brake_force_n, effective_mass_kg, reference_decel_trace
 from .scenarios import Drive, Randomisation, evaluation_suite
 
 DEMO_POLICIES = tuple(BASELINES)
@@ -219,7 +219,10 @@ class _Recorder:
         else:
             regen = sum(col(f"ehb_torque_{cn}_nm") for cn in corners)
         pedal, thr, v, grade = (first("pedal_travel_m"), first("throttle"), first("speed_mps", v0), first("grade"))
-        ref = reference_decel_trace(pedal, thr, v, grade, c.weights.reference_gain, c.plant.kp[i],
+        prop = np.zeros(n_rows + 1)
+        for k, cn in enumerate(corners):
+            prop[1:] += corner_brake_force_n(0.0, 0.0, col(f"drive_torque_{cn}_nm"), float(self.radius[i, k]))
+        ref = reference_decel_trace(pedal, thr, v, grade, prop, c.weights.reference_gain, c.plant.kp[i],
                                     c.plant._tables[0], c.plant._tables[1])
         demand = trace_braking_demand_w(c.plant.pool[c.plant.sc_row[i]], c.plant.kp[i], c.plant._tables,
                                         np.arange(n_rows + 1) * c.control_period_s)
@@ -235,15 +238,15 @@ class _Recorder:
 
 
 def trace_braking_demand_w(scenario, kp, tables: tuple, times_s: np.ndarray) -> np.ndarray:
-    """Braking power (W, >= 0) the drive's target trace demands at the wheels at `times_s`: -(m_eff dv/dt +
-    m x road load) v where that is positive, m_eff = m + sum J_wheel / r^2, the road load (rolling resistance,
-    drag, grade) from regen_env.reward.reference_decel with no pedal (kp: the env's plant kernel record)."""
+    """Braking power (W, >= 0) the drive's target trace demands at the wheels at `times_s`: -m_eff (dv/dt +
+    road load) v where that is positive, m_eff = regen_env.reward.effective_mass_kg, the road load (rolling
+    resistance, drag, grade, as a deceleration) from regen_env.reward.reference_decel with no pedal and no
+    propulsion (kp: the env's plant kernel record)."""
     v = np.asarray(scenario.target_speed_mps, dtype=np.float64)
     grade = np.asarray(scenario.grade, dtype=np.float64)
     zeros = np.zeros_like(v)
-    road = reference_decel_trace(zeros, zeros + 1.0, v, grade, 0.0, kp, tables[0], tables[1])
-    m_eff = float(kp["mass"] + np.sum(kp["inertia"] / kp["radius"] ** 2))
-    force = m_eff * np.gradient(v, scenario.dt_s) + float(kp["mass"]) * road
+    road = reference_decel_trace(zeros, zeros + 1.0, v, grade, zeros, 0.0, kp, tables[0], tables[1])
+    force = effective_mass_kg(kp) * (np.gradient(v, scenario.dt_s) + road)
     return np.interp(times_s, scenario.time_s, np.maximum(-force, 0.0) * v)
 
 

@@ -8,7 +8,7 @@ import numpy as np
 from vehicle import kernels as K
 from vehicle.signals import CORNERS
 
-from .reward import reference_decel
+from .reward import corner_brake_force_n, reference_decel
 
 _FIELDS = ("time_s", "speed_mps", "pedal_travel_m", "decel_mps2", "reference_decel_mps2", "regen_torque_nm",
            "friction_torque_nm", "soc_percent", "disc_temperature_c", "winding_temperature_c")
@@ -40,8 +40,9 @@ class History:
         p = c.plant
         row_s = p.sc_row[env]
         grade = K.sample(p.sc_grade, row_s, st["t"], p.sc_dt[row_s], p.sc_len[row_s])
-        ref = reference_decel(st["pedal"], st["throttle"], st["v"], grade, c.weights.reference_gain, p.kp[env],
-                              p._tables[0], p._tables[1])
+        prop = float(np.sum(corner_brake_force_n(0.0, 0.0, st["td"], p.kp[env]["radius"])))
+        ref = reference_decel(st["pedal"], st["throttle"], st["v"], grade, prop, c.weights.reference_gain,
+                              p.kp[env], p._tables[0], p._tables[1])
         friction = float(st["t_oem"].sum())
         regen = float(sum(o[k] for k in self._regen))
         row = (st["t"], st["v"], st["pedal"], -st["a"], ref, regen, friction, o[self._i["soc_percent"]],

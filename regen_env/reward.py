@@ -124,33 +124,49 @@ def trace_band_rows(speed: np.ndarray, dt: np.ndarray, length: np.ndarray, repla
     return band
 
 
-@nb.njit(cache=True)
-def reference_decel(pedal_m, throttle, v, grade, gain, kp, pedal_x, pedal_y):
-    """Deceleration (m/s^2) the car gives without additive regen: `gain` x the OEM pedal map (pedal map ->
-    front pressure x the driver's nominal decel per pressure, thesis 3.2.1), the BEV's own lift-off regen,
-    rolling resistance, drag and grade (engine braking of the engine car is not modelled here)."""
-    cos_th = 1.0 / math.sqrt(1.0 + grade * grade)
-    d = gain * kp.nominal_gain * K.interp_table(pedal_m, pedal_x, pedal_y)
-    if kp.prop_kind == K.PROP_MOTOR:
-        d += (1.0 - throttle) * kp.lift_decel * min(abs(v) / kp.fade_v, 1.0)
-    d += kp.c_roll * kp.g * cos_th + kp.half_rho_cda * v * abs(v) / kp.mass + kp.g * grade * cos_th
-    return d
-
-
-@nb.njit(cache=True)
-def reference_decel_trace(pedal_m, throttle, v, grade, gain, kp, pedal_x, pedal_y):
-    """reference_decel over arrays of one env (kp: its kernel record)."""
-    out = np.empty(pedal_m.shape[0])
-    for k in range(out.shape[0]):
-        out[k] = reference_decel(pedal_m[k], throttle[k], v[k], grade[k], gain, kp, pedal_x, pedal_y)
-    return out
-
-
 @nb.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
 def corner_brake_force_n(t_oem_nm, t_ehb_nm, t_drive_nm, radius_m):
     """A wheel's braking force: OEM and EHB friction torque plus regen (negative drive torque), over its
     rolling radius (the brake force of the reward's R13 term and of regen_env.metrics.Trace)."""
     return (t_oem_nm + t_ehb_nm + max(-t_drive_nm, 0.0)) / radius_m
+
+
+@nb.njit(cache=True)
+def effective_mass_kg(kp):
+    """The car's mass plus its wheels' rotating inertia, m + sum J / r^2: what every force at the wheels or on
+    the body decelerates while the wheels roll with the car (the plant integrates each wheel's J)."""
+    m = kp.mass
+    for c in range(4):
+        m += kp.inertia[c] / (kp.radius[c] * kp.radius[c])
+    return m
+
+
+@nb.njit(cache=True)
+def reference_decel(pedal_m, throttle, v, grade, propulsion_brake_n, gain, kp, pedal_x, pedal_y):
+    """Deceleration (m/s^2) the car gives without additive regen: `gain` x the OEM pedal map (pedal map ->
+    front pressure x the driver's nominal decel per pressure, thesis 3.2.1), the car's own propulsion braking
+    (thesis car: the engine's drag, `propulsion_brake_n`, the plant's drive torques as a braking force, the sum
+    of corner_brake_force_n(0, 0, T_drive, r); the BEV's drive torque carries the host's regen too, so its own
+    lift-off regen map stands in), rolling resistance, drag and grade; every force over effective_mass_kg."""
+    cos_th = 1.0 / math.sqrt(1.0 + grade * grade)
+    m = kp.mass
+    f = gain * kp.nominal_gain * K.interp_table(pedal_m, pedal_x, pedal_y) * m
+    if kp.prop_kind == K.PROP_MOTOR:
+        f += (1.0 - throttle) * kp.lift_decel * min(abs(v) / kp.fade_v, 1.0) * m
+    else:
+        f += propulsion_brake_n
+    f += kp.c_roll * m * kp.g * cos_th + kp.half_rho_cda * v * abs(v) + m * kp.g * grade * cos_th
+    return f / effective_mass_kg(kp)
+
+
+@nb.njit(cache=True)
+def reference_decel_trace(pedal_m, throttle, v, grade, propulsion_brake_n, gain, kp, pedal_x, pedal_y):
+    """reference_decel over arrays of one env (kp: its kernel record)."""
+    out = np.empty(pedal_m.shape[0])
+    for k in range(out.shape[0]):
+        out[k] = reference_decel(pedal_m[k], throttle[k], v[k], grade[k], propulsion_brake_n[k], gain, kp,
+                                 pedal_x, pedal_y)
+    return out
 
 
 @nb.vectorize(["float64(float64, float64, float64, float64, float64, float64, float64)"], cache=True)
@@ -214,7 +230,10 @@ def reward_env(i, state, kp, cs, bev, w, period_s, sc_row, sc_grade, sc_dt, sc_l
     row = sc_row[i]
     if st.pedal > w[5] and st.v >= w[8]:
         grade = K.sample(sc_grade, row, st.t, sc_dt[row], sc_len[row])
-        err = -a - reference_decel(st.pedal, st.throttle, st.v, grade, w[6], kp[i], pedal_x, pedal_y)
+        f_prop = 0.0
+        for c in range(4):
+            f_prop += corner_brake_force_n(0.0, 0.0, st.td[c], kp[i].radius[c])
+        err = -a - reference_decel(st.pedal, st.throttle, st.v, grade, f_prop, w[6], kp[i], pedal_x, pedal_y)
         feel += w[1] * err * err * period_s
     s_rear = max(-st.slip[2], -st.slip[3], 0.0)
     safety = w[3] * max(s_rear - w[4], 0.0) * period_s

@@ -119,6 +119,20 @@ def test_saved_energy_is_net_of_what_braking_costs_elsewhere(evaluation):
         assert slow["energy_saved_kwh_per_100km"] > 0.03 and slow["energy_saved_share"] < 0.0
 
 
+@pytest.mark.parametrize("car", CARS)
+def test_the_reference_map_is_the_cars_own_deceleration(car):
+    # the pedal-feel reference is what the car gives with no added regen, so the car alone (no-regen) follows it:
+    # its wheels' rotating inertia and the engine's drag included (without them the BEV ran 4.8 % under it, the
+    # thesis car 0.3 m/s^2 over it, and on the BEV a little added regen "improved" the feel); US06's first
+    # 200 s brake hard enough for the BEV's pedal
+    ev = evaluate(("no-regen", "proportional-0.4", "constant-0.1", "coast"),
+                  [Drive(window(cycles.load_cycle("us06"), 0.0, 200.0))], car)
+    own = _summary(ev, "no-regen")["pedal_map_deviation_mps2"]
+    assert 0.0 < own < 0.06, own
+    for added in ("proportional-0.4", "constant-0.1", "coast"):
+        assert _summary(ev, added)["pedal_map_deviation_mps2"] > own + 0.1, added
+
+
 def test_reward_terms_sum_to_the_metric_totals(evaluation):
     w = RewardWeights()
     for r in evaluation.per_drive:
