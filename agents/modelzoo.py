@@ -27,7 +27,8 @@ OPTIONAL_METRICS = ("braking_reference_kwh", "trace_violation_s", "valid")
 
 
 def zoo_entries(zoo_dir: Path = ZOO_DIR) -> list[dict[str, Any]]:
-    """One dict per shipped model: name, car, algo, train_command, metrics (and the rest of its meta)."""
+    """One dict per shipped model: name, car, algo, train_command, metrics, how it was chosen among its
+    command's seeds (`selection`, where meta.json says), and the rest of its meta."""
     out = []
     for name in (zoo_names() if zoo_dir == ZOO_DIR else sorted(p.name for p in zoo_dir.iterdir()
                                                                  if (p / "meta.json").is_file())):
@@ -36,7 +37,7 @@ def zoo_entries(zoo_dir: Path = ZOO_DIR) -> list[dict[str, Any]]:
                     "train_command": meta.get("train_command"), "metrics": meta.get("metrics", {}),
                     "env_id": meta.get("env_id"), "n_timesteps": meta.get("n_timesteps"),
                     "wall_time_s": meta.get("wall_time_s"), "control_period_s": meta.get("control_period_s"),
-                    "stopped_at_checkpoint": meta.get("stopped_at_checkpoint"),
+                    "stopped_at_checkpoint": meta.get("stopped_at_checkpoint"), "selection": meta.get("selection"),
                     "size_bytes": sum(f.stat().st_size for f in (zoo_dir / name).iterdir() if f.is_file())})
     return out
 
