@@ -473,7 +473,24 @@ class _Wrapper(_Strategy):
         return f"<{type(self).__name__} {self.name!r} around {self.inner!r}>"
 
 
-class WithheldUnderThrottle(_Wrapper):
+class _Gate(_Wrapper):
+    """A wrapper that passes the inner action where one observed signal allows it (`_passes`, NaN: withheld)
+    and requests nothing elsewhere."""
+
+    signal = ""
+
+    def _signals(self, spec: ControlSpec) -> list[str]:
+        return [self.signal]
+
+    def _passes(self, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        on = self._passes(self._column(obs, self.signal))  # NaN compares False: withheld
+        return _finish(np.asarray(self.inner.act(obs), dtype=np.float64) * on[:, None])
+
+
+class WithheldUnderThrottle(_Gate):
     """The inner strategy with its regen withheld while the throttle is pressed ("+no-throttle").
 
     Description:
@@ -487,20 +504,17 @@ class WithheldUnderThrottle(_Wrapper):
     """
 
     suffix = "+no-throttle"
+    signal = "throttle"
 
     def __init__(self, policy: Policy, throttle_threshold: float = 0.02) -> None:
         super().__init__(policy)
         self.throttle_threshold = check_number("throttle_threshold", throttle_threshold, gt=0.0, le=1.0)
 
-    def _signals(self, spec: ControlSpec) -> list[str]:
-        return ["throttle"]
-
-    def _act(self, obs: np.ndarray) -> np.ndarray:
-        off = self._column(obs, "throttle") <= self.throttle_threshold  # NaN compares False: withheld
-        return _finish(np.asarray(self.inner.act(obs), dtype=np.float64) * off[:, None])
+    def _passes(self, x: np.ndarray) -> np.ndarray:
+        return x <= self.throttle_threshold
 
 
-class BrakingOnly(_Wrapper):
+class BrakingOnly(_Gate):
     """The inner strategy with its regen withheld while the brake pedal is released ("+braking-only").
 
     Description:
@@ -516,17 +530,14 @@ class BrakingOnly(_Wrapper):
     """
 
     suffix = "+braking-only"
+    signal = "brake_pedal_travel_m"
 
     def __init__(self, policy: Policy, pedal_threshold_m: float = 0.002) -> None:
         super().__init__(policy)
         self.pedal_threshold_m = check_number("pedal_threshold_m", pedal_threshold_m, ge=0.0)
 
-    def _signals(self, spec: ControlSpec) -> list[str]:
-        return ["brake_pedal_travel_m"]
-
-    def _act(self, obs: np.ndarray) -> np.ndarray:
-        on = self._column(obs, "brake_pedal_travel_m") > self.pedal_threshold_m  # NaN compares False: withheld
-        return _finish(np.asarray(self.inner.act(obs), dtype=np.float64) * on[:, None])
+    def _passes(self, x: np.ndarray) -> np.ndarray:
+        return x > self.pedal_threshold_m
 
 
 class SlipRampOut(_Wrapper):

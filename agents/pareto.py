@@ -260,12 +260,12 @@ def targets(points: list[dict], baseline: str = "proportional-0.4", margin: floa
 
     own = next((p["metrics"] for p in points if p["name"] == "no-regen"), {})
 
-    def limit(b: dict, s: str, floor: float) -> float:
-        return max(float(b.get(s, floor)), float(own.get(s, floor)), floor)
+    def limit(b: dict, s: str) -> float:  # the baseline's figure, the car's own or 0, whichever is largest
+        return max(float(b.get(s, 0.0)), float(own.get(s, 0.0)), 0.0)
 
     def safety_no_worse(m: dict, b: dict) -> bool:
-        return (all(float(m[s]) <= limit(b, s, 0.0) + 1e-9 for s in safety if s in m)
-                and all(float(m[s]) <= limit(b, s, 0.0) + 1e-9 for s in rear_share if s in m and s in b))
+        return (all(float(m[s]) <= limit(b, s) + 1e-9 for s in safety if s in m)
+                and all(float(m[s]) <= limit(b, s) + 1e-9 for s in rear_share if s in m and s in b))
 
     for p in points:
         if p["kind"] not in ("trained", "zoo"):

@@ -211,17 +211,16 @@ class _Recorder:
         first = lambda name, x0=0.0: np.concatenate([[x0], col(name)])  # noqa: E731
         corners = ("fl", "fr", "rl", "rr")
         force = np.zeros((n_rows + 1, 4))
+        prop = np.zeros(n_rows + 1)  # the propulsion's own braking force (the reference map's engine drag)
         for k, cn in enumerate(corners):
-            force[1:, k] = corner_brake_force_n(col(f"oem_torque_{cn}_nm"), col(f"ehb_torque_{cn}_nm"),
-                                                col(f"drive_torque_{cn}_nm"), float(self.radius[i, k]))
+            drive, r = col(f"drive_torque_{cn}_nm"), float(self.radius[i, k])
+            force[1:, k] = corner_brake_force_n(col(f"oem_torque_{cn}_nm"), col(f"ehb_torque_{cn}_nm"), drive, r)
+            prop[1:] += corner_brake_force_n(0.0, 0.0, drive, r)
         if c.setup.is_bev:
             regen = sum(np.maximum(-col(f"drive_torque_{cn}_nm"), 0.0) for cn in corners)
         else:
             regen = sum(col(f"ehb_torque_{cn}_nm") for cn in corners)
         pedal, thr, v, grade = (first("pedal_travel_m"), first("throttle"), first("speed_mps", v0), first("grade"))
-        prop = np.zeros(n_rows + 1)
-        for k, cn in enumerate(corners):
-            prop[1:] += corner_brake_force_n(0.0, 0.0, col(f"drive_torque_{cn}_nm"), float(self.radius[i, k]))
         ref = reference_decel_trace(pedal, thr, v, grade, prop, c.weights.reference_gain, c.plant.kp[i],
                                     c.plant._tables[0], c.plant._tables[1])
         demand = trace_braking_demand_w(c.plant.pool[c.plant.sc_row[i]], c.plant.kp[i], c.plant._tables,
