@@ -540,6 +540,27 @@ class BrakingOnly(_Gate):
         return x > self.pedal_threshold_m
 
 
+class LiftOffOnly(BrakingOnly):
+    """The inner strategy with its regen withheld while the brake pedal is pressed ("+lift-off-only").
+
+    Description:
+        The complement of "+braking-only": passes the inner action through while brake_pedal_travel_m is at
+        or below `pedal_threshold_m` and requests nothing above it (NaN travel: nothing). "coast+lift-off-only"
+        is coast regen that yields to the driver's brake: every joule it recovers is a deceleration off both
+        pedals, which only the lift-off part of the feel axis (regen_env.metrics `lift_off_deviation_mps2`,
+        `feel_deviation_mps2`) can see; the pedal map alone rated it perfect.
+
+    Arguments:
+        policy: the inner strategy.
+        pedal_threshold_m: pedal travel above which the driver brakes (>= 0).
+    """
+
+    suffix = "+lift-off-only"
+
+    def _passes(self, x: np.ndarray) -> np.ndarray:
+        return x <= self.pedal_threshold_m
+
+
 class SlipRampOut(_Wrapper):
     """Thesis 2.2: ramp regen out when a rear wheel slips or the ABS acts; ramp it back in once clear.
 
@@ -669,7 +690,8 @@ NEGATIVE_CONTROLS: dict[str, Callable[[], Policy]] = {
 baselines leave them out."""
 
 _WRAPPERS: dict[str, Callable[[Policy], Policy]] = {"slip": SlipRampOut, "panic": PanicRampOut,
-                                                    "no-throttle": WithheldUnderThrottle, "braking-only": BrakingOnly}
+                                                    "no-throttle": WithheldUnderThrottle, "braking-only": BrakingOnly,
+                                                    "lift-off-only": LiftOffOnly}
 # name patterns with one number: (pattern, class, what the number must be)
 _PARAMETRISED = ((re.compile(r"proportional-(.+)"), ProportionalRegen,
                   "the gain of 'proportional-<k>' must be a finite number >= 0"),
@@ -689,7 +711,8 @@ def make_policy(name: str) -> Policy:
     Description:
         Knows the names of BASELINES and NEGATIVE_CONTROLS, "proportional-<k>" for any k >= 0,
         "constant-<level>" for any level in [0, 1], and the wrapper suffixes "+slip" (SlipRampOut), "+panic"
-        (PanicRampOut), "+no-throttle" (WithheldUnderThrottle) and "+braking-only" (BrakingOnly), applied
+        (PanicRampOut), "+no-throttle" (WithheldUnderThrottle), "+braking-only" (BrakingOnly) and
+        "+lift-off-only" (LiftOffOnly), applied
         left to right, so "proportional-0.3+slip+panic" is PanicRampOut(SlipRampOut(ProportionalRegen(0.3))).
         A policy's name given back to make_policy builds the same strategy (with default wrapper settings).
         "sb3:PATH" (a `regen train` run directory or model .zip) and "zoo:NAME" (a shipped model, `regen zoo`)

@@ -40,6 +40,19 @@ def _cmd_zoo(a: argparse.Namespace) -> int:
         dest = publish(a.publish, a.name or Path(a.publish).name, command=a.command)
         print(f"published {a.publish} as zoo:{dest.name} ({dest})")
         return 0
+    if a.select:
+        from agents.modelzoo import select_on_training_pool
+
+        ranked = select_on_training_pool([d for d in a.select.split(",") if d.strip()], a.suite,
+                                         progress=not a.json)
+        if a.json:
+            print(json.dumps(ranked))
+            return 0
+        for r in ranked:
+            print(f"{r['rank']}. {r['run']} (seed {r['seed']}): return {r['episode_return']:.0f} on {a.suite}; "
+                  f"saved {r['energy_saved_share']:.2f} % at feel {r['feel_deviation_mps2']:.3f} m/s^2"
+                  f"{'' if r['valid'] else ' (off the trace)'}")
+        return 0
     rows = zoo_entries()
     if a.json:
         print(json.dumps(rows))
@@ -72,7 +85,7 @@ def _cmd_pareto(a: argparse.Namespace) -> int:
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """Add train, zoo and pareto to the `regen` subparsers."""
-    from agents.pareto import DEFAULT_ENERGY_METRIC
+    from agents.pareto import DEFAULT_ENERGY_METRIC, DEFAULT_FEEL_METRIC
     from agents.train import ALGOS
 
     t = sub.add_parser("train", help="train a strategy with stable-baselines3 (rl-zoo3 conventions)")
@@ -105,6 +118,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     z.add_argument("--name", default=None, help="zoo name for --publish (default: the run directory's name)")
     z.add_argument("--command", default=None,
                    help="with --publish CHECKPOINT.zip of a run stopped early: that run's `regen train` command")
+    z.add_argument("--select", default=None, metavar="RUN_DIR,...",
+                   help="rank runs of one command (its seeds) by their return under the command's own reward "
+                        "weights on --suite, the training pool by default, never the held-out drives")
+    z.add_argument("--suite", default="train", help="with --select: the suite to rank on (default: train)")
     z.set_defaults(func=_cmd_zoo)
 
     p = sub.add_parser("pareto", help="energy against pedal feel: trained sweeps, zoo models and baselines")
@@ -119,8 +136,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--algo", default="ppo", choices=ALGOS)
     p.add_argument("--gains", default="0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9,1.0",
                    help="proportional gains of the baseline sweep")
-    p.add_argument("--feel-metric", default="pedal_map_deviation_mps2",
-                   help="the pedal-feel axis (a lower-is-better metric)")
+    p.add_argument("--feel-metric", default=DEFAULT_FEEL_METRIC,
+                   help="the pedal-feel axis (a lower-is-better metric; default: the deceleration's RMS deviation "
+                        "from the car's own at the brake pedal and off both pedals)")
     p.add_argument("--energy-metric", default=DEFAULT_ENERGY_METRIC,
                    help="the energy axis (a higher-is-better metric; default: the energy saved against no-regen, "
                         "net of the propulsion the strategy's braking causes)")

@@ -21,6 +21,7 @@ MAX_MODEL_BYTES = 1_000_000
 # what `regen zoo --json` reports of each policy's held-out metrics
 ZOO_METRICS = ("energy_saved_share", "energy_saved_kwh_per_100km", "regen_energy_kwh", "recovered_share",
                "consumption_kwh_per_100km", "pedal_map_deviation_mps2",
+               "lift_off_deviation_mps2", "feel_deviation_mps2",
                "pedal_predictability", "jerk_rms", "peak_rear_slip", "rear_adhesion_excess_s",
                "rear_share_excess_max", "episode_return")
 OPTIONAL_METRICS = ("braking_reference_kwh", "trace_violation_s", "valid")
@@ -67,6 +68,42 @@ def held_out_metrics(policy: str, car: str, control_period_s: float, baseline: s
     rows = {r["policy"]: {k: r[k] for k in keep if k in r} for r in ev.summary}
     return {"suite": suite, "drives": ev.suite, "control_period_s": ev.control_period_s, "policy": rows[policy],
             baseline: rows[baseline]}
+
+
+def select_on_training_pool(run_dirs: list[str | Path], suite: str | list = "train",
+                            progress: bool = False) -> list[dict[str, Any]]:
+    """Rank runs of one training command (seeds) without the held-out drives: each run's return under the
+    command's own reward weights (its meta.json), summed over `suite` (the training pool by default), highest
+    first. The runs must share car, control period and reward weights; choosing among seeds by held-out
+    figures would choose on the test set (docs/training.md). Each row: run, seed, episode_return, rank, and
+    the suite's energy_saved_share, feel_deviation_mps2 and valid for context."""
+    from agents.trained import TrainedPolicy
+    from regen_env.evaluate import evaluate
+    from regen_env.reward import RewardWeights
+
+    if not run_dirs:
+        raise ValueError("run_dirs: empty; expected the directories of one command's runs")
+    pols, metas = [], []
+    for k, d in enumerate(run_dirs):
+        p = TrainedPolicy(d, name=f"run{k}:{Path(d).name}")
+        pols.append(p)
+        metas.append(p.meta)
+    for key in ("car", "control_period_s", "reward_weights"):
+        values = {json.dumps(m.get(key), sort_keys=True) for m in metas}
+        if len(values) > 1:
+            raise ValueError(f"runs {[str(d) for d in run_dirs]}: {key} differs between them ({sorted(values)}); "
+                             "expected runs of one command")
+    m0 = metas[0]
+    ev = evaluate(pols, suite, m0["car"], float(m0["control_period_s"]),
+                  reward_weights=RewardWeights.from_mapping(m0.get("reward_weights")), progress=progress)
+    by = {r["policy"]: r for r in ev.summary}
+    rows = [{"run": str(d), "seed": m.get("seed"), "episode_return": by[p.name]["episode_return"],
+             **{k: by[p.name][k] for k in ("energy_saved_share", "feel_deviation_mps2", "valid")}}
+            for d, p, m in zip(run_dirs, pols, metas, strict=True)]
+    rows.sort(key=lambda r: -r["episode_return"])
+    for i, r in enumerate(rows):
+        r["rank"] = i + 1
+    return rows
 
 
 def checkpoint_meta(checkpoint: str | Path, command: str) -> dict[str, Any]:

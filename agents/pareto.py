@@ -24,6 +24,10 @@ FEEL_WEIGHTS = ("decel_error_per_mps2_sq_s", "jerk_per_mps3_sq_s")
 # net of the propulsion a strategy's braking causes (regen_env.evaluate.energy_saved): the recovered share
 # rose for a policy that braked beyond the driver's demand and consumed more than every baseline
 DEFAULT_ENERGY_METRIC = "energy_saved_share"
+# deceleration off the car's own at the brake pedal and off both pedals (regen_env.metrics): the pedal map
+# alone rated coast regen that is released when the driver brakes as perfect feel, and such a trivial strategy
+# dominated proportional-0.4 on the thesis car (18.8 % saved at 0.064 m/s^2 against 14.5 % at 0.273)
+DEFAULT_FEEL_METRIC = "feel_deviation_mps2"
 
 
 # ------------------------------------------------------------------------------------------ fronts
@@ -204,8 +208,9 @@ class ParetoResult:
 
 
 def baseline_policies(gains: Sequence[float]) -> list[str]:
-    """no-regen, the proportional sweep, coast and speed-scheduled."""
-    return ["no-regen", *(f"proportional-{k:g}" for k in gains), "coast", "speed-scheduled"]
+    """no-regen, the proportional sweep, coast, coast released at the brake pedal (the trivial strategy that a
+    feel axis blind to lift-off rated perfect) and speed-scheduled."""
+    return ["no-regen", *(f"proportional-{k:g}" for k in gains), "coast", "coast+lift-off-only", "speed-scheduled"]
 
 
 def score(summary: list[dict], kinds: dict[str, str], feel_metric: str, energy_metric: str) -> tuple[list, dict, dict]:
@@ -289,7 +294,7 @@ def targets(points: list[dict], baseline: str = "proportional-0.4", margin: floa
 def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Sequence[float] = (0.25, 1.0, 4.0),
                n_timesteps: int = 200_000, algo: str = "ppo", gains: Sequence[float] = tuple(np.arange(1, 11) / 10),
                backend: str = "local", address: str | None = None, out: str | Path = "out/pareto", seed: int = 0,
-               feel_metric: str = "pedal_map_deviation_mps2", energy_metric: str = DEFAULT_ENERGY_METRIC,
+               feel_metric: str = DEFAULT_FEEL_METRIC, energy_metric: str = DEFAULT_ENERGY_METRIC,
                workers: int = 1, progress: bool = True, format: str = "auto", n_envs: int | None = None,
                hyperparams: dict[str, Any] | None = None, zoo: bool = True,
                control_period_s: float | None = None) -> ParetoResult:

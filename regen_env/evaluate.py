@@ -30,7 +30,8 @@ from .scenarios import Drive, Randomisation, evaluation_suite
 DEMO_POLICIES = tuple(BASELINES)
 TABLE_COLUMNS = ("rank", "valid", "trace_violation_s", "consumption_kwh_per_100km", "energy_saved_share",
                  "recovered_share",
-                 "braking_reference_kwh", "pedal_predictability", "pedal_map_deviation_mps2", "jerk_rms",
+                 "braking_reference_kwh", "pedal_predictability", "pedal_map_deviation_mps2", "feel_deviation_mps2",
+                 "jerk_rms",
                  "jerk_peak", "peak_rear_slip", "episode_return")
 # the strategy every row's saved energy is measured against: the car's own brakes (and its own regen on a BEV)
 REFERENCE_POLICY = "no-regen"
@@ -225,7 +226,8 @@ class _Recorder:
                                     c.plant._tables[0], c.plant._tables[1])
         demand = trace_braking_demand_w(c.plant.pool[c.plant.sc_row[i]], c.plant.kp[i], c.plant._tables,
                                         np.arange(n_rows + 1) * c.control_period_s)
-        arrays = dict(speed_mps=v, accel_mps2=first("accel_mps2"), pedal_travel_m=pedal, reference_decel_mps2=ref,
+        arrays = dict(speed_mps=v, accel_mps2=first("accel_mps2"), pedal_travel_m=pedal, throttle=thr,
+                      reference_decel_mps2=ref,
                       slip_rl=first("slip_rl"), slip_rr=first("slip_rr"),
                       brake_force_front_n=force[:, 0] + force[:, 1], brake_force_rear_n=force[:, 2] + force[:, 3],
                       regen_wheel_torque_nm=np.concatenate([[0.0], regen]), distance_m=first("distance_m"),
@@ -313,7 +315,9 @@ def evaluate(policies: Sequence[str | Policy] = DEMO_POLICIES, suite: str | Sequ
 
 
 def plot_scatter(ev: Evaluation, path: str | Path) -> Path:
-    """Energy against pedal feel: saved energy share over predictability and over jerk RMS, one point per policy
+    """Energy against pedal feel: saved energy share over the feel deviation (the benchmark's feel axis: the
+    car's own deceleration at the pedal and off both pedals), over predictability and over jerk RMS, one point
+    per policy
     (marker area grows with the peak rear slip); invalid policies (outside the drive-trace budget) grey, hollow
     and labelled so, not part of the comparison."""
     import matplotlib
@@ -321,8 +325,8 @@ def plot_scatter(ev: Evaluation, path: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5), constrained_layout=True)
-    for ax, x_key in zip(axes, ("pedal_predictability", "jerk_rms"), strict=True):
+    fig, axes = plt.subplots(1, 3, figsize=(17, 5), constrained_layout=True)
+    for ax, x_key in zip(axes, ("feel_deviation_mps2", "pedal_predictability", "jerk_rms"), strict=True):
         for k, r in enumerate(ev.summary):
             size = 40 + 2000 * float(r["peak_rear_slip"])
             label = r["policy"] if r["valid"] else f"{r['policy']} (invalid: off the trace)"

@@ -28,13 +28,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .reward import TRACE_TIME_TOLERANCE_S, jerk_lag, rear_adhesion_excess
+from .reward import LIFT_OFF_THROTTLE_MAX, TRACE_TIME_TOLERANCE_S, jerk_lag, rear_adhesion_excess
 
 J_PER_KWH = 3.6e6
 
 # signal arrays of a Trace, in field order; all 1-D float64 of one length T >= 2
 TRACE_ARRAYS = (
-    "speed_mps", "accel_mps2", "pedal_travel_m", "reference_decel_mps2", "slip_rl", "slip_rr",
+    "speed_mps", "accel_mps2", "pedal_travel_m", "throttle", "reference_decel_mps2", "slip_rl", "slip_rr",
     "brake_force_front_n", "brake_force_rear_n", "regen_wheel_torque_nm",
     "distance_m", "battery_charged_j", "braking_energy_j", "energy_consumed_j", "soc_percent",
     "trace_low_mps", "trace_high_mps", "braking_demand_w",
@@ -53,8 +53,9 @@ class Trace:
 
     Arrays (1-D, one length T >= 2, finite; converted to float64):
         speed_mps: true speed. accel_mps2: true dv/dt (braking < 0). pedal_travel_m: brake pedal travel.
-        reference_decel_mps2: deceleration (>= 0) the reference pedal map gives at this pedal, road load
-        included. slip_rl, slip_rr: rear wheel slip (omega r - v) / max(v, floor), braking < 0.
+        throttle: accelerator pedal (0..1). reference_decel_mps2: deceleration the car itself gives at this
+        pedal with the throttle released (regen_env.reward.reference_decel: pedal map, its own propulsion
+        braking, road load). slip_rl, slip_rr: rear wheel slip (omega r - v) / max(v, floor), braking < 0.
         brake_force_front_n, brake_force_rear_n: axle braking force (>= 0), friction and regen together.
         regen_wheel_torque_nm: regen braking torque (>= 0) at the wheels, all motors.
         Cumulative since episode start (0 at start): distance_m, battery_charged_j (energy into the battery),
@@ -77,6 +78,7 @@ class Trace:
     speed_mps: np.ndarray
     accel_mps2: np.ndarray
     pedal_travel_m: np.ndarray
+    throttle: np.ndarray
     reference_decel_mps2: np.ndarray
     slip_rl: np.ndarray
     slip_rr: np.ndarray
@@ -242,6 +244,8 @@ METRIC_UNITS: dict[str, str] = {
     "available_braking_energy_kwh": "kWh",
     "pedal_predictability": "m/s^2",
     "pedal_map_deviation_mps2": "m/s^2",
+    "lift_off_deviation_mps2": "m/s^2",
+    "feel_deviation_mps2": "m/s^2",
     "jerk_rms": "m/s^3",
     "jerk_peak": "m/s^3",
     "step_in_gain_mps2_per_m": "m/s^2 per m",
@@ -270,6 +274,8 @@ METRIC_BETTER: dict[str, str] = {
     "available_braking_energy_kwh": "lower",  # context: set by the cycle, the driver and the strategy
     "pedal_predictability": "lower",
     "pedal_map_deviation_mps2": "lower",
+    "lift_off_deviation_mps2": "lower",
+    "feel_deviation_mps2": "lower",
     "jerk_rms": "lower",
     "jerk_peak": "lower",
     "step_in_gain_mps2_per_m": "lower",  # thesis 7: too much step-in is hard to modulate
@@ -327,6 +333,12 @@ def suite_metrics(traces: Sequence[Trace], settings: MetricSettings = MetricSett
             bins, sample-weighted: sqrt(sum_b sum_i (d_i - mean_b)^2 / N) [m/s^2]; spread across speeds and
             events at one pedal travel; 0 without samples.
         pedal_map_deviation_mps2: RMS of (-accel - reference_decel) [m/s^2]; 0 without samples.
+        lift_off_deviation_mps2: the same RMS over lift-off samples: pedal < braking_pedal_min_m, throttle <=
+            regen_env.reward.LIFT_OFF_THROTTLE_MAX, speed >= min_speed_mps (the car coasting; its reference is
+            its own lift-off: engine drag or the BEV's one-pedal regen) [m/s^2]; 0 without samples.
+        feel_deviation_mps2: the RMS over pedal-feel and lift-off samples together [m/s^2], the benchmark's
+            feel axis: regen added off both pedals is a deceleration the driver did not ask for as much as
+            regen added at the pedal (the pedal map alone rated coast regen released at the pedal perfect).
         jerk_rms: sqrt(sum of (d accel/dt)^2 over regen-transition samples / the number of braking-demand
             samples) [m/s^3], d accel/dt by np.gradient. Transition samples: within transition_window_s of
             |d regen torque/dt| > transition_torque_rate_nm_per_s, plus the last stop_window_s before the car
@@ -350,8 +362,9 @@ def suite_metrics(traces: Sequence[Trace], settings: MetricSettings = MetricSett
         rear_share_excess_max: max of that excess over the same samples; 0 if none.
     The reward's terms (regen_env.reward; each term's episode sum is its weight times one of these), over the
     samples after the first, k = 1..T-1, each weighted by dt_s:
-        decel_error_sq_s: sum of (-accel - reference_decel)^2 dt where pedal > braking_pedal_min_m and speed
-            >= min_speed_mps (a car at rest cannot follow the map) [(m/s^2)^2 s].
+        decel_error_sq_s: sum of (-accel - reference_decel)^2 dt where speed >= min_speed_mps (a car at rest
+            cannot follow the map) and the pedal > braking_pedal_min_m or the throttle <= LIFT_OFF_THROTTLE_MAX
+            [(m/s^2)^2 s].
         jerk_sq_s: sum of ((accel_k - accel_k-L) / (L dt))^2 dt, L = regen_env.reward.jerk_lag(dt), accel
             before the first sample 0 [(m/s^3)^2 s].
         rear_slip_excess_s: sum of max(s - slip_threshold, 0) dt [s].
@@ -397,6 +410,9 @@ def suite_metrics(traces: Sequence[Trace], settings: MetricSettings = MetricSett
     decel, pedal_bin, dev = cat("feel_decel"), cat("feel_bin"), cat("feel_dev")
     out["pedal_predictability"] = _pooled_within_std(decel, pedal_bin, settings.pedal_bins)
     out["pedal_map_deviation_mps2"] = _rms(dev)
+    lift_dev = cat("lift_dev")
+    out["lift_off_deviation_mps2"] = _rms(lift_dev)
+    out["feel_deviation_mps2"] = _rms(np.concatenate([dev, lift_dev]))
     jerk = cat("jerk")
     out["jerk_rms"] = math.sqrt(float(np.sum(np.square(jerk))) / total("jerk_base_samples"))
     out["jerk_peak"] = float(np.max(np.abs(jerk))) if jerk.size else 0.0
@@ -467,7 +483,8 @@ def _episode_parts(t: Trace, s: MetricSettings) -> dict:
     parts["reference_j"] = float(np.sum(demand[1:])) * dt
     # the reward's terms
     a = t.accel_mps2[1:]
-    braking = (pedal[1:] > s.braking_pedal_min_m) & (t.speed_mps[1:] >= s.min_speed_mps)
+    braking = (((pedal[1:] > s.braking_pedal_min_m) | (t.throttle[1:] <= LIFT_OFF_THROTTLE_MAX))
+               & (t.speed_mps[1:] >= s.min_speed_mps))
     err = -a[braking] - t.reference_decel_mps2[1:][braking]
     parts["decel_error_sq_s"] = float(np.sum(err * err)) * dt
     lag = jerk_lag(dt)
@@ -487,6 +504,8 @@ def _episode_parts(t: Trace, s: MetricSettings) -> dict:
     parts["feel_bin"] = np.clip(((pedal[feel] - s.braking_pedal_min_m) / width).astype(np.int64), 0,
                                 s.pedal_bins - 1)
     parts["feel_dev"] = decel[feel] - t.reference_decel_mps2[feel]
+    lift = (pedal < s.braking_pedal_min_m) & (t.throttle <= LIFT_OFF_THROTTLE_MAX) & (t.speed_mps >= s.min_speed_mps)
+    parts["lift_dev"] = decel[lift] - t.reference_decel_mps2[lift]
 
     # regen transitions (thesis 2.3): fast regen torque changes, dilated, plus regen-assisted stops
     regen = t.regen_wheel_torque_nm

@@ -29,6 +29,9 @@ JERK_WINDOW_S = 0.1
 # braking distribution of type approval (UN R13-H Annex 5, 3.1.1, category M1): for braking rates z between 0.15
 # and 0.8 the rear axle's adhesion utilisation curve shall not lie above the front axle's
 R13_Z_MIN, R13_Z_MAX = 0.15, 0.8
+# throttle (0..1) at or below which the driver is off it (the +no-throttle gate's): with the brake pedal
+# released too, the car coasts, and the feel term compares its deceleration with the car's own lift-off
+LIFT_OFF_THROTTLE_MAX = 0.02
 
 
 @dataclass(frozen=True)
@@ -38,7 +41,10 @@ class RewardWeights:
     Arguments:
         energy_per_kj: cost per kJ the emulated car's energy account consumes (regen_env.reward
             .consumed_energy_j: battery out - in, unserved draws, booked propulsion); a net charge earns it.
-        decel_error_per_mps2_sq_s: cost per (m/s^2)^2 s of deceleration off the reference pedal map while braking.
+        decel_error_per_mps2_sq_s: cost per (m/s^2)^2 s of deceleration off the reference map (the car's own)
+            while braking or coasting (throttle at most LIFT_OFF_THROTTLE_MAX): regen added off both pedals is
+            a lift-off the driver does not know, and without it coast regen released at the brake pedal was
+            free energy at a perfect pedal feel.
         jerk_per_mps3_sq_s: cost per (m/s^3)^2 s of jerk (change of acceleration over JERK_WINDOW_S).
         slip_per_s: cost per second and unit of rear braking slip beyond slip_threshold.
         trace_per_s: cost per second outside the drive-trace tolerance (TRACE_SPEED_TOLERANCE_MPS,
@@ -228,7 +234,7 @@ def reward_env(i, state, kp, cs, bev, w, period_s, sc_row, sc_grade, sc_dt, sc_l
     prev_a[i, slot] = a
     feel = w[2] * jerk * jerk * period_s
     row = sc_row[i]
-    if st.pedal > w[5] and st.v >= w[8]:
+    if st.v >= w[8] and (st.pedal > w[5] or st.throttle <= LIFT_OFF_THROTTLE_MAX):
         grade = K.sample(sc_grade, row, st.t, sc_dt[row], sc_len[row])
         f_prop = 0.0
         for c in range(4):

@@ -14,6 +14,7 @@ from agents import (
     CoastRegen,
     ConstantRegen,
     ControlSpec,
+    LiftOffOnly,
     NoRegen,
     PanicRampOut,
     Policy,
@@ -71,7 +72,8 @@ def all_policies() -> list:
     return [factory() for factory in BASELINES.values()] + [
         RandomToggle(), SlipRampOut(CoastRegen()), PanicRampOut(SpeedScheduledRegen()), ConstantRegen(),
         RegenUnderThrottle(), WithheldUnderThrottle(ConstantRegen(0.7)), BrakingOnly(CoastRegen()),
-        PanicRampOut(SlipRampOut(ProportionalRegen())), make_policy("proportional-0.3+panic")]
+        LiftOffOnly(CoastRegen()), PanicRampOut(SlipRampOut(ProportionalRegen())),
+        make_policy("proportional-0.3+panic")]
 
 
 # ------------------------------------------------------------------------------------------------ protocol
@@ -471,18 +473,25 @@ def test_adversaries_regen_always_only_under_throttle_or_only_off_it(n_motors):
     assert np.all(held[:, -1] == held[:, 0]) and np.all(under[:, -1] == under[:, 0])
 
 
-def test_braking_only_passes_the_inner_action_only_while_the_brake_pedal_is_pressed():
+@pytest.mark.parametrize("gate, passes", [(BrakingOnly, [0, 0, 1, 1, 0]), (LiftOffOnly, [1, 1, 0, 0, 0])],
+                         ids=["braking-only", "lift-off-only"])
+def test_pedal_gates_pass_the_inner_action_on_their_side_of_the_pedal_threshold(gate, passes):
+    """+braking-only passes while the brake pedal is pressed (travel above 2 mm), +lift-off-only while it is
+    not; NaN travel withholds both, so the two split every known pedal state."""
     spec = make_spec(2)
     pedal = np.array([0.0, 0.0019, 0.0021, 0.05, np.nan])
     obs = make_obs(spec, 5, brake_pedal_travel_m=pedal, throttle=0.0)
-    held = BrakingOnly(ConstantRegen(0.6)).bind(spec, 5).act(obs)
-    np.testing.assert_array_equal(held, np.array([[0.0, 0.0, 0.6, 0.6, 0.0]] * 2).T)  # NaN travel: withheld
-    p = make_policy("coast+braking-only")
-    assert isinstance(p, BrakingOnly) and isinstance(p.inner, CoastRegen) and p.name == "coast+braking-only"
+    out = gate(ConstantRegen(0.6)).bind(spec, 5).act(obs)
+    np.testing.assert_array_equal(out, 0.6 * np.array([passes] * 2, dtype=float).T)
+    other = (LiftOffOnly if gate is BrakingOnly else BrakingOnly)(ConstantRegen(0.6)).bind(spec, 5).act(obs)
+    np.testing.assert_array_equal((out + other)[:4], 0.6)
+    p = make_policy(f"coast{gate.suffix}")
+    assert isinstance(p, gate) and isinstance(p.inner, CoastRegen) and p.name == f"coast{gate.suffix}"
     assert make_policy(p.name).name == p.name
-    assert np.all(BrakingOnly(ConstantRegen(), pedal_threshold_m=0.0).bind(spec, 5).act(obs)[:4, 0] == [0, 1, 1, 1])
+    at_zero = gate(ConstantRegen(), pedal_threshold_m=0.0).bind(spec, 5).act(obs)[:4, 0]
+    assert np.all(at_zero == ([0, 1, 1, 1] if gate is BrakingOnly else [1, 0, 0, 0]))
     with pytest.raises(ValueError, match="pedal_threshold_m"):
-        BrakingOnly(ConstantRegen(), pedal_threshold_m=-0.001)
+        gate(ConstantRegen(), pedal_threshold_m=-0.001)
 
 
 def test_adversaries_are_make_policy_names_and_refuse_bad_levels():

@@ -125,12 +125,21 @@ def test_the_reference_map_is_the_cars_own_deceleration(car):
     # its wheels' rotating inertia and the engine's drag included (without them the BEV ran 4.8 % under it, the
     # thesis car 0.3 m/s^2 over it, and on the BEV a little added regen "improved" the feel); US06's first
     # 200 s brake hard enough for the BEV's pedal
-    ev = evaluate(("no-regen", "proportional-0.4", "constant-0.1", "coast"),
+    # (at the pedal, and off both pedals: its lift-off reference is its own engine drag or one-pedal regen)
+    ev = evaluate(("no-regen", "proportional-0.4", "constant-0.1", "coast", "coast+lift-off-only"),
                   [Drive(window(cycles.load_cycle("us06"), 0.0, 200.0))], car)
-    own = _summary(ev, "no-regen")["pedal_map_deviation_mps2"]
-    assert 0.0 < own < 0.06, own
+    own = _summary(ev, "no-regen")
+    assert 0.0 < own["pedal_map_deviation_mps2"] < 0.06, own["pedal_map_deviation_mps2"]
+    assert 0.0 < own["lift_off_deviation_mps2"] < 0.06, own["lift_off_deviation_mps2"]
     for added in ("proportional-0.4", "constant-0.1", "coast"):
-        assert _summary(ev, added)["pedal_map_deviation_mps2"] > own + 0.1, added
+        assert _summary(ev, added)["pedal_map_deviation_mps2"] > own["pedal_map_deviation_mps2"] + 0.1, added
+    # coast regen released at the brake pedal: the pedal map cannot see it (it charged at a "perfect" pedal
+    # feel and dominated proportional-0.4 on the thesis car); the lift-off part and the feel axis do
+    lift = _summary(ev, "coast+lift-off-only")
+    assert lift["energy_saved_share"] > 1.0
+    assert lift["pedal_map_deviation_mps2"] < own["pedal_map_deviation_mps2"] + 0.05
+    assert lift["lift_off_deviation_mps2"] > own["lift_off_deviation_mps2"] + 0.1
+    assert lift["feel_deviation_mps2"] > own["feel_deviation_mps2"] + 0.1
 
 
 def test_reward_terms_sum_to_the_metric_totals(evaluation):

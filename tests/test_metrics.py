@@ -29,10 +29,11 @@ META = dict(front_static_load_fraction=0.6, cg_height_m=0.55, wheelbase_m=2.7, g
 
 
 def make(n: int, dt: float = DT, meta: dict | None = None, **arrays) -> Trace:
-    """A trace of n samples: a car cruising at 15 m/s, no pedal, no slip, SOC 80 %, no trace to follow (a band
-    of +-1 km/s), overridden by arrays."""
+    """A trace of n samples: a car cruising at 15 m/s on 20 % throttle, no brake pedal, no slip, SOC 80 %, no
+    trace to follow (a band of +-1 km/s), overridden by arrays."""
     base = {k: np.zeros(n) for k in TRACE_ARRAYS}
     base["speed_mps"] = np.full(n, 15.0)
+    base["throttle"] = np.full(n, 0.2)
     base["soc_percent"] = np.full(n, 80.0)
     base["trace_low_mps"], base["trace_high_mps"] = np.full(n, -1e3), np.full(n, 1e3)
     base.update({k: np.asarray(v, dtype=float) * np.ones(n) for k, v in arrays.items()})

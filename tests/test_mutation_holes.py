@@ -133,8 +133,10 @@ def _reward_once(core: RegenCore, **state) -> np.ndarray:
 @pytest.mark.parametrize("car", ["saab-93-ehb", "bev-compact"])
 def test_each_reward_term_alone_on_a_scripted_period(car):
     """Each term w x^2 dt by hand: rear braking slip 0.25 (threshold 0.10) costs slip_per_s x 0.15 x period;
-    the same slip on the front wheels costs nothing; a jump of 2 m/s^2 within the jerk window, pedal released,
-    costs jerk_per_mps3_sq_s x (2 / window)^2 x period and no deceleration-error term; all-rear braking at
+    the same slip on the front wheels costs nothing; a jump of 2 m/s^2 within the jerk window, brake pedal
+    released under throttle, costs jerk_per_mps3_sq_s x (2 / window)^2 x period and no deceleration-error
+    term; off both pedals (coasting) the deceleration error counts: 1 m/s^2 more deceleration at a steady
+    acceleration raises sqrt(term / (w period)) by exactly 1 m/s^2; all-rear braking at
     2 m/s^2 costs the rear axle's adhesion utilisation beyond the front's (UN R13-H), the ideal split nothing."""
     from regen_env.reward import JERK_WINDOW_S, RewardWeights
 
@@ -145,15 +147,21 @@ def test_each_reward_term_alone_on_a_scripted_period(car):
     window = max(core._prev_a.shape[1] * period, period)
     assert window == pytest.approx(max(JERK_WINDOW_S, period))
     core._prev_a[:] = 0.0
-    rear = _reward_once(core, slip=np.array([0.0, 0.0, -0.25, -0.05]), a=0.0, pedal=0.0)
+    rear = _reward_once(core, slip=np.array([0.0, 0.0, -0.25, -0.05]), a=0.0, pedal=0.0, throttle=0.3)
     assert rear[2] == pytest.approx(w.slip_per_s * 0.15 * period, rel=1e-12)
     assert rear[1] == 0.0
     front = _reward_once(core, slip=np.array([-0.25, -0.25, 0.0, 0.0]), a=0.0, pedal=0.0)
     assert front[2] == 0.0
     core._prev_a[:] = 0.0
-    jerk = _reward_once(core, slip=np.zeros(4), a=-2.0, pedal=0.0)
+    jerk = _reward_once(core, slip=np.zeros(4), a=-2.0, pedal=0.0, throttle=0.3)
     assert jerk[1] == pytest.approx(w.jerk_per_mps3_sq_s * (2.0 / window) ** 2 * period, rel=1e-12)
     assert jerk[2] == 0.0
+    errors = []
+    for a in (-4.0, -5.0):  # coasting at 10 m/s, no jerk: the term is w (-a - lift-off reference)^2 period
+        core._prev_a[:] = a
+        coast = _reward_once(core, slip=np.zeros(4), a=a, pedal=0.0, throttle=0.0, v=10.0)
+        errors.append(math.sqrt(coast[1] / (w.decel_error_per_mps2_sq_s * period)))
+    assert errors[0] > 1.0 and errors[1] - errors[0] == pytest.approx(1.0, rel=1e-9)
     # UN R13-H: all-rear braking at 2 m/s^2 costs rear_adhesion_per_s x f_rear x period, f_rear = z / psi_rear;
     # the ideal split costs nothing, and so does all-rear at 1 m/s^2 (z = 0.10, below the rule's 0.15)
     ch = core.setup.car.chassis

@@ -119,10 +119,11 @@ def test_pareto_end_to_end_on_a_folder(tmp_path):
     res = run_pareto(car="saab-93-ehb", suite=str(_trace_folder(tmp_path)), weights=[], gains=[0.2, 0.4],
                      out=tmp_path / "out", zoo=False, progress=False)
     names = [p["name"] for p in res.points]
-    assert names == ["no-regen", "proportional-0.2", "proportional-0.4", "coast", "speed-scheduled"]
+    assert names == ["no-regen", "proportional-0.2", "proportional-0.4", "coast", "coast+lift-off-only",
+                     "speed-scheduled"]
     assert res.plot_path.is_file() and res.plot_path.stat().st_size > 10_000
     saved = json.loads(res.json_path.read_text())
-    assert saved["feel_metric"] == "pedal_map_deviation_mps2" and len(saved["points"]) == 5
+    assert saved["feel_metric"] == "feel_deviation_mps2" and len(saved["points"]) == 6
     assert saved["energy_metric"] == "energy_saved_share"  # net of the propulsion braking causes
     front = [p for p in res.points if p["on_front"]]
     assert front and all(not p["dominated"] for p in front)

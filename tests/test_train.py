@@ -293,3 +293,32 @@ def test_a_gain_residual_rescales_its_base_and_adds_no_regen_where_the_base_asks
         idle, asked = idle + int(np.sum(base_a == 0.0)), asked + int(np.sum(base_a > 0.0))
         obs, *_ = env.step(a)
     assert idle > 0 and asked > 0  # the stretch holds both: the driver braking and not
+
+
+def test_zoo_selection_ranks_seeds_by_their_own_reward_on_the_training_pool(ppo_run, tmp_path):
+    """`regen zoo --select`: runs of one command ranked by the return under the command's reward weights (not
+    the defaults) on the given suite; runs of different commands are refused."""
+    from agents.modelzoo import select_on_training_pool
+    from regen_env.evaluate import evaluate
+    from regen_env.reward import RewardWeights
+    from regen_env.scenarios import Drive, window
+    from vehicle import cycles
+
+    weights = {"decel_error_per_mps2_sq_s": 50.0, "energy_per_kj": 4.0}
+    runs = [train_run("RegenBraking-v0", "ppo", n_timesteps=256, seed=s, n_envs=4, hyperparams=TINY_PPO,
+                      out=tmp_path / f"s{s}", env_kwargs={"reward_weights": weights}, eval_freq=0,
+                      checkpoint_freq=0, progress=False, tensorboard=False).out_dir for s in (0, 1)]
+    suite = [Drive(window(cycles.load_cycle("wltc3b"), 0.0, 120.0))]
+    ranked = select_on_training_pool(runs, suite)
+    assert [r["rank"] for r in ranked] == [1, 2] and ranked[0]["episode_return"] >= ranked[1]["episode_return"]
+    assert {r["seed"] for r in ranked} == {0, 1}
+    # the command's own weights, not the defaults: the same rollouts under each give different returns
+    ev = {w: evaluate([f"sb3:{d}" for d in runs], suite, "saab-93-ehb", reward_weights=rw).summary
+          for w, rw in (("own", RewardWeights(**weights)), ("default", RewardWeights()))}
+    own = sorted(r["episode_return"] for r in ev["own"])
+    assert sorted(r["episode_return"] for r in ranked) == pytest.approx(own, rel=1e-9)
+    assert sorted(r["episode_return"] for r in ev["default"]) != pytest.approx(own, rel=1e-3)
+    with pytest.raises(ValueError, match="reward_weights differs"):
+        select_on_training_pool([runs[0], ppo_run.out_dir], suite)
+    with pytest.raises(ValueError, match="empty"):
+        select_on_training_pool([], suite)
