@@ -44,9 +44,10 @@ _DOC = """
     emulated car's account consumes, per kJ (battery out - in, unserved draws, on the thesis car every
     propulsion joule through the emulated motor: regen under throttle nets against the drive and saves
     nothing); squared deviation of the deceleration from the reference pedal map (the car's own deceleration
-    without added regen, regen_env.reward.reference_decel) while braking plus squared
-    jerk over 0.1 s; rear braking slip beyond a threshold and the rear axle's adhesion utilisation beyond the
-    front's at 0.15-0.8 g (UN R13-H); 100 per second outside the drive-trace tolerance
+    without added regen, regen_env.reward.reference_decel) while braking or coasting (throttle at most 0.02:
+    a lift-off the driver does not know counts as much as a pedal off its map) plus squared jerk over 0.1 s;
+    rear braking slip beyond a threshold and the rear axle's adhesion utilisation beyond the front's at
+    0.15-0.8 g (UN R13-H); 100 per second outside the drive-trace tolerance
     (WLTP: +-2 km/h, +-1 s), which outweighs any energy saved by not following the drive.
     `info["reward_energy" | "reward_pedal_feel" | "reward_safety" | "reward_trace"]` carry the terms; their
     episode sums are the metrics energy_kwh, decel_error_sq_s + jerk_sq_s, rear_slip_excess_s +
