@@ -514,7 +514,17 @@ class WithheldUnderThrottle(_Gate):
         return x <= self.throttle_threshold
 
 
-class BrakingOnly(_Gate):
+class _PedalGate(_Gate):
+    """A gate on brake_pedal_travel_m at `pedal_threshold_m` (the side it passes is the subclass's)."""
+
+    signal = "brake_pedal_travel_m"
+
+    def __init__(self, policy: Policy, pedal_threshold_m: float = 0.002) -> None:
+        super().__init__(policy)
+        self.pedal_threshold_m = check_number("pedal_threshold_m", pedal_threshold_m, ge=0.0)
+
+
+class BrakingOnly(_PedalGate):
     """The inner strategy with its regen withheld while the brake pedal is released ("+braking-only").
 
     Description:
@@ -530,17 +540,12 @@ class BrakingOnly(_Gate):
     """
 
     suffix = "+braking-only"
-    signal = "brake_pedal_travel_m"
-
-    def __init__(self, policy: Policy, pedal_threshold_m: float = 0.002) -> None:
-        super().__init__(policy)
-        self.pedal_threshold_m = check_number("pedal_threshold_m", pedal_threshold_m, ge=0.0)
 
     def _passes(self, x: np.ndarray) -> np.ndarray:
         return x > self.pedal_threshold_m
 
 
-class LiftOffOnly(BrakingOnly):
+class LiftOffOnly(_PedalGate):
     """The inner strategy with its regen withheld while the brake pedal is pressed ("+lift-off-only").
 
     Description:

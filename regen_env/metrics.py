@@ -483,8 +483,8 @@ def _episode_parts(t: Trace, s: MetricSettings) -> dict:
     parts["reference_j"] = float(np.sum(demand[1:])) * dt
     # the reward's terms
     a = t.accel_mps2[1:]
-    braking = (((pedal[1:] > s.braking_pedal_min_m) | (t.throttle[1:] <= LIFT_OFF_THROTTLE_MAX))
-               & (t.speed_mps[1:] >= s.min_speed_mps))
+    released = t.throttle <= LIFT_OFF_THROTTLE_MAX  # off the throttle: braking or coasting
+    braking = ((pedal[1:] > s.braking_pedal_min_m) | released[1:]) & (t.speed_mps[1:] >= s.min_speed_mps)
     err = -a[braking] - t.reference_decel_mps2[1:][braking]
     parts["decel_error_sq_s"] = float(np.sum(err * err)) * dt
     lag = jerk_lag(dt)
@@ -504,7 +504,7 @@ def _episode_parts(t: Trace, s: MetricSettings) -> dict:
     parts["feel_bin"] = np.clip(((pedal[feel] - s.braking_pedal_min_m) / width).astype(np.int64), 0,
                                 s.pedal_bins - 1)
     parts["feel_dev"] = decel[feel] - t.reference_decel_mps2[feel]
-    lift = (pedal < s.braking_pedal_min_m) & (t.throttle <= LIFT_OFF_THROTTLE_MAX) & (t.speed_mps >= s.min_speed_mps)
+    lift = (pedal < s.braking_pedal_min_m) & released & (t.speed_mps >= s.min_speed_mps)
     parts["lift_dev"] = decel[lift] - t.reference_decel_mps2[lift]
 
     # regen transitions (thesis 2.3): fast regen torque changes, dilated, plus regen-assisted stops
