@@ -216,6 +216,9 @@ class ProportionalRegen(_Strategy):
         return _finish(t_oem[:, None] * self._gain)
 
 
+COAST_DEFAULT_DECEL_MPS2 = 0.6  # "coast"; any other level is named "coast-<decel>"
+
+
 class CoastRegen(_Strategy):
     """Thesis 2.4: coast regen, like a stronger engine braking when the driver is off both pedals.
 
@@ -241,8 +244,8 @@ class CoastRegen(_Strategy):
 
     name = "coast"
 
-    def __init__(self, decel_mps2: float = 0.6, ramp_time_s: float = 0.5, min_speed_mps: float = 3.0,
-                 fade_speed_mps: float = 1.0, pedal_threshold_m: float = 0.010,
+    def __init__(self, decel_mps2: float = COAST_DEFAULT_DECEL_MPS2, ramp_time_s: float = 0.5,
+                 min_speed_mps: float = 3.0, fade_speed_mps: float = 1.0, pedal_threshold_m: float = 0.010,
                  throttle_threshold: float = 0.02) -> None:
         super().__init__()
         self.decel_mps2 = check_number("decel_mps2", decel_mps2, gt=0.0)
@@ -252,6 +255,8 @@ class CoastRegen(_Strategy):
                                      bound_name="fade_speed_mps")
         self.pedal_threshold_m = check_number("pedal_threshold_m", pedal_threshold_m, ge=0.0)
         self.throttle_threshold = check_number("throttle_threshold", throttle_threshold, gt=0.0, le=1.0)
+        if self.decel_mps2 != COAST_DEFAULT_DECEL_MPS2:
+            self.name = f"coast-{self.decel_mps2:g}"
 
     def _signals(self, spec: ControlSpec) -> list[str]:
         return ["vehicle_speed_mps", "throttle", "brake_pedal_travel_m",
@@ -701,11 +706,14 @@ _WRAPPERS: dict[str, Callable[[Policy], Policy]] = {"slip": SlipRampOut, "panic"
 _PARAMETRISED = ((re.compile(r"proportional-(.+)"), ProportionalRegen,
                   "the gain of 'proportional-<k>' must be a finite number >= 0"),
                  (re.compile(r"constant-(.+)"), ConstantRegen,
-                  "the level of 'constant-<level>' must be a number in [0, 1]"))
+                  "the level of 'constant-<level>' must be a number in [0, 1]"),
+                 (re.compile(r"coast-(.+)"), CoastRegen,
+                  "the deceleration of 'coast-<decel>' must be a number > 0 (m/s^2)"))
 
 
 def _known_names() -> str:
-    return (f"{sorted(BASELINES) + sorted(NEGATIVE_CONTROLS)}, 'proportional-<k>', 'constant-<level>', each "
+    return (f"{sorted(BASELINES) + sorted(NEGATIVE_CONTROLS)}, 'proportional-<k>', 'constant-<level>', "
+            "'coast-<decel>', each "
             "optionally followed by "
             f"{['+' + w for w in _WRAPPERS]} suffixes")
 
@@ -715,7 +723,8 @@ def make_policy(name: str) -> Policy:
 
     Description:
         Knows the names of BASELINES and NEGATIVE_CONTROLS, "proportional-<k>" for any k >= 0,
-        "constant-<level>" for any level in [0, 1], and the wrapper suffixes "+slip" (SlipRampOut), "+panic"
+        "constant-<level>" for any level in [0, 1], "coast-<decel>" (CoastRegen at decel_mps2 > 0; "coast" is
+        0.6 m/s^2), and the wrapper suffixes "+slip" (SlipRampOut), "+panic"
         (PanicRampOut), "+no-throttle" (WithheldUnderThrottle), "+braking-only" (BrakingOnly) and
         "+lift-off-only" (LiftOffOnly), applied
         left to right, so "proportional-0.3+slip+panic" is PanicRampOut(SlipRampOut(ProportionalRegen(0.3))).

@@ -2,10 +2,11 @@
 
 A sweep of pedal-feel weights is trained (each factor w scales the reward's pedal-feel weights,
 decel_error_per_mps2_sq_s and jerk_per_mps3_sq_s), on local processes or on Ray Tune; the trained policies,
-the car's zoo models and the baselines (the proportional gain swept, coast, speed-scheduled, no-regen) are then
-evaluated together on held-out drives (one batched rollout, regen_env.evaluate). Two fronts are drawn: the
-baselines' and the learned strategies' (trained and zoo); each point is marked dominated or not (against all
-valid points), and each front gets its hypervolume against one reference point.
+the car's zoo models and the baselines (the proportional gain and the coast deceleration swept,
+speed-scheduled, no-regen) are then evaluated together on held-out drives (one batched rollout,
+regen_env.evaluate). Two fronts are drawn: the baselines' and the learned strategies' (trained and zoo);
+each point is marked dominated or not (against all valid points), and each front gets its hypervolume
+against one reference point.
 """
 
 from __future__ import annotations
@@ -28,6 +29,9 @@ DEFAULT_ENERGY_METRIC = "energy_saved_share"
 # alone rated coast regen that is released when the driver brakes as perfect feel, and such a trivial strategy
 # dominated proportional-0.4 on the thesis car (18.8 % saved at 0.064 m/s^2 against 14.5 % at 0.273)
 DEFAULT_FEEL_METRIC = "feel_deviation_mps2"
+# the coast deceleration swept like the proportional gain: coast at 0.6 m/s^2 alone left the baseline front
+# low, while on the thesis car coast at 0.25 saves 21.6 % at 0.207 m/s^2 against proportional-0.4's 14.5 % at 0.223
+DEFAULT_COAST_DECELS_MPS2 = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
 
 
 # ------------------------------------------------------------------------------------------ fronts
@@ -207,10 +211,13 @@ class ParetoResult:
         return "\n".join(lines)
 
 
-def baseline_policies(gains: Sequence[float]) -> list[str]:
-    """no-regen, the proportional sweep, coast, coast released at the brake pedal (the trivial strategy that a
-    feel axis blind to lift-off rated perfect) and speed-scheduled."""
-    return ["no-regen", *(f"proportional-{k:g}" for k in gains), "coast", "coast+lift-off-only", "speed-scheduled"]
+def baseline_policies(gains: Sequence[float], coast_decels: Sequence[float] = DEFAULT_COAST_DECELS_MPS2) -> list[str]:
+    """no-regen, the proportional sweep, the coast sweep ("coast" is 0.6 m/s^2), coast released at the brake
+    pedal (the trivial strategy that a feel axis blind to lift-off rated perfect) and speed-scheduled."""
+    from agents.baselines import CoastRegen
+
+    return ["no-regen", *(f"proportional-{k:g}" for k in gains), *(CoastRegen(d).name for d in coast_decels),
+            "coast+lift-off-only", "speed-scheduled"]
 
 
 def score(summary: list[dict], kinds: dict[str, str], feel_metric: str, energy_metric: str) -> tuple[list, dict, dict]:
@@ -297,7 +304,8 @@ def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Seque
                feel_metric: str = DEFAULT_FEEL_METRIC, energy_metric: str = DEFAULT_ENERGY_METRIC,
                workers: int = 1, progress: bool = True, format: str = "auto", n_envs: int | None = None,
                hyperparams: dict[str, Any] | None = None, zoo: bool = True,
-               control_period_s: float | None = None) -> ParetoResult:
+               control_period_s: float | None = None,
+               coast_decels: Sequence[float] = DEFAULT_COAST_DECELS_MPS2) -> ParetoResult:
     """Train the weight sweep, evaluate it with the zoo and the baselines on the suite, score and plot."""
     from agents.modelzoo import zoo_model_for
     from agents.train import ENV_IDS
@@ -311,6 +319,9 @@ def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Seque
     for k in gains:
         if not (math.isfinite(k) and k >= 0):
             raise ValueError(f"--gains: {k!r} is not a gain >= 0")
+    for d in coast_decels:
+        if not (math.isfinite(d) and d > 0):
+            raise ValueError(f"--coast-decels: {d!r} is not a deceleration > 0 (m/s^2)")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {str(out)!r} is a file: expected a directory")
@@ -333,7 +344,7 @@ def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Seque
         policies.append(p)
         kinds[z] = "zoo"
         periods.append(p.meta.get("control_period_s"))
-    for b in baseline_policies(gains):
+    for b in baseline_policies(gains, coast_decels):
         policies.append(b)
         kinds[b] = "baseline"
     if control_period_s is None:

@@ -187,6 +187,20 @@ def test_coast_regen_ramps_in_at_its_rate_and_reaches_the_coast_target(n_motors)
     np.testing.assert_allclose(levels[49], target, rtol=1e-9)  # ... full at 0.5 s
 
 
+def test_coast_level_is_a_make_policy_name_and_sets_the_coast_target():
+    spec = make_spec(1)
+    p = make_policy("coast-0.25")
+    assert isinstance(p, CoastRegen) and p.decel_mps2 == 0.25 and p.name == "coast-0.25"
+    assert make_policy("coast-0.6").name == "coast" == CoastRegen(0.6).name  # one name per strategy
+    p.bind(spec, 1)
+    for _ in range(60):
+        a = p.act(make_obs(spec, 1, vehicle_speed_mps=20.0))[0, 0]
+    np.testing.assert_allclose(a, coast_target(1) * 0.25 / 0.6, rtol=1e-9)  # m a r / peak at a = 0.25 m/s^2
+    for bad in ("coast-0", "coast--0.2", "coast-x", "coast-nan"):
+        with pytest.raises(ValueError, match="deceleration of 'coast-<decel>'"):
+            make_policy(bad)
+
+
 def test_coast_regen_is_zero_on_the_throttle_and_ramps_out_when_it_is_pressed():
     spec = make_spec(1)
     p = CoastRegen().bind(spec, 1)
