@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -43,6 +44,7 @@ __all__ = [
     "ProportionalRegen",
     "RandomToggle",
     "RegenUnderThrottle",
+    "RetarderRegen",
     "SlipRampOut",
     "SpeedScheduledRegen",
     "WithheldUnderThrottle",
@@ -278,10 +280,44 @@ class CoastRegen(_Strategy):
         # coasting: ramp in; throttle pressed (or NaN): ramp out; braking with the throttle released: hold
         step = np.where(coasting, self._step, np.where(off_throttle, 0.0, -self._step))
         np.clip(self.level + step, 0.0, 1.0, out=self.level)
-        fade = _fade(self._column(obs, "vehicle_speed_mps"), self.fade_speed_mps, self.min_speed_mps)
-        share = (self.target_wheel_torque_nm / self._n_motors) * self.level * fade  # (N,) per motor
+        speed = self._column(obs, "vehicle_speed_mps")
+        fade = _fade(speed, self.fade_speed_mps, self.min_speed_mps)
+        share = (self._target_nm(speed) / self._n_motors) * self.level * fade  # (N,) per motor
         avail = np.maximum(self._motor_columns(obs, "regen_available_nm"), 0.0)
         return _finish(np.minimum(share[:, None], avail) / self._peak)
+
+    def _target_nm(self, speed_mps: np.ndarray) -> np.ndarray | float:
+        """The wheel torque of the coast deceleration (N m, all motors together)."""
+        return self.target_wheel_torque_nm
+
+
+class RetarderRegen(CoastRegen):
+    """Coast regen whose deceleration grows with speed, like a retarder: decel = c * v.
+
+    Description:
+        CoastRegen (the same gating on both pedals, ramp, low-speed fade and caps) with the target
+        deceleration `decel_per_speed_per_s` * vehicle speed instead of a constant. Recovered power is
+        F v = m c v^2 while the added deceleration's square, which the feel metric counts, is (c v)^2:
+        spending a deceleration budget where the car is fast recovers more per unit of feel (at a fixed RMS
+        of the added deceleration, energy is largest with it proportional to speed; Cauchy-Schwarz).
+
+    Arguments:
+        decel_per_speed_per_s: c, added deceleration per speed (> 0, 1/s; 0.0133 gives 0.2 m/s^2 at 15 m/s).
+        the keyword arguments of CoastRegen but decel_mps2.
+    """
+
+    name = "retarder"
+
+    def __init__(self, decel_per_speed_per_s: float = 0.0133, **kw: Any) -> None:
+        if "decel_mps2" in kw:
+            raise TypeError("RetarderRegen takes decel_per_speed_per_s, not decel_mps2")
+        self.decel_per_speed_per_s = check_number("decel_per_speed_per_s", decel_per_speed_per_s, gt=0.0)
+        super().__init__(**kw)
+        self.name = f"retarder-{self.decel_per_speed_per_s:g}"
+
+    def _target_nm(self, speed_mps: np.ndarray) -> np.ndarray:
+        return (self.spec.vehicle_mass_kg * self.decel_per_speed_per_s * self.spec.wheel_radius_m
+                * np.maximum(np.nan_to_num(speed_mps, nan=0.0), 0.0))
 
 
 class SpeedScheduledRegen(_Strategy):
@@ -708,12 +744,14 @@ _PARAMETRISED = ((re.compile(r"proportional-(.+)"), ProportionalRegen,
                  (re.compile(r"constant-(.+)"), ConstantRegen,
                   "the level of 'constant-<level>' must be a number in [0, 1]"),
                  (re.compile(r"coast-(.+)"), CoastRegen,
-                  "the deceleration of 'coast-<decel>' must be a number > 0 (m/s^2)"))
+                  "the deceleration of 'coast-<decel>' must be a number > 0 (m/s^2)"),
+                 (re.compile(r"retarder-(.+)"), RetarderRegen,
+                  "the deceleration per speed of 'retarder-<c>' must be a number > 0 (1/s)"))
 
 
 def _known_names() -> str:
     return (f"{sorted(BASELINES) + sorted(NEGATIVE_CONTROLS)}, 'proportional-<k>', 'constant-<level>', "
-            "'coast-<decel>', each "
+            "'coast-<decel>', 'retarder-<c>', each "
             "optionally followed by "
             f"{['+' + w for w in _WRAPPERS]} suffixes")
 
@@ -724,7 +762,7 @@ def make_policy(name: str) -> Policy:
     Description:
         Knows the names of BASELINES and NEGATIVE_CONTROLS, "proportional-<k>" for any k >= 0,
         "constant-<level>" for any level in [0, 1], "coast-<decel>" (CoastRegen at decel_mps2 > 0; "coast" is
-        0.6 m/s^2), and the wrapper suffixes "+slip" (SlipRampOut), "+panic"
+        0.6 m/s^2), "retarder-<c>" (RetarderRegen, c in 1/s), and the wrapper suffixes "+slip" (SlipRampOut), "+panic"
         (PanicRampOut), "+no-throttle" (WithheldUnderThrottle), "+braking-only" (BrakingOnly) and
         "+lift-off-only" (LiftOffOnly), applied
         left to right, so "proportional-0.3+slip+panic" is PanicRampOut(SlipRampOut(ProportionalRegen(0.3))).

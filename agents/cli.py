@@ -72,10 +72,12 @@ def _cmd_pareto(a: argparse.Namespace) -> int:
     weights = [float(w) for w in a.weights.split(",") if w.strip()] if a.weights else []
     gains = [float(k) for k in a.gains.split(",") if k.strip()]
     coast = [float(d) for d in a.coast_decels.split(",") if d.strip()]
+    retarders = [float(c) for c in a.retarders.split(",") if c.strip()]
     res = run_pareto(car=a.car, suite=a.suite, weights=weights, n_timesteps=a.n_timesteps, algo=a.algo,
                      gains=gains, backend=a.backend, address=a.address, out=a.out, seed=a.seed,
                      feel_metric=a.feel_metric, energy_metric=a.energy_metric, workers=a.workers,
-                     progress=not (a.quiet or a.json), format=a.format, coast_decels=coast)
+                     progress=not (a.quiet or a.json), format=a.format, coast_decels=coast,
+                     retarders=retarders)
     if a.json:
         print(json.dumps(res.as_dict()))
         return 0
@@ -86,7 +88,12 @@ def _cmd_pareto(a: argparse.Namespace) -> int:
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """Add train, zoo and pareto to the `regen` subparsers."""
-    from agents.pareto import DEFAULT_COAST_DECELS_MPS2, DEFAULT_ENERGY_METRIC, DEFAULT_FEEL_METRIC
+    from agents.pareto import (
+        DEFAULT_COAST_DECELS_MPS2,
+        DEFAULT_ENERGY_METRIC,
+        DEFAULT_FEEL_METRIC,
+        DEFAULT_RETARDERS_PER_S,
+    )
     from agents.train import ALGOS
 
     t = sub.add_parser("train", help="train a strategy with stable-baselines3 (rl-zoo3 conventions)")
@@ -139,6 +146,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="proportional gains of the baseline sweep")
     p.add_argument("--coast-decels", default=",".join(f"{d:g}" for d in DEFAULT_COAST_DECELS_MPS2),
                    help="coast decelerations (m/s^2) of the baseline sweep ('' for none)")
+    p.add_argument("--retarders", default=",".join(f"{c:g}" for c in DEFAULT_RETARDERS_PER_S),
+                   help="retarder decelerations per speed (1/s) of the baseline sweep ('' for none)")
     p.add_argument("--feel-metric", default=DEFAULT_FEEL_METRIC,
                    help="the pedal-feel axis (a lower-is-better metric; default: the deceleration's RMS deviation "
                         "from the car's own at the brake pedal and off both pedals)")

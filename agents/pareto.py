@@ -2,11 +2,11 @@
 
 A sweep of pedal-feel weights is trained (each factor w scales the reward's pedal-feel weights,
 decel_error_per_mps2_sq_s and jerk_per_mps3_sq_s), on local processes or on Ray Tune; the trained policies,
-the car's zoo models and the baselines (the proportional gain and the coast deceleration swept,
-speed-scheduled, no-regen) are then evaluated together on held-out drives (one batched rollout,
-regen_env.evaluate). Two fronts are drawn: the baselines' and the learned strategies' (trained and zoo);
-each point is marked dominated or not (against all valid points), and each front gets its hypervolume
-against one reference point.
+the car's zoo models and the baselines (the proportional gain, the coast deceleration and the retarder's
+deceleration per speed swept, speed-scheduled, no-regen) are then evaluated together on held-out drives (one
+batched rollout, regen_env.evaluate). Two fronts are drawn: the baselines' and the learned strategies'
+(trained and zoo); each point is marked dominated or not (against all valid points), and each front gets its
+hypervolume against one reference point.
 """
 
 from __future__ import annotations
@@ -32,6 +32,9 @@ DEFAULT_FEEL_METRIC = "feel_deviation_mps2"
 # the coast deceleration swept like the proportional gain: coast at 0.6 m/s^2 alone left the baseline front
 # low, while on the thesis car coast at 0.25 saves 21.6 % at 0.207 m/s^2 against proportional-0.4's 14.5 % at 0.223
 DEFAULT_COAST_DECELS_MPS2 = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
+# and coast regen that grows with speed (agents.baselines.RetarderRegen): more energy per unit of feel than
+# either (thesis car, held out: retarder-0.02 25.0 % at 0.219 m/s^2)
+DEFAULT_RETARDERS_PER_S = (0.005, 0.01, 0.015, 0.02, 0.03)
 
 
 # ------------------------------------------------------------------------------------------ fronts
@@ -211,13 +214,15 @@ class ParetoResult:
         return "\n".join(lines)
 
 
-def baseline_policies(gains: Sequence[float], coast_decels: Sequence[float] = DEFAULT_COAST_DECELS_MPS2) -> list[str]:
-    """no-regen, the proportional sweep, the coast sweep ("coast" is 0.6 m/s^2), coast released at the brake
-    pedal (the trivial strategy that a feel axis blind to lift-off rated perfect) and speed-scheduled."""
-    from agents.baselines import CoastRegen
+def baseline_policies(gains: Sequence[float], coast_decels: Sequence[float] = DEFAULT_COAST_DECELS_MPS2,
+                      retarders: Sequence[float] = DEFAULT_RETARDERS_PER_S) -> list[str]:
+    """no-regen, the proportional sweep, the coast sweep ("coast" is 0.6 m/s^2), the retarder sweep, coast
+    released at the brake pedal (the trivial strategy that a feel axis blind to lift-off rated perfect) and
+    speed-scheduled."""
+    from agents.baselines import CoastRegen, RetarderRegen
 
     return ["no-regen", *(f"proportional-{k:g}" for k in gains), *(CoastRegen(d).name for d in coast_decels),
-            "coast+lift-off-only", "speed-scheduled"]
+            *(RetarderRegen(c).name for c in retarders), "coast+lift-off-only", "speed-scheduled"]
 
 
 def score(summary: list[dict], kinds: dict[str, str], feel_metric: str, energy_metric: str) -> tuple[list, dict, dict]:
@@ -305,7 +310,8 @@ def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Seque
                workers: int = 1, progress: bool = True, format: str = "auto", n_envs: int | None = None,
                hyperparams: dict[str, Any] | None = None, zoo: bool = True,
                control_period_s: float | None = None,
-               coast_decels: Sequence[float] = DEFAULT_COAST_DECELS_MPS2) -> ParetoResult:
+               coast_decels: Sequence[float] = DEFAULT_COAST_DECELS_MPS2,
+               retarders: Sequence[float] = DEFAULT_RETARDERS_PER_S) -> ParetoResult:
     """Train the weight sweep, evaluate it with the zoo and the baselines on the suite, score and plot."""
     from agents.modelzoo import zoo_model_for
     from agents.train import ENV_IDS
@@ -322,6 +328,9 @@ def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Seque
     for d in coast_decels:
         if not (math.isfinite(d) and d > 0):
             raise ValueError(f"--coast-decels: {d!r} is not a deceleration > 0 (m/s^2)")
+    for c in retarders:
+        if not (math.isfinite(c) and c > 0):
+            raise ValueError(f"--retarders: {c!r} is not a deceleration per speed > 0 (1/s)")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {str(out)!r} is a file: expected a directory")
@@ -344,7 +353,7 @@ def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Seque
         policies.append(p)
         kinds[z] = "zoo"
         periods.append(p.meta.get("control_period_s"))
-    for b in baseline_policies(gains, coast_decels):
+    for b in baseline_policies(gains, coast_decels, retarders):
         policies.append(b)
         kinds[b] = "baseline"
     if control_period_s is None:

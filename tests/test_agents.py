@@ -21,6 +21,7 @@ from agents import (
     ProportionalRegen,
     RandomToggle,
     RegenUnderThrottle,
+    RetarderRegen,
     SlipRampOut,
     SpeedScheduledRegen,
     WithheldUnderThrottle,
@@ -72,7 +73,7 @@ def all_policies() -> list:
     return [factory() for factory in BASELINES.values()] + [
         RandomToggle(), SlipRampOut(CoastRegen()), PanicRampOut(SpeedScheduledRegen()), ConstantRegen(),
         RegenUnderThrottle(), WithheldUnderThrottle(ConstantRegen(0.7)), BrakingOnly(CoastRegen()),
-        LiftOffOnly(CoastRegen()), PanicRampOut(SlipRampOut(ProportionalRegen())),
+        LiftOffOnly(CoastRegen()), PanicRampOut(SlipRampOut(ProportionalRegen())), RetarderRegen(),
         make_policy("proportional-0.3+panic")]
 
 
@@ -199,6 +200,27 @@ def test_coast_level_is_a_make_policy_name_and_sets_the_coast_target():
     for bad in ("coast-0", "coast--0.2", "coast-x", "coast-nan"):
         with pytest.raises(ValueError, match="deceleration of 'coast-<decel>'"):
             make_policy(bad)
+
+
+def test_retarder_decelerates_in_proportion_to_speed_with_the_coast_gating():
+    spec = make_spec(2)
+    p = make_policy("retarder-0.02")
+    assert isinstance(p, RetarderRegen) and p.name == "retarder-0.02" and make_policy(p.name).name == p.name
+    p.bind(spec, 3)
+    v = np.array([5.0, 10.0, 20.0])
+    for _ in range(60):
+        a = p.act(make_obs(spec, 3, vehicle_speed_mps=v))
+    # m (c v) r at the wheels, half per motor: 0.1, 0.2 and 0.4 m/s^2, i.e. the 0.6 m/s^2 coast target scaled
+    np.testing.assert_allclose(a, np.repeat((coast_target(2) * 0.02 * v / 0.6)[:, None], 2, axis=1), rtol=1e-9)
+    assert np.all(p.act(make_obs(spec, 3, vehicle_speed_mps=v, throttle=0.3)) < a)  # ramps out on the throttle
+    slow = RetarderRegen(0.02).bind(spec, 1)
+    for _ in range(60):
+        assert slow.act(make_obs(spec, 1, vehicle_speed_mps=1.0))[0, 0] == 0.0  # faded out at a stop
+    for bad in ("retarder-0", "retarder-x"):
+        with pytest.raises(ValueError, match="per speed of 'retarder-<c>'"):
+            make_policy(bad)
+    with pytest.raises(TypeError, match="decel_per_speed_per_s"):
+        RetarderRegen(decel_mps2=0.3)
 
 
 def test_coast_regen_is_zero_on_the_throttle_and_ramps_out_when_it_is_pressed():
