@@ -266,7 +266,8 @@ def targets(points: list[dict], baseline: str = "proportional-0.4", margin: floa
     and >= margin more energy than `baseline` at equal or better feel, without
     consuming more than it (a gross energy axis such as recovered_share can rise with consumption: braking
     harder and driving to make it up; a point whose rows lack consumption is judged without it). The energy
-    ratio needs the baseline's energy above 0; it is None otherwise and the 10 % target is not met."""
+    ratio needs the baseline's energy above 0; it is None otherwise and the 10 % target is not met.
+    `dominated_by_baselines_less_safe` names the dominating baselines that fail that safety rule themselves."""
     base = next((p for p in points if p["name"] == baseline), None)
     baselines = [p for p in points if p["kind"] == "baseline" and p["valid"]]
     out: dict[str, Any] = {}
@@ -292,6 +293,10 @@ def targets(points: list[dict], baseline: str = "proportional-0.4", margin: floa
         entry: dict[str, Any] = {"valid": p["valid"], "dominated_by_baselines": dominated_by}
         if base is not None:
             entry["safety_no_worse_than_" + baseline] = safety_no_worse(p["metrics"], base["metrics"])
+            # dominance is on energy and feel alone (the issue's rule); which of those baselines buy it unsafely
+            entry["dominated_by_baselines_less_safe"] = [
+                b["name"] for b in baselines if b["name"] in dominated_by
+                and not safety_no_worse(b["metrics"], base["metrics"])]
             entry["energy_vs_" + baseline] = (p["energy"] / base["energy"] - 1.0) if base["energy"] > 0 else None
             entry["feel_no_worse"] = p["feel"] <= base["feel"]
             c_p, c_b = (float(x["metrics"].get("consumption_kwh_per_100km", math.nan)) for x in (p, base))

@@ -57,6 +57,7 @@ def test_score_fronts_dominance_invalid_and_targets():
     assert hv["baselines"] == pytest.approx(hypervolume([0.3, 0.5, 0.8], [0.0, 20.0, 30.0], 0.945, 0.0))
     t = targets(pts)
     assert t["ppo-a"]["dominated_by_baselines"] == [] and t["ppo-b"]["dominated_by_baselines"] == ["proportional-0.8"]
+    assert t["ppo-b"]["dominated_by_baselines_less_safe"] == []  # proportional-0.8 is as safe as the baseline
     assert t["ppo-a"]["energy_vs_proportional-0.4"] == pytest.approx(0.15)
     assert t["ppo-a"]["target_10pct_met"] and not t["ppo-b"]["target_10pct_met"]
     assert not t["ppo-c"]["target_10pct_met"]  # invalid runs never meet a target
@@ -85,6 +86,12 @@ def test_score_fronts_dominance_invalid_and_targets():
     t = targets(score(rows, kinds, "pedal_map_deviation_mps2", "recovered_share")[0])
     key = "safety_no_worse_than_proportional-0.4"
     assert t["ppo-g"][key] and not t["ppo-h"][key]
+    # a baseline that dominates on energy and feel by braking the rear harder is named as the less safe one
+    more = [*rows, _row("retarder-0.02", 0.4, 30.0, rear_excess=0.519)]
+    t = targets(score(more, {**kinds, "retarder-0.02": "baseline"}, "pedal_map_deviation_mps2",
+                      "recovered_share")[0])
+    assert t["ppo-g"]["dominated_by_baselines"] == ["retarder-0.02"]
+    assert t["ppo-g"]["dominated_by_baselines_less_safe"] == ["retarder-0.02"]
     rows = [r for r in rows if r["policy"] != "no-regen"]  # without the car alone: the baseline's figure decides
     t = targets(score(rows, kinds, "pedal_map_deviation_mps2", "recovered_share")[0])
     assert not t["ppo-g"][key]
