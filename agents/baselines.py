@@ -46,6 +46,7 @@ __all__ = [
     "RegenUnderThrottle",
     "RetarderRegen",
     "SlipRampOut",
+    "SpeedGainRegen",
     "SpeedScheduledRegen",
     "WithheldUnderThrottle",
     "make_policy",
@@ -214,8 +215,37 @@ class ProportionalRegen(_Strategy):
         self._gain = self.k / self._n_motors / self._peak  # (n_motors,)
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
-        t_oem = self._column(obs, "oem_brake_torque_nm")
+        t_oem = self._column(obs, "oem_brake_torque_nm") * self._speed_factor(obs)
         return _finish(t_oem[:, None] * self._gain)
+
+    def _speed_factor(self, obs: np.ndarray) -> np.ndarray | float:
+        return 1.0
+
+
+class SpeedGainRegen(ProportionalRegen):
+    """Proportional regen whose gain grows with speed: regen torque = c * v * oem_brake_torque_nm.
+
+    Description:
+        ProportionalRegen (regen only where the driver's friction brakes act, so on a rear-driven car it never
+        brakes the rear axle alone) with the gain c times the vehicle speed instead of a constant. The added
+        deceleration's square is what the feel metric counts and its recovered power grows with v, so at a
+        fixed RMS of the added deceleration the energy is largest with the gain proportional to speed
+        (Cauchy-Schwarz; the retarder's argument, applied to the driver's braking).
+
+    Arguments:
+        c: regen torque per OEM brake torque per speed (> 0, s/m; 0.04 gives proportional-0.4 at 10 m/s).
+    """
+
+    def __init__(self, c: float = 0.04) -> None:
+        self.c_s_per_m = check_number("c", c, gt=0.0)
+        super().__init__(1.0)
+        self.name = f"speed-gain-{self.c_s_per_m:g}"
+
+    def _signals(self, spec: ControlSpec) -> list[str]:
+        return ["oem_brake_torque_nm", "vehicle_speed_mps"]
+
+    def _speed_factor(self, obs: np.ndarray) -> np.ndarray:
+        return self.c_s_per_m * np.maximum(np.nan_to_num(self._column(obs, "vehicle_speed_mps"), nan=0.0), 0.0)
 
 
 COAST_DEFAULT_DECEL_MPS2 = 0.6  # "coast"; any other level is named "coast-<decel>"
@@ -745,13 +775,15 @@ _PARAMETRISED = ((re.compile(r"proportional-(.+)"), ProportionalRegen,
                   "the level of 'constant-<level>' must be a number in [0, 1]"),
                  (re.compile(r"coast-(.+)"), CoastRegen,
                   "the deceleration of 'coast-<decel>' must be a number > 0 (m/s^2)"),
+                 (re.compile(r"speed-gain-(.+)"), SpeedGainRegen,
+                  "the gain per speed of 'speed-gain-<c>' must be a number > 0 (s/m)"),
                  (re.compile(r"retarder-(.+)"), RetarderRegen,
                   "the deceleration per speed of 'retarder-<c>' must be a number > 0 (1/s)"))
 
 
 def _known_names() -> str:
     return (f"{sorted(BASELINES) + sorted(NEGATIVE_CONTROLS)}, 'proportional-<k>', 'constant-<level>', "
-            "'coast-<decel>', 'retarder-<c>', each "
+            "'coast-<decel>', 'retarder-<c>', 'speed-gain-<c>', each "
             "optionally followed by "
             f"{['+' + w for w in _WRAPPERS]} suffixes")
 
@@ -762,7 +794,8 @@ def make_policy(name: str) -> Policy:
     Description:
         Knows the names of BASELINES and NEGATIVE_CONTROLS, "proportional-<k>" for any k >= 0,
         "constant-<level>" for any level in [0, 1], "coast-<decel>" (CoastRegen at decel_mps2 > 0; "coast" is
-        0.6 m/s^2), "retarder-<c>" (RetarderRegen, c in 1/s), and the wrapper suffixes "+slip" (SlipRampOut), "+panic"
+        0.6 m/s^2), "retarder-<c>" (RetarderRegen, c in 1/s), "speed-gain-<c>" (SpeedGainRegen, c in s/m),
+        and the wrapper suffixes "+slip" (SlipRampOut), "+panic"
         (PanicRampOut), "+no-throttle" (WithheldUnderThrottle), "+braking-only" (BrakingOnly) and
         "+lift-off-only" (LiftOffOnly), applied
         left to right, so "proportional-0.3+slip+panic" is PanicRampOut(SlipRampOut(ProportionalRegen(0.3))).

@@ -73,11 +73,12 @@ def _cmd_pareto(a: argparse.Namespace) -> int:
     gains = [float(k) for k in a.gains.split(",") if k.strip()]
     coast = [float(d) for d in a.coast_decels.split(",") if d.strip()]
     retarders = [float(c) for c in a.retarders.split(",") if c.strip()]
+    speed_gains = [float(c) for c in a.speed_gains.split(",") if c.strip()]
     res = run_pareto(car=a.car, suite=a.suite, weights=weights, n_timesteps=a.n_timesteps, algo=a.algo,
                      gains=gains, backend=a.backend, address=a.address, out=a.out, seed=a.seed,
                      feel_metric=a.feel_metric, energy_metric=a.energy_metric, workers=a.workers,
                      progress=not (a.quiet or a.json), format=a.format, coast_decels=coast,
-                     retarders=retarders)
+                     retarders=retarders, speed_gains=speed_gains)
     if a.json:
         print(json.dumps(res.as_dict()))
         return 0
@@ -93,6 +94,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         DEFAULT_ENERGY_METRIC,
         DEFAULT_FEEL_METRIC,
         DEFAULT_RETARDERS_PER_S,
+        DEFAULT_SPEED_GAINS_S_PER_M,
     )
     from agents.train import ALGOS
 
@@ -148,6 +150,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="coast decelerations (m/s^2) of the baseline sweep ('' for none)")
     p.add_argument("--retarders", default=",".join(f"{c:g}" for c in DEFAULT_RETARDERS_PER_S),
                    help="retarder decelerations per speed (1/s) of the baseline sweep ('' for none)")
+    p.add_argument("--speed-gains", default=",".join(f"{c:g}" for c in DEFAULT_SPEED_GAINS_S_PER_M),
+                   help="proportional gains per speed (s/m) of the baseline sweep ('' for none)")
     p.add_argument("--feel-metric", default=DEFAULT_FEEL_METRIC,
                    help="the pedal-feel axis (a lower-is-better metric; default: the deceleration's RMS deviation "
                         "from the car's own at the brake pedal and off both pedals)")

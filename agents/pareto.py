@@ -2,11 +2,11 @@
 
 A sweep of pedal-feel weights is trained (each factor w scales the reward's pedal-feel weights,
 decel_error_per_mps2_sq_s and jerk_per_mps3_sq_s), on local processes or on Ray Tune; the trained policies,
-the car's zoo models and the baselines (the proportional gain, the coast deceleration and the retarder's
-deceleration per speed swept, speed-scheduled, no-regen) are then evaluated together on held-out drives (one
-batched rollout, regen_env.evaluate). Two fronts are drawn: the baselines' and the learned strategies'
-(trained and zoo); each point is marked dominated or not (against all valid points), and each front gets its
-hypervolume against one reference point.
+the car's zoo models and the baselines (the proportional gain, its gain per speed, the coast deceleration and
+the retarder's deceleration per speed swept, speed-scheduled, no-regen) are then evaluated together on
+held-out drives (one batched rollout, regen_env.evaluate). Two fronts are drawn: the baselines' and the
+learned strategies' (trained and zoo); each point is marked dominated or not (against all valid points), and
+each front gets its hypervolume against one reference point.
 """
 
 from __future__ import annotations
@@ -35,6 +35,9 @@ DEFAULT_COAST_DECELS_MPS2 = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
 # and coast regen that grows with speed (agents.baselines.RetarderRegen): more energy per unit of feel than
 # either (thesis car, held out: retarder-0.02 25.0 % at 0.219 m/s^2)
 DEFAULT_RETARDERS_PER_S = (0.005, 0.01, 0.015, 0.02, 0.03)
+# the same argument at the driver's braking (agents.baselines.SpeedGainRegen): regen only where the friction
+# brakes act, so a rear-driven car never brakes the rear axle alone
+DEFAULT_SPEED_GAINS_S_PER_M = (0.01, 0.02, 0.04, 0.06)
 
 
 # ------------------------------------------------------------------------------------------ fronts
@@ -215,14 +218,16 @@ class ParetoResult:
 
 
 def baseline_policies(gains: Sequence[float], coast_decels: Sequence[float] = DEFAULT_COAST_DECELS_MPS2,
-                      retarders: Sequence[float] = DEFAULT_RETARDERS_PER_S) -> list[str]:
-    """no-regen, the proportional sweep, the coast sweep ("coast" is 0.6 m/s^2), the retarder sweep, coast
-    released at the brake pedal (the trivial strategy that a feel axis blind to lift-off rated perfect) and
-    speed-scheduled."""
-    from agents.baselines import CoastRegen, RetarderRegen
+                      retarders: Sequence[float] = DEFAULT_RETARDERS_PER_S,
+                      speed_gains: Sequence[float] = DEFAULT_SPEED_GAINS_S_PER_M) -> list[str]:
+    """no-regen, the proportional sweep, the speed-gain sweep, the coast sweep ("coast" is 0.6 m/s^2), the
+    retarder sweep, coast released at the brake pedal (the trivial strategy that a feel axis blind to lift-off
+    rated perfect) and speed-scheduled."""
+    from agents.baselines import CoastRegen, RetarderRegen, SpeedGainRegen
 
-    return ["no-regen", *(f"proportional-{k:g}" for k in gains), *(CoastRegen(d).name for d in coast_decels),
-            *(RetarderRegen(c).name for c in retarders), "coast+lift-off-only", "speed-scheduled"]
+    return ["no-regen", *(f"proportional-{k:g}" for k in gains), *(SpeedGainRegen(c).name for c in speed_gains),
+            *(CoastRegen(d).name for d in coast_decels), *(RetarderRegen(c).name for c in retarders),
+            "coast+lift-off-only", "speed-scheduled"]
 
 
 def score(summary: list[dict], kinds: dict[str, str], feel_metric: str, energy_metric: str) -> tuple[list, dict, dict]:
@@ -316,7 +321,8 @@ def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Seque
                hyperparams: dict[str, Any] | None = None, zoo: bool = True,
                control_period_s: float | None = None,
                coast_decels: Sequence[float] = DEFAULT_COAST_DECELS_MPS2,
-               retarders: Sequence[float] = DEFAULT_RETARDERS_PER_S) -> ParetoResult:
+               retarders: Sequence[float] = DEFAULT_RETARDERS_PER_S,
+               speed_gains: Sequence[float] = DEFAULT_SPEED_GAINS_S_PER_M) -> ParetoResult:
     """Train the weight sweep, evaluate it with the zoo and the baselines on the suite, score and plot."""
     from agents.modelzoo import zoo_model_for
     from agents.train import ENV_IDS
@@ -336,6 +342,9 @@ def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Seque
     for c in retarders:
         if not (math.isfinite(c) and c > 0):
             raise ValueError(f"--retarders: {c!r} is not a deceleration per speed > 0 (1/s)")
+    for c in speed_gains:
+        if not (math.isfinite(c) and c > 0):
+            raise ValueError(f"--speed-gains: {c!r} is not a gain per speed > 0 (s/m)")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {str(out)!r} is a file: expected a directory")
@@ -358,7 +367,7 @@ def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Seque
         policies.append(p)
         kinds[z] = "zoo"
         periods.append(p.meta.get("control_period_s"))
-    for b in baseline_policies(gains, coast_decels, retarders):
+    for b in baseline_policies(gains, coast_decels, retarders, speed_gains):
         policies.append(b)
         kinds[b] = "baseline"
     if control_period_s is None:

@@ -23,6 +23,7 @@ from agents import (
     RegenUnderThrottle,
     RetarderRegen,
     SlipRampOut,
+    SpeedGainRegen,
     SpeedScheduledRegen,
     WithheldUnderThrottle,
     make_policy,
@@ -74,6 +75,7 @@ def all_policies() -> list:
         RandomToggle(), SlipRampOut(CoastRegen()), PanicRampOut(SpeedScheduledRegen()), ConstantRegen(),
         RegenUnderThrottle(), WithheldUnderThrottle(ConstantRegen(0.7)), BrakingOnly(CoastRegen()),
         LiftOffOnly(CoastRegen()), PanicRampOut(SlipRampOut(ProportionalRegen())), RetarderRegen(),
+        SpeedGainRegen(),
         make_policy("proportional-0.3+panic")]
 
 
@@ -166,6 +168,20 @@ def test_proportional_normalises_each_motor_by_its_own_peak_and_clips():
     np.testing.assert_allclose(a[0], [0.2, 0.1], rtol=1e-12)
     np.testing.assert_array_equal(a[1], [1.0, 1.0])
     np.testing.assert_array_equal(a[2], [0.0, 0.0])
+
+
+def test_speed_gain_is_c_times_speed_times_oem_torque():
+    spec = make_spec(2)
+    v = np.array([0.0, 5.0, 10.0, 30.0, np.nan])
+    t_oem = np.array([500.0, 500.0, 500.0, 500.0, 500.0])
+    p = make_policy("speed-gain-0.04")
+    assert isinstance(p, SpeedGainRegen) and p.name == "speed-gain-0.04" and make_policy(p.name).name == p.name
+    a = p.bind(spec, 5).act(make_obs(spec, 5, vehicle_speed_mps=v, oem_brake_torque_nm=t_oem))
+    expected = 0.04 * np.nan_to_num(v) * 500.0 / 2 / PEAK_NM  # proportional-0.4 at 10 m/s; none at rest or NaN
+    np.testing.assert_allclose(a, np.repeat(expected[:, None], 2, axis=1), rtol=1e-6)
+    assert np.all(p.act(make_obs(spec, 5, vehicle_speed_mps=20.0, oem_brake_torque_nm=0.0)) == 0.0)
+    with pytest.raises(ValueError, match="per speed of 'speed-gain-<c>'"):
+        make_policy("speed-gain-0")
 
 
 def coast_target(n_motors: int) -> float:

@@ -125,13 +125,13 @@ def test_suite_from_folders_of_traces_and_measured_logs(tmp_path):
 def test_pareto_end_to_end_on_a_folder(tmp_path):
     res = run_pareto(car="saab-93-ehb", suite=str(_trace_folder(tmp_path)), weights=[], gains=[0.2, 0.4],
                      out=tmp_path / "out", zoo=False, progress=False, coast_decels=[0.3, 0.6],
-                     retarders=[0.02])
+                     retarders=[0.02], speed_gains=[0.04])
     names = [p["name"] for p in res.points]
-    assert names == ["no-regen", "proportional-0.2", "proportional-0.4", "coast-0.3", "coast", "retarder-0.02",
-                     "coast+lift-off-only", "speed-scheduled"]
+    assert names == ["no-regen", "proportional-0.2", "proportional-0.4", "speed-gain-0.04", "coast-0.3", "coast",
+                     "retarder-0.02", "coast+lift-off-only", "speed-scheduled"]
     assert res.plot_path.is_file() and res.plot_path.stat().st_size > 10_000
     saved = json.loads(res.json_path.read_text())
-    assert saved["feel_metric"] == "feel_deviation_mps2" and len(saved["points"]) == 8
+    assert saved["feel_metric"] == "feel_deviation_mps2" and len(saved["points"]) == 9
     assert saved["energy_metric"] == "energy_saved_share"  # net of the propulsion braking causes
     front = [p for p in res.points if p["on_front"]]
     assert front and all(not p["dominated"] for p in front)
@@ -150,6 +150,8 @@ def test_pareto_cli_misuse_is_one_line_and_exit_2(tmp_path, capsys):
     assert "--coast-decels: 0.0 is not a deceleration > 0" in capsys.readouterr().err
     assert main(["pareto", "--retarders", "-0.01", "--weights", "", "--out", str(tmp_path)]) == 2
     assert "--retarders: -0.01 is not a deceleration per speed > 0" in capsys.readouterr().err
+    assert main(["pareto", "--speed-gains", "nan", "--weights", "", "--out", str(tmp_path)]) == 2
+    assert "--speed-gains: nan is not a gain per speed > 0" in capsys.readouterr().err
 
 
 def test_ray_tune_two_trial_sweep_on_a_local_ray(tmp_path):
