@@ -384,6 +384,23 @@ def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Seque
     return res
 
 
+def _baseline_families(points: list[dict]) -> dict[str, list[dict]]:
+    """Baselines swept over one number ("proportional-0.2", "proportional-0.4", ...) by rule, where >= 2."""
+    fam: dict[str, list[dict]] = {}
+    for p in points:
+        head, _, level = p["name"].rpartition("-")
+        if p["kind"] == "baseline" and p["valid"] and head and "+" not in p["name"]:
+            try:
+                float(level)
+            except ValueError:
+                continue
+            fam.setdefault(head, []).append(p)
+    for p in points:  # a rule's default level is its bare name ("coast" is coast at 0.6 m/s^2)
+        if p["kind"] == "baseline" and p["valid"] and p["name"] in fam:
+            fam[p["name"]].append(p)
+    return {k: v for k, v in fam.items() if len(v) >= 2}
+
+
 def plot_pareto(res: ParetoResult, path: str | Path) -> Path:
     """Energy against pedal feel: baselines and learned points, both fronts as staircases, dominated points
     hollow, invalid runs grey."""
@@ -394,13 +411,20 @@ def plot_pareto(res: ParetoResult, path: str | Path) -> Path:
 
     colours = {"baseline": "C0", "trained": "C1", "zoo": "C2"}
     fig, ax = plt.subplots(figsize=(9, 6), constrained_layout=True)
+    families = _baseline_families(res.points)
+    for k, (family, members) in enumerate(sorted(families.items())):  # each swept rule as one line
+        members.sort(key=lambda p: p["feel"])
+        ax.plot([p["feel"] for p in members], [p["energy"] for p in members], color=f"C{3 + k}", lw=0.8,
+                alpha=0.7, zorder=2, label=f"{family}-<x> ({len(members)} levels)")
+    swept = {p["name"] for m in families.values() for p in m}
     for k, p in enumerate(res.points):
         c = colours[p["kind"]] if p["valid"] else "0.7"
         face = "none" if p["dominated"] else c
-        ax.scatter(p["feel"], p["energy"], s=60, edgecolors=c, facecolors=face, zorder=3,
-                   marker={"baseline": "o", "trained": "s", "zoo": "D"}[p["kind"]])
-        ax.annotate(p["name"], (p["feel"], p["energy"]), textcoords="offset points", xytext=(5, 5 - 11 * (k % 2)),
-                    fontsize=7, color=c)
+        ax.scatter(p["feel"], p["energy"], s=60 if p["kind"] != "baseline" else 36, edgecolors=c, facecolors=face,
+                   zorder=3, marker={"baseline": "o", "trained": "s", "zoo": "D"}[p["kind"]])
+        if p["name"] not in swept or p["name"] == "proportional-0.4":  # a swept rule is named in the legend
+            ax.annotate(p["name"], (p["feel"], p["energy"]), textcoords="offset points",
+                        xytext=(5, 5 - 11 * (k % 2)), fontsize=7, color=c)
     for name, c in (("baselines", "C0"), ("learned", "C1")):
         f = sorted((p for p in res.points if p.get("front") == name and p["on_front"]), key=lambda p: p["feel"])
         if not f:

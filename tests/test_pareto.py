@@ -9,7 +9,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.pareto import hypervolume, load_drives, nondominated, run_pareto, run_sweep, score, targets
+from agents.pareto import (
+    _baseline_families,
+    hypervolume,
+    load_drives,
+    nondominated,
+    run_pareto,
+    run_sweep,
+    score,
+    targets,
+)
 from regen_env.cli import main
 
 DATA = Path(__file__).parent / "data"
@@ -130,6 +139,8 @@ def test_pareto_end_to_end_on_a_folder(tmp_path):
     assert names == ["no-regen", "proportional-0.2", "proportional-0.4", "speed-gain-0.04", "coast-0.3", "coast",
                      "retarder-0.02", "coast+lift-off-only", "speed-scheduled"]
     assert res.plot_path.is_file() and res.plot_path.stat().st_size > 10_000
+    lines = {k: sorted(p["name"] for p in v) for k, v in _baseline_families(res.points).items()}
+    assert lines == {"proportional": ["proportional-0.2", "proportional-0.4"], "coast": ["coast", "coast-0.3"]}
     saved = json.loads(res.json_path.read_text())
     assert saved["feel_metric"] == "feel_deviation_mps2" and len(saved["points"]) == 9
     assert saved["energy_metric"] == "energy_saved_share"  # net of the propulsion braking causes
