@@ -384,6 +384,9 @@ def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Seque
     return res
 
 
+_LINE_COLOURS = ("C3", "C4", "C8", "C9", "C6", "C5")  # apart from the points' C0-C2
+
+
 def _baseline_families(points: list[dict]) -> dict[str, list[dict]]:
     """Baselines swept over one number ("proportional-0.2", "proportional-0.4", ...) by rule, where >= 2."""
     fam: dict[str, list[dict]] = {}
@@ -414,7 +417,7 @@ def plot_pareto(res: ParetoResult, path: str | Path) -> Path:
     families = _baseline_families(res.points)
     for k, (family, members) in enumerate(sorted(families.items())):  # each swept rule as one line
         members.sort(key=lambda p: p["feel"])
-        ax.plot([p["feel"] for p in members], [p["energy"] for p in members], color=f"C{3 + k}", lw=0.8,
+        ax.plot([p["feel"] for p in members], [p["energy"] for p in members], color=_LINE_COLOURS[k % 6], lw=0.9,
                 alpha=0.7, zorder=2, label=f"{family}-<x> ({len(members)} levels)")
     swept = {p["name"] for m in families.values() for p in m}
     for k, p in enumerate(res.points):
