@@ -96,10 +96,11 @@ HELD_OUT_CYCLES = ("hwfet", "us06", "nedc", "tsdc")
 TRAINING_CYCLES = ("wltc3b", "wltc3a", "udds", "ftp75")
 
 
-def training_pool(seed: int = 0, n_windows: int = 24, window_s: float = 100.0) -> list[Drive]:
+def training_pool(seed: int = 0, n_windows: int = 24, window_s: float = 100.0,
+                  manoeuvres: bool = True) -> list[Drive]:
     """The default training pool: seeded windows of the shipped training cycles (TRAINING_CYCLES; the
-    HELD_OUT_CYCLES never appear) and of synthetic cycles on random grades and dry or wet roads, plus panic
-    stops, stops on low friction, repeated stops and a long descent."""
+    HELD_OUT_CYCLES never appear) and of synthetic cycles on random grades and dry or wet roads, plus (with
+    `manoeuvres`) panic stops, stops on low friction, repeated stops and a long descent."""
     rng = np.random.default_rng([seed, 4242])
     names = TRAINING_CYCLES
     sources = [cycles.load_cycle(n) for n in names]
@@ -110,6 +111,8 @@ def training_pool(seed: int = 0, n_windows: int = 24, window_s: float = 100.0) -
         start = float(rng.uniform(0.0, max(src.duration_s - window_s, 0.0)))
         w = window(src, start, window_s)
         pool.append(Drive(with_grade(w, float(rng.uniform(-0.04, 0.04))), ("dry", "dry", "wet")))
+    if not manoeuvres:
+        return pool
     for v0 in (20.0, 27.0, 33.0):
         pool.append(Drive(cycles.panic_stop(v0), ("dry", "wet")))
     for road, dec in (("wet", 3.0), ("snow", 1.5), ("ice", 0.8)):
@@ -119,7 +122,7 @@ def training_pool(seed: int = 0, n_windows: int = 24, window_s: float = 100.0) -
     return pool
 
 
-SUITES = ("wltc", "standard", "low-mu", "held-out", "train")
+SUITES = ("wltc", "standard", "low-mu", "held-out", "train", "train-driving")
 
 
 def evaluation_suite(name: str = "standard", seed: int = 0) -> list[Drive]:
@@ -128,7 +131,9 @@ def evaluation_suite(name: str = "standard", seed: int = 0) -> list[Drive]:
     wltc: the WLTC class 3b on a dry road. standard: WLTC, UDDS, HWFET, a panic stop, stops on wet, snow
     and ice, repeated stops and a long descent. low-mu: stops on wet, snow, ice and a mu-split.
     held-out: the whole HELD_OUT_CYCLES (HWFET, US06, NEDC, the measured TSDC trip with its grade), dry, none
-    of which the training pool draws from. train: the training pool (seeded).
+    of which the training pool draws from. train: the training pool (seeded). train-driving: its driving
+    windows alone, without the manoeuvres (panic and low-friction stops, where the car alone is ~1 m/s^2 off
+    its pedal map and a return summed over the pool is mostly theirs).
     """
     if name == "held-out":
         return [Drive(cycles.load_cycle(n)) for n in HELD_OUT_CYCLES]
@@ -144,6 +149,8 @@ def evaluation_suite(name: str = "standard", seed: int = 0) -> list[Drive]:
                 + [Drive(cycles.repeated_stops(n_stops=5, dt_s=0.1)), Drive(cycles.downhill())])
     if name == "train":
         return training_pool(seed)
+    if name == "train-driving":
+        return training_pool(seed, manoeuvres=False)
     raise ValueError(f"suite {name!r}: expected one of {SUITES}")
 
 

@@ -14,7 +14,7 @@ from agents.train import ALGOS, HYPERPARAMS_DIR, algo_kwargs, find_model_files, 
 from agents.train import train as train_run
 from regen_env.envs import RegenBrakingVectorEnv
 from regen_env.sb3 import from_symmetric, to_symmetric
-from regen_env.scenarios import HELD_OUT_CYCLES, training_pool
+from regen_env.scenarios import HELD_OUT_CYCLES, evaluation_suite, training_pool
 
 TINY_PPO = {"n_steps": 32, "batch_size": 64, "n_epochs": 1}
 
@@ -53,6 +53,11 @@ def test_training_pool_holds_out_whole_cycles():
     for name in HELD_OUT_CYCLES:
         assert not any(name in s for s in sources), (name, sources)
     assert any("wltc" in s for s in sources)
+    driving = evaluation_suite("train-driving")
+    pool = training_pool(0)
+    assert [d.scenario.name for d in driving] == [d.scenario.name for d in pool[:24]]  # the same windows ...
+    assert len(pool) > len(driving) == 24  # ... without the manoeuvres
+    assert not any("panic" in d.scenario.name or "stop" in d.scenario.name for d in driving)
 
 
 def test_symmetric_action_map_is_affine_and_inverse():
