@@ -82,7 +82,9 @@ _DOC = """
 
 def _pool(suite: str | Sequence[Drive], seed: int | None) -> list[Drive]:
     if isinstance(suite, str):
-        return training_pool(0 if seed is None else seed) if suite == "train" else evaluation_suite(suite)
+        if suite in ("train", "train-flat"):  # seeded like the env
+            return training_pool(0 if seed is None else seed, flat_copies=suite == "train-flat")
+        return evaluation_suite(suite)
     return list(suite)
 
 

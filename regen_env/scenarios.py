@@ -97,20 +97,25 @@ TRAINING_CYCLES = ("wltc3b", "wltc3a", "udds", "ftp75")
 
 
 def training_pool(seed: int = 0, n_windows: int = 24, window_s: float = 100.0,
-                  manoeuvres: bool = True) -> list[Drive]:
+                  manoeuvres: bool = True, flat_copies: bool = False) -> list[Drive]:
     """The default training pool: seeded windows of the shipped training cycles (TRAINING_CYCLES; the
-    HELD_OUT_CYCLES never appear) and of synthetic cycles on random grades and dry or wet roads, plus (with
-    `manoeuvres`) panic stops, stops on low friction, repeated stops and a long descent."""
+    HELD_OUT_CYCLES never appear) and of synthetic cycles on random grades and dry or wet roads, with
+    `flat_copies` each window once more on a flat road (a policy trained on the graded windows alone learned
+    to regenerate mainly downhill), plus (with `manoeuvres`) panic stops, stops on low friction, repeated
+    stops and a long descent."""
     rng = np.random.default_rng([seed, 4242])
     names = TRAINING_CYCLES
     sources = [cycles.load_cycle(n) for n in names]
     sources += [cycles.synthetic_cycle(seed=int(s), duration_s=900.0) for s in rng.integers(0, 2**31, 4)]
-    pool = []
+    pool, flat = [], []
     for k in range(n_windows):
         src = sources[k % len(sources)]
         start = float(rng.uniform(0.0, max(src.duration_s - window_s, 0.0)))
         w = window(src, start, window_s)
         pool.append(Drive(with_grade(w, float(rng.uniform(-0.04, 0.04))), ("dry", "dry", "wet")))
+        flat.append(Drive(with_grade(w, 0.0), ("dry", "dry", "wet")))
+    if flat_copies:
+        pool += flat
     if not manoeuvres:
         return pool
     for v0 in (20.0, 27.0, 33.0):
@@ -122,7 +127,7 @@ def training_pool(seed: int = 0, n_windows: int = 24, window_s: float = 100.0,
     return pool
 
 
-SUITES = ("wltc", "standard", "low-mu", "held-out", "train", "train-driving")
+SUITES = ("wltc", "standard", "low-mu", "held-out", "train", "train-driving", "train-flat", "train-flat-driving")
 
 
 def evaluation_suite(name: str = "standard", seed: int = 0) -> list[Drive]:
@@ -133,7 +138,8 @@ def evaluation_suite(name: str = "standard", seed: int = 0) -> list[Drive]:
     held-out: the whole HELD_OUT_CYCLES (HWFET, US06, NEDC, the measured TSDC trip with its grade), dry, none
     of which the training pool draws from. train: the training pool (seeded). train-driving: its driving
     windows alone, without the manoeuvres (panic and low-friction stops, where the car alone is ~1 m/s^2 off
-    its pedal map and a return summed over the pool is mostly theirs).
+    its pedal map and a return summed over the pool is mostly theirs). train-flat, train-flat-driving: the
+    same with each driving window also on a flat road.
     """
     if name == "held-out":
         return [Drive(cycles.load_cycle(n)) for n in HELD_OUT_CYCLES]
@@ -151,6 +157,10 @@ def evaluation_suite(name: str = "standard", seed: int = 0) -> list[Drive]:
         return training_pool(seed)
     if name == "train-driving":
         return training_pool(seed, manoeuvres=False)
+    if name == "train-flat":
+        return training_pool(seed, flat_copies=True)
+    if name == "train-flat-driving":
+        return training_pool(seed, manoeuvres=False, flat_copies=True)
     raise ValueError(f"suite {name!r}: expected one of {SUITES}")
 
 

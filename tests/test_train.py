@@ -58,6 +58,12 @@ def test_training_pool_holds_out_whole_cycles():
     assert [d.scenario.name for d in driving] == [d.scenario.name for d in pool[:24]]  # the same windows ...
     assert len(pool) > len(driving) == 24  # ... without the manoeuvres
     assert not any("panic" in d.scenario.name or "stop" in d.scenario.name for d in driving)
+    flat = evaluation_suite("train-flat")
+    assert [d.scenario.name for d in flat[:24]] == [d.scenario.name for d in pool[:24]]  # the default draws ...
+    assert all(np.all(d.scenario.grade == 0.0) for d in flat[24:48])  # ... then each window on a flat road
+    for graded, level in zip(flat[:24], flat[24:48], strict=True):
+        np.testing.assert_array_equal(graded.scenario.target_speed_mps, level.scenario.target_speed_mps)
+    assert any(np.any(d.scenario.grade != 0.0) for d in pool[:24]) and len(flat) == len(pool) + 24
 
 
 def test_symmetric_action_map_is_affine_and_inverse():
