@@ -69,16 +69,14 @@ def _cmd_zoo(a: argparse.Namespace) -> int:
 def _cmd_pareto(a: argparse.Namespace) -> int:
     from agents.pareto import run_pareto
 
-    weights = [float(w) for w in a.weights.split(",") if w.strip()] if a.weights else []
-    gains = [float(k) for k in a.gains.split(",") if k.strip()]
-    coast = [float(d) for d in a.coast_decels.split(",") if d.strip()]
-    retarders = [float(c) for c in a.retarders.split(",") if c.strip()]
-    speed_gains = [float(c) for c in a.speed_gains.split(",") if c.strip()]
-    res = run_pareto(car=a.car, suite=a.suite, weights=weights, n_timesteps=a.n_timesteps, algo=a.algo,
-                     gains=gains, backend=a.backend, address=a.address, out=a.out, seed=a.seed,
+    def floats(text: str | None) -> list[float]:  # "0.1,0.2" -> [0.1, 0.2]; "" -> []
+        return [float(x) for x in (text or "").split(",") if x.strip()]
+
+    res = run_pareto(car=a.car, suite=a.suite, weights=floats(a.weights), n_timesteps=a.n_timesteps, algo=a.algo,
+                     gains=floats(a.gains), backend=a.backend, address=a.address, out=a.out, seed=a.seed,
                      feel_metric=a.feel_metric, energy_metric=a.energy_metric, workers=a.workers,
-                     progress=not (a.quiet or a.json), format=a.format, coast_decels=coast,
-                     retarders=retarders, speed_gains=speed_gains)
+                     progress=not (a.quiet or a.json), format=a.format, coast_decels=floats(a.coast_decels),
+                     retarders=floats(a.retarders), speed_gains=floats(a.speed_gains))
     if a.json:
         print(json.dumps(res.as_dict()))
         return 0

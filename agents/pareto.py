@@ -333,18 +333,13 @@ def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Seque
         raise ValueError(f"--car {car!r}: expected one of {sorted(ENV_IDS)}")
     if n_timesteps < 1:
         raise ValueError(f"--n-timesteps {n_timesteps}: expected a positive integer")
-    for k in gains:
-        if not (math.isfinite(k) and k >= 0):
-            raise ValueError(f"--gains: {k!r} is not a gain >= 0")
-    for d in coast_decels:
-        if not (math.isfinite(d) and d > 0):
-            raise ValueError(f"--coast-decels: {d!r} is not a deceleration > 0 (m/s^2)")
-    for c in retarders:
-        if not (math.isfinite(c) and c > 0):
-            raise ValueError(f"--retarders: {c!r} is not a deceleration per speed > 0 (1/s)")
-    for c in speed_gains:
-        if not (math.isfinite(c) and c > 0):
-            raise ValueError(f"--speed-gains: {c!r} is not a gain per speed > 0 (s/m)")
+    for flag, levels, zero_ok, what in (("--gains", gains, True, "a gain >= 0"),
+                                        ("--coast-decels", coast_decels, False, "a deceleration > 0 (m/s^2)"),
+                                        ("--retarders", retarders, False, "a deceleration per speed > 0 (1/s)"),
+                                        ("--speed-gains", speed_gains, False, "a gain per speed > 0 (s/m)")):
+        for x in levels:
+            if not (math.isfinite(x) and (x > 0 or (zero_ok and x == 0))):
+                raise ValueError(f"{flag}: {x!r} is not {what}")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {str(out)!r} is a file: expected a directory")

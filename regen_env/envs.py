@@ -13,7 +13,7 @@ from gymnasium.vector.utils import batch_space
 
 from .core import DEFAULT_CONTROL_PERIOD_S, RegenCore, car_setup
 from .reward import TERMS, RewardWeights
-from .scenarios import Drive, Randomisation, evaluation_suite, training_pool
+from .scenarios import Drive, Randomisation, evaluation_suite
 
 DEFAULT_MAX_EPISODE_STEPS = 2400  # 120 s at the default control period (core.DEFAULT_CONTROL_PERIOD_S)
 
@@ -81,10 +81,8 @@ _DOC = """
 
 
 def _pool(suite: str | Sequence[Drive], seed: int | None) -> list[Drive]:
-    if isinstance(suite, str):
-        if suite in ("train", "train-flat"):  # seeded like the env
-            return training_pool(0 if seed is None else seed, flat_copies=suite == "train-flat")
-        return evaluation_suite(suite)
+    if isinstance(suite, str):  # the training pool's suites are seeded like the env
+        return evaluation_suite(suite, 0 if seed is None else seed)
     return list(suite)
 
 

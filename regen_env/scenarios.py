@@ -127,7 +127,10 @@ def training_pool(seed: int = 0, n_windows: int = 24, window_s: float = 100.0,
     return pool
 
 
-SUITES = ("wltc", "standard", "low-mu", "held-out", "train", "train-driving", "train-flat", "train-flat-driving")
+# the training pool's suites: name -> training_pool's arguments
+POOL_SUITES = {"train": {}, "train-driving": {"manoeuvres": False}, "train-flat": {"flat_copies": True},
+               "train-flat-driving": {"manoeuvres": False, "flat_copies": True}}
+SUITES = ("wltc", "standard", "low-mu", "held-out", *POOL_SUITES)
 
 
 def evaluation_suite(name: str = "standard", seed: int = 0) -> list[Drive]:
@@ -138,8 +141,7 @@ def evaluation_suite(name: str = "standard", seed: int = 0) -> list[Drive]:
     held-out: the whole HELD_OUT_CYCLES (HWFET, US06, NEDC, the measured TSDC trip with its grade), dry, none
     of which the training pool draws from. train: the training pool (seeded). train-driving: its driving
     windows alone, without the manoeuvres (panic and low-friction stops, where the car alone is ~1 m/s^2 off
-    its pedal map and a return summed over the pool is mostly theirs). train-flat, train-flat-driving: the
-    same with each driving window also on a flat road.
+    its pedal map). train-flat, train-flat-driving: the same with each driving window also on a flat road.
     """
     if name == "held-out":
         return [Drive(cycles.load_cycle(n)) for n in HELD_OUT_CYCLES]
@@ -153,14 +155,8 @@ def evaluation_suite(name: str = "standard", seed: int = 0) -> list[Drive]:
         return ([Drive(cycles.load_cycle(n)) for n in ("wltc3b", "udds", "hwfet")]
                 + [Drive(cycles.panic_stop(30.0))] + low_mu
                 + [Drive(cycles.repeated_stops(n_stops=5, dt_s=0.1)), Drive(cycles.downhill())])
-    if name == "train":
-        return training_pool(seed)
-    if name == "train-driving":
-        return training_pool(seed, manoeuvres=False)
-    if name == "train-flat":
-        return training_pool(seed, flat_copies=True)
-    if name == "train-flat-driving":
-        return training_pool(seed, manoeuvres=False, flat_copies=True)
+    if name in POOL_SUITES:
+        return training_pool(seed, **POOL_SUITES[name])
     raise ValueError(f"suite {name!r}: expected one of {SUITES}")
 
 
