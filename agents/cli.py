@@ -41,17 +41,31 @@ def _cmd_zoo(a: argparse.Namespace) -> int:
         print(f"published {a.publish} as zoo:{dest.name} ({dest})")
         return 0
     if a.select:
-        from agents.modelzoo import select_on_training_pool
+        runs = [d for d in a.select.split(",") if d.strip()]
+        if a.by == "targets":
+            from agents.pareto import select_by_targets
 
-        ranked = select_on_training_pool([d for d in a.select.split(",") if d.strip()], a.suite,
-                                         progress=not a.json)
+            ranked = select_by_targets(runs, a.suite or "train-flat-driving", out=a.out, progress=not a.json)
+        else:
+            from agents.modelzoo import select_on_training_pool
+
+            ranked = select_on_training_pool(runs, a.suite or "train", progress=not a.json)
         if a.json:
             print(json.dumps(ranked))
             return 0
         for r in ranked:
-            print(f"{r['rank']}. {r['run']} (seed {r['seed']}): return {r['episode_return']:.0f} on {a.suite}; "
-                  f"saved {r['energy_saved_share']:.2f} % at feel {r['feel_deviation_mps2']:.3f} m/s^2"
-                  f"{'' if r['valid'] else ' (off the trace)'}")
+            if a.by == "targets":
+                vs = r["energy_vs_proportional-0.4"]
+                print(f"{r['rank']}. {r['run']} (seed {r['seed']}): {'meets' if r['meets_targets'] else 'misses'} "
+                      f"the targets on {a.suite or 'train-flat-driving'}; saved {r['energy']:.2f} % at feel "
+                      f"{r['feel']:.3f} m/s^2, {'n/a' if vs is None else f'{100 * vs:+.0f} %'} against "
+                      f"proportional-0.4; dominated by {', '.join(r['dominated_by_baselines']) or 'none'}"
+                      f"{'' if r['safety_no_worse_than_proportional-0.4'] else '; less safe'}"
+                      f"{'' if r['valid'] else '; off the trace'}")
+                continue
+            print(f"{r['rank']}. {r['run']} (seed {r['seed']}): return {r['episode_return']:.0f} on "
+                  f"{a.suite or 'train'}; saved {r['energy_saved_share']:.2f} % at feel "
+                  f"{r['feel_deviation_mps2']:.3f} m/s^2{'' if r['valid'] else ' (off the trace)'}")
         return 0
     rows = zoo_entries()
     if a.json:
@@ -76,7 +90,8 @@ def _cmd_pareto(a: argparse.Namespace) -> int:
                      gains=floats(a.gains), backend=a.backend, address=a.address, out=a.out, seed=a.seed,
                      feel_metric=a.feel_metric, energy_metric=a.energy_metric, workers=a.workers,
                      progress=not (a.quiet or a.json), format=a.format, coast_decels=floats(a.coast_decels),
-                     retarders=floats(a.retarders), speed_gains=floats(a.speed_gains))
+                     retarders=floats(a.retarders), speed_gains=floats(a.speed_gains),
+                     runs=[r for r in (a.runs or "").split(",") if r.strip()])
     if a.json:
         print(json.dumps(res.as_dict()))
         return 0
@@ -127,9 +142,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     z.add_argument("--command", default=None,
                    help="with --publish CHECKPOINT.zip of a run stopped early: that run's `regen train` command")
     z.add_argument("--select", default=None, metavar="RUN_DIR,...",
-                   help="rank runs of one command (its seeds) by their return under the command's own reward "
-                        "weights on --suite, the training pool by default, never the held-out drives")
-    z.add_argument("--suite", default="train", help="with --select: the suite to rank on (default: train)")
+                   help="rank runs on a training suite, never the held-out drives (see --by)")
+    z.add_argument("--by", default="return", choices=("return", "targets"),
+                   help="with --select: return (one command's seeds, by its own reward) or targets (runs of any "
+                        "commands of one car, by issue 11's targets against the baseline sweeps)")
+    z.add_argument("--suite", default=None,
+                   help="with --select: the suite to rank on, never the held-out drives (default: train for "
+                        "--by return, train-flat-driving for --by targets)")
+    z.add_argument("--out", default="out/select", help="with --by targets: where the suite's pareto.json goes")
     z.set_defaults(func=_cmd_zoo)
 
     p = sub.add_parser("pareto", help="energy against pedal feel: trained sweeps, zoo models and baselines")
@@ -150,6 +170,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="retarder decelerations per speed (1/s) of the baseline sweep ('' for none)")
     p.add_argument("--speed-gains", default=",".join(f"{c:g}" for c in DEFAULT_SPEED_GAINS_S_PER_M),
                    help="proportional gains per speed (s/m) of the baseline sweep ('' for none)")
+    p.add_argument("--runs", default=None, metavar="RUN_DIR,...",
+                   help="earlier `regen train` runs of --car to score beside the rest (points run:<dir name>)")
     p.add_argument("--feel-metric", default=DEFAULT_FEEL_METRIC,
                    help="the pedal-feel axis (a lower-is-better metric; default: the deceleration's RMS deviation "
                         "from the car's own at the brake pedal and off both pedals)")

@@ -80,9 +80,13 @@ def select_on_training_pool(run_dirs: list[str | Path], suite: str | list = "tra
     from agents.trained import TrainedPolicy
     from regen_env.evaluate import evaluate
     from regen_env.reward import RewardWeights
+    from regen_env.scenarios import evaluation_suite, refuse_held_out
 
     if not run_dirs:
         raise ValueError("run_dirs: empty; expected the directories of one command's runs")
+    if isinstance(suite, str):
+        suite = evaluation_suite(suite)
+    refuse_held_out(suite, "--suite")
     pols, metas = [], []
     for k, d in enumerate(run_dirs):
         p = TrainedPolicy(d, name=f"run{k}:{Path(d).name}")

@@ -150,13 +150,16 @@ def run_sweep(configs: list[dict[str, Any]], backend: str = "local", address: st
 
 
 # ------------------------------------------------------------------------------------------ suites
-def load_drives(suite: str, format: str = "auto", dt_s: float = 0.1):
+def load_drives(suite: str | Sequence, format: str = "auto", dt_s: float = 0.1):
     """A suite name (regen_env.scenarios.SUITES) or a folder (or file) of speed traces / measured logs: the
-    formats `regen replay` reads (bmw-i3, table), or "cycle": CSVs with a time and a speed column."""
+    formats `regen replay` reads (bmw-i3, table), or "cycle": CSVs with a time and a speed column; or a list
+    of Drives, as it is."""
     from regen_env.scenarios import SUITES, Drive, evaluation_suite
     from vehicle import cycles
     from vehicle.logs import read_logs
 
+    if not isinstance(suite, str | Path):
+        return list(suite), "drives"
     p = Path(suite)
     if suite in SUITES and not p.exists():
         return evaluation_suite(suite), suite
@@ -313,7 +316,8 @@ def targets(points: list[dict], baseline: str = "proportional-0.4", margin: floa
     return out
 
 
-def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Sequence[float] = (0.25, 1.0, 4.0),
+def run_pareto(car: str = "saab-93-ehb", suite: str | Sequence = "held-out",
+               weights: Sequence[float] = (0.25, 1.0, 4.0),
                n_timesteps: int = 200_000, algo: str = "ppo", gains: Sequence[float] = tuple(np.arange(1, 11) / 10),
                backend: str = "local", address: str | None = None, out: str | Path = "out/pareto", seed: int = 0,
                feel_metric: str = DEFAULT_FEEL_METRIC, energy_metric: str = DEFAULT_ENERGY_METRIC,
@@ -322,8 +326,10 @@ def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Seque
                control_period_s: float | None = None,
                coast_decels: Sequence[float] = DEFAULT_COAST_DECELS_MPS2,
                retarders: Sequence[float] = DEFAULT_RETARDERS_PER_S,
-               speed_gains: Sequence[float] = DEFAULT_SPEED_GAINS_S_PER_M) -> ParetoResult:
-    """Train the weight sweep, evaluate it with the zoo and the baselines on the suite, score and plot."""
+               speed_gains: Sequence[float] = DEFAULT_SPEED_GAINS_S_PER_M,
+               runs: Sequence[str | Path] = ()) -> ParetoResult:
+    """Train the weight sweep, evaluate it with the zoo, the baselines and any earlier `regen train` runs
+    (`runs`: their directories, points named `run:<directory name>`) on the suite, score and plot."""
     from agents.modelzoo import zoo_model_for
     from agents.train import ENV_IDS
     from agents.trained import TrainedPolicy
@@ -340,6 +346,9 @@ def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Seque
         for x in levels:
             if not (math.isfinite(x) and (x > 0 or (zero_ok and x == 0))):
                 raise ValueError(f"{flag}: {x!r} is not {what}")
+    names = [f"run:{Path(r).name}" for r in runs]
+    if len(set(names)) < len(names):
+        raise ValueError(f"--runs {[str(r) for r in runs]}: two runs share a directory name; expected distinct names")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {str(out)!r} is a file: expected a directory")
@@ -356,6 +365,13 @@ def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Seque
         p = TrainedPolicy(t["run_dir"], name=f"{algo}-feel-x{t['weight']:g}")
         policies.append(p)
         kinds[p.name] = "trained"
+        periods.append(p.meta.get("control_period_s"))
+    for r, name in zip(runs, names, strict=True):
+        p = TrainedPolicy(r, name=name)
+        if p.meta.get("car") != car:
+            raise ValueError(f"--runs {str(r)!r}: a run of car {p.meta.get('car')!r}; expected {car!r}")
+        policies.append(p)
+        kinds[name] = "trained"
         periods.append(p.meta.get("control_period_s"))
     for z in zoo_model_for(car) if zoo else []:
         p = TrainedPolicy(Path(__file__).parent / "zoo" / z[4:], name=z)
@@ -377,6 +393,53 @@ def run_pareto(car: str = "saab-93-ehb", suite: str = "held-out", weights: Seque
     res.json_path = out / "pareto.json"
     res.json_path.write_text(json.dumps(res.as_dict(), indent=1))
     return res
+
+
+def select_by_targets(run_dirs: list[str | Path], suite: str | list = "train-flat-driving",
+                      baseline: str = "proportional-0.4", out: str | Path = "out/select",
+                      progress: bool = False) -> list[dict[str, Any]]:
+    """Rank runs of one car, of any commands, by issue 11's targets on a training suite, never the held-out
+    drives: each run is scored with `regen pareto`'s baseline sweeps on `suite` (agents.pareto.targets). Runs
+    that meet every target there (valid, no baseline dominates them, no safety figure worse than `baseline`'s,
+    >= 10 % more energy than it at equal or better feel and consumption) come first, the most energy over
+    `baseline` first; then the rest: valid before invalid, undominated before dominated, safe before not,
+    then by energy over `baseline`. The default suite is the training pool's driving
+    windows as drawn and again on a flat road: the reward of `select_on_training_pool` is one command's own
+    trade-off, and the windows' random grades alone favour a strategy that regenerates downhill
+    (docs/training.md). Each row: run, seed, rank, meets_targets, energy, feel, valid, energy_vs_<baseline>,
+    dominated_by_baselines, safety_no_worse_than_<baseline>; the suite's pareto.json and plot go to `out`."""
+    from regen_env.scenarios import refuse_held_out
+
+    if not run_dirs:
+        raise ValueError("run_dirs: empty; expected the directories of `regen train` runs of one car")
+    drives, _ = load_drives(suite)
+    refuse_held_out(drives, f"--suite {suite if isinstance(suite, str) else 'drives'}")
+    metas = [json.loads((Path(d) / "meta.json").read_text()) if (Path(d) / "meta.json").is_file() else {}
+             for d in run_dirs]
+    cars = {m.get("car") for m in metas}
+    if len(cars) != 1 or None in cars:
+        raise ValueError(f"runs {[str(d) for d in run_dirs]}: cars {sorted(map(str, cars))}; expected runs of one "
+                         "car, each with its meta.json")
+    res = run_pareto(car=cars.pop(), suite=suite if isinstance(suite, str) else drives, weights=(), zoo=False,
+                     runs=run_dirs, out=out, progress=progress)
+    by = {p["name"]: p for p in res.points}
+    if baseline not in by:
+        raise ValueError(f"baseline {baseline!r}: not among the swept baselines {sorted(by)}")
+    scored = targets(res.points, baseline)
+    vs, safe = "energy_vs_" + baseline, "safety_no_worse_than_" + baseline
+    rows = []
+    for d, m in zip(run_dirs, metas, strict=True):
+        name = f"run:{Path(d).name}"
+        t, p = scored[name], by[name]
+        meets = bool(p["valid"] and not t["dominated_by_baselines"] and t.get(safe) and t.get("target_10pct_met"))
+        rows.append({"run": str(d), "seed": m.get("seed"), "meets_targets": meets, "energy": p["energy"],
+                     "feel": p["feel"], "valid": p["valid"], vs: t.get(vs),
+                     "dominated_by_baselines": t["dominated_by_baselines"], safe: t.get(safe)})
+    rows.sort(key=lambda r: (not r["meets_targets"], not r["valid"], bool(r["dominated_by_baselines"]),
+                             not r[safe], -(r[vs] if r[vs] is not None else -math.inf)))
+    for i, r in enumerate(rows):
+        r["rank"] = i + 1
+    return rows
 
 
 _LINE_COLOURS = ("C3", "C4", "C8", "C9", "C6", "C5")  # apart from the points' C0-C2

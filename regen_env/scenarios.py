@@ -133,6 +133,15 @@ POOL_SUITES = {"train": {}, "train-driving": {"manoeuvres": False}, "train-flat"
 SUITES = ("wltc", "standard", "low-mu", "held-out", *POOL_SUITES)
 
 
+def refuse_held_out(drives: Sequence[Drive], what: str) -> None:
+    """Raise where a drive comes from a HELD_OUT_CYCLES cycle: for model selection, which must never see them."""
+    held = sorted({d.scenario.name for d in drives if d.scenario.name.split("[")[0] in HELD_OUT_CYCLES})
+    if held:
+        raise ValueError(f"{what}: holds the held-out drives {held}; expected training drives (train, "
+                         "train-driving, train-flat, train-flat-driving or your own): selecting on the held-out "
+                         "cycles would choose on the test set")
+
+
 def evaluation_suite(name: str = "standard", seed: int = 0) -> list[Drive]:
     """Named fixed suites for `regen evaluate` (each drive once, on its first road).
 

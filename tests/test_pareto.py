@@ -163,6 +163,8 @@ def test_pareto_cli_misuse_is_one_line_and_exit_2(tmp_path, capsys):
     assert "--retarders: -0.01 is not a deceleration per speed > 0" in capsys.readouterr().err
     assert main(["pareto", "--speed-gains", "nan", "--weights", "", "--out", str(tmp_path)]) == 2
     assert "--speed-gains: nan is not a gain per speed > 0" in capsys.readouterr().err
+    assert main(["pareto", "--runs", "a/run,b/run", "--weights", "", "--out", str(tmp_path)]) == 2
+    assert "two runs share a directory name" in capsys.readouterr().err
 
 
 def test_ray_tune_two_trial_sweep_on_a_local_ray(tmp_path):

@@ -333,3 +333,44 @@ def test_zoo_selection_ranks_seeds_by_their_own_reward_on_the_training_pool(ppo_
         select_on_training_pool([runs[0], ppo_run.out_dir], suite)
     with pytest.raises(ValueError, match="empty"):
         select_on_training_pool([], suite)
+
+
+def test_selection_by_targets_ranks_runs_of_any_command_against_the_baseline_sweeps(tmp_path, capsys):
+    """`regen zoo --select --by targets`: runs of different commands of one car, scored by the issue's targets
+    against the baseline sweeps on a training suite. A run that drives as retarder-0.007 (a gain residual at
+    0.1 % scale; between the swept 0.005 and 0.01, so none of them dominates it) saves far more than
+    proportional-0.4 at a better feel and ranks first; the held-out cycles and a second car are refused."""
+    from agents.pareto import select_by_targets
+    from regen_env.scenarios import Drive, window
+    from vehicle import cycles
+
+    runs = [train_run("RegenBraking-v0", "ppo", 128, 0, 4, {**TINY_PPO, **hp}, tmp_path / name, eval_freq=0,
+                      checkpoint_freq=0, progress=False, tensorboard=False).out_dir
+            for name, hp in (("plain", {}), ("ret", {"residual_of": "retarder-0.007", "residual_scale": 0.001,
+                                                     "residual_mode": "gain"}))]
+    suite = [Drive(window(cycles.load_cycle("wltc3b"), 1200.0, 200.0))]
+    ranked = select_by_targets(runs, suite, out=tmp_path / "sel")
+    assert [r["rank"] for r in ranked] == [1, 2]
+    top = ranked[0]
+    assert top["run"] == str(runs[1]) and top["meets_targets"], ranked
+    assert top["energy_vs_proportional-0.4"] > 0.10 and top["dominated_by_baselines"] == []
+    saved = json.loads((tmp_path / "sel" / "pareto.json").read_text())
+    by = {p["name"]: p for p in saved["points"]}
+    assert top["energy"] == by["run:ret"]["energy"] and top["feel"] <= by["proportional-0.4"]["feel"]
+    assert by["retarder-0.005"]["energy"] < top["energy"] < by["retarder-0.01"]["energy"]
+    for r in ranked:  # meets_targets is the four conditions, nothing else
+        assert r["meets_targets"] == (r["valid"] and not r["dominated_by_baselines"]
+                                      and r["safety_no_worse_than_proportional-0.4"]
+                                      and r["energy_vs_proportional-0.4"] >= 0.10
+                                      and r["feel"] <= by["proportional-0.4"]["feel"])
+    with pytest.raises(ValueError, match="held-out drives"):
+        select_by_targets(runs, "held-out", out=tmp_path / "sel")
+    from regen_env.cli import main
+
+    for by in ("targets", "return"):  # neither way of choosing may see the held-out cycles
+        assert main(["zoo", "--select", ",".join(map(str, runs)), "--by", by, "--suite", "standard"]) == 2
+        assert "held-out drives ['hwfet']" in capsys.readouterr().err
+    bev = train_run("RegenBrakingBEV-v0", "ppo", 128, 0, 4, TINY_PPO, tmp_path / "bev", eval_freq=0,
+                    checkpoint_freq=0, progress=False, tensorboard=False).out_dir
+    with pytest.raises(ValueError, match="expected runs of one car"):
+        select_by_targets([runs[0], bev], suite, out=tmp_path / "sel")
