@@ -1,4 +1,4 @@
-"""The shipped model zoo: small, one model per car, listed by `regen zoo --json`, usable as strategies."""
+"""The shipped model zoo: small, at least one model per car, listed by `regen zoo --json`, usable as strategies."""
 
 from __future__ import annotations
 
