@@ -56,12 +56,11 @@ def _cmd_zoo(a: argparse.Namespace) -> int:
         for r in ranked:
             if a.by == "targets":
                 vs = r["energy_vs_proportional-0.4"]
-                print(f"{r['rank']}. {r['run']} (seed {r['seed']}): {'meets' if r['meets_targets'] else 'misses'} "
-                      f"the targets on {a.suite or 'train-flat-driving'}; saved {r['energy']:.2f} % at feel "
-                      f"{r['feel']:.3f} m/s^2, {'n/a' if vs is None else f'{100 * vs:+.0f} %'} against "
-                      f"proportional-0.4; dominated by {', '.join(r['dominated_by_baselines']) or 'none'}"
-                      f"{'' if r['safety_no_worse_than_proportional-0.4'] else '; less safe'}"
-                      f"{'' if r['valid'] else '; off the trace'}")
+                verdict = "meets the targets" if r["meets_targets"] else f"misses {', '.join(r['missed'])}"
+                print(f"{r['rank']}. {r['run']} (seed {r['seed']}): {verdict} on {a.suite or 'train-flat-driving'}; "
+                      f"saved {r['energy']:.2f} % at feel {r['feel']:.3f} m/s^2, "
+                      f"{'n/a' if vs is None else f'{100 * vs:+.0f} %'} against proportional-0.4; dominated by "
+                      f"{', '.join(r['dominated_by_baselines']) or 'none'}")
                 continue
             print(f"{r['rank']}. {r['run']} (seed {r['seed']}): return {r['episode_return']:.0f} on "
                   f"{a.suite or 'train'}; saved {r['energy_saved_share']:.2f} % at feel "

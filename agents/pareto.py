@@ -406,7 +406,8 @@ def select_by_targets(run_dirs: list[str | Path], suite: str | list = "train-fla
     then by energy over `baseline`. The default suite is the training pool's driving
     windows as drawn and again on a flat road: the reward of `select_on_training_pool` is one command's own
     trade-off, and the windows' random grades alone favour a strategy that regenerates downhill
-    (docs/training.md). Each row: run, seed, rank, meets_targets, energy, feel, valid, energy_vs_<baseline>,
+    (docs/training.md). Each row: run, seed, rank, meets_targets, missed (the targets it misses: valid,
+    undominated, safety, feel, consumption, energy), energy, feel, valid, energy_vs_<baseline>,
     dominated_by_baselines, safety_no_worse_than_<baseline>; the suite's pareto.json and plot go to `out`."""
     from regen_env.scenarios import refuse_held_out
 
@@ -431,9 +432,12 @@ def select_by_targets(run_dirs: list[str | Path], suite: str | list = "train-fla
     for d, m in zip(run_dirs, metas, strict=True):
         name = f"run:{Path(d).name}"
         t, p = scored[name], by[name]
-        meets = bool(p["valid"] and not t["dominated_by_baselines"] and t.get(safe) and t.get("target_10pct_met"))
-        rows.append({"run": str(d), "seed": m.get("seed"), "meets_targets": meets, "energy": p["energy"],
-                     "feel": p["feel"], "valid": p["valid"], vs: t.get(vs),
+        missed = [what for what, ok in (("valid", p["valid"]), ("undominated", not t["dominated_by_baselines"]),
+                                        ("safety", t.get(safe)), ("feel", t.get("feel_no_worse")),
+                                        ("consumption", t.get("consumption_no_worse")),
+                                        ("energy", t.get(vs) is not None and t[vs] >= 0.10)) if not ok]
+        rows.append({"run": str(d), "seed": m.get("seed"), "meets_targets": not missed, "missed": missed,
+                     "energy": p["energy"], "feel": p["feel"], "valid": p["valid"], vs: t.get(vs),
                      "dominated_by_baselines": t["dominated_by_baselines"], safe: t.get(safe)})
     rows.sort(key=lambda r: (not r["meets_targets"], not r["valid"], bool(r["dominated_by_baselines"]),
                              not r[safe], -(r[vs] if r[vs] is not None else -math.inf)))

@@ -358,11 +358,12 @@ def test_selection_by_targets_ranks_runs_of_any_command_against_the_baseline_swe
     by = {p["name"]: p for p in saved["points"]}
     assert top["energy"] == by["run:ret"]["energy"] and top["feel"] <= by["proportional-0.4"]["feel"]
     assert by["retarder-0.005"]["energy"] < top["energy"] < by["retarder-0.01"]["energy"]
-    for r in ranked:  # meets_targets is the four conditions, nothing else
+    for r in ranked:  # meets_targets is these conditions, and `missed` names the ones that fail
         assert r["meets_targets"] == (r["valid"] and not r["dominated_by_baselines"]
                                       and r["safety_no_worse_than_proportional-0.4"]
                                       and r["energy_vs_proportional-0.4"] >= 0.10
-                                      and r["feel"] <= by["proportional-0.4"]["feel"])
+                                      and r["feel"] <= by["proportional-0.4"]["feel"]) == (r["missed"] == [])
+    assert "energy" in ranked[1]["missed"]  # the plain tiny run regenerates next to nothing
     with pytest.raises(ValueError, match="held-out drives"):
         select_by_targets(runs, "held-out", out=tmp_path / "sel")
     from regen_env.cli import main
