@@ -60,7 +60,9 @@ def _cmd_zoo(a: argparse.Namespace) -> int:
                 print(f"{r['rank']}. {r['run']} (seed {r['seed']}): {verdict} on {a.suite or 'train-flat-driving'}; "
                       f"saved {r['energy']:.2f} % at feel {r['feel']:.3f} m/s^2, "
                       f"{'n/a' if vs is None else f'{100 * vs:+.0f} %'} against proportional-0.4; dominated by "
-                      f"{', '.join(r['dominated_by_baselines']) or 'none'}")
+                      f"{', '.join(r['dominated_by_baselines']) or 'none'}; "
+                      + ("gentler than every baseline" if (d := r["energy_over_baseline_line"]) is None
+                         else f"{d:+.2f} points against the baselines' line"))
                 continue
             print(f"{r['rank']}. {r['run']} (seed {r['seed']}): return {r['episode_return']:.0f} on "
                   f"{a.suite or 'train'}; saved {r['energy_saved_share']:.2f} % at feel "

@@ -275,7 +275,11 @@ def targets(points: list[dict], baseline: str = "proportional-0.4", margin: floa
     consuming more than it (a gross energy axis such as recovered_share can rise with consumption: braking
     harder and driving to make it up; a point whose rows lack consumption is judged without it). The energy
     ratio needs the baseline's energy above 0; it is None otherwise and the 10 % target is not met.
-    `dominated_by_baselines_less_safe` names the dominating baselines that fail that safety rule themselves."""
+    `dominated_by_baselines_less_safe` names the dominating baselines that fail that safety rule themselves.
+    `energy_over_baseline_line`: the energy above the straight line between the two valid front baselines
+    that bracket the point's feel (beyond the gentlest one's feel: the strongest one's energy; None below the
+    gentlest feel). Undominated is judged on the swept levels alone, so a point between two levels can be
+    undominated and still lie under that line: the line tells what the policy adds over the rules."""
     base = next((p for p in points if p["name"] == baseline), None)
     baselines = [p for p in points if p["kind"] == "baseline" and p["valid"]]
     out: dict[str, Any] = {}
@@ -285,6 +289,13 @@ def targets(points: list[dict], baseline: str = "proportional-0.4", margin: floa
     rear_share = ("rear_share_excess", "rear_share_excess_max")
 
     own = next((p["metrics"] for p in points if p["name"] == "no-regen"), {})
+    keep = nondominated([b["feel"] for b in baselines], [b["energy"] for b in baselines])
+    front = sorted((b["feel"], b["energy"]) for b, k in zip(baselines, keep, strict=True) if k)
+
+    def over_line(p: dict) -> float | None:
+        if not front or p["feel"] < front[0][0]:
+            return None
+        return float(p["energy"] - np.interp(p["feel"], [f for f, _ in front], [e for _, e in front]))
 
     def limit(b: dict, s: str) -> float:  # the baseline's figure, the car's own or 0, whichever is largest
         return max(float(b.get(s, 0.0)), float(own.get(s, 0.0)), 0.0)
@@ -298,7 +309,8 @@ def targets(points: list[dict], baseline: str = "proportional-0.4", margin: floa
             continue
         dominated_by = [b["name"] for b in baselines if b["feel"] <= p["feel"] and b["energy"] >= p["energy"]
                         and (b["feel"] < p["feel"] or b["energy"] > p["energy"])]
-        entry: dict[str, Any] = {"valid": p["valid"], "dominated_by_baselines": dominated_by}
+        entry: dict[str, Any] = {"valid": p["valid"], "dominated_by_baselines": dominated_by,
+                                 "energy_over_baseline_line": over_line(p)}
         if base is not None:
             entry["safety_no_worse_than_" + baseline] = safety_no_worse(p["metrics"], base["metrics"])
             # dominance is on energy and feel alone (the issue's rule); which of those baselines buy it unsafely
@@ -408,7 +420,8 @@ def select_by_targets(run_dirs: list[str | Path], suite: str | list = "train-fla
     trade-off, and the windows' random grades alone favour a strategy that regenerates downhill
     (docs/training.md). Each row: run, seed, rank, meets_targets, missed (the targets it misses: valid,
     undominated, safety, feel, consumption, energy), energy, feel, valid, energy_vs_<baseline>,
-    dominated_by_baselines, safety_no_worse_than_<baseline>; the suite's pareto.json and plot go to `out`."""
+    dominated_by_baselines, safety_no_worse_than_<baseline>, energy_over_baseline_line (targets); the
+    suite's pareto.json and plot go to `out`."""
     from regen_env.scenarios import refuse_held_out
 
     if not run_dirs:
@@ -438,7 +451,8 @@ def select_by_targets(run_dirs: list[str | Path], suite: str | list = "train-fla
                                         ("energy", t.get(vs) is not None and t[vs] >= 0.10)) if not ok]
         rows.append({"run": str(d), "seed": m.get("seed"), "meets_targets": not missed, "missed": missed,
                      "energy": p["energy"], "feel": p["feel"], "valid": p["valid"], vs: t.get(vs),
-                     "dominated_by_baselines": t["dominated_by_baselines"], safe: t.get(safe)})
+                     "dominated_by_baselines": t["dominated_by_baselines"], safe: t.get(safe),
+                     "energy_over_baseline_line": t["energy_over_baseline_line"]})
     rows.sort(key=lambda r: (not r["meets_targets"], not r["valid"], bool(r["dominated_by_baselines"]),
                              not r[safe], -(r[vs] if r[vs] is not None else -math.inf)))
     for i, r in enumerate(rows):

@@ -68,6 +68,16 @@ def test_score_fronts_dominance_invalid_and_targets():
     assert t["ppo-a"]["dominated_by_baselines"] == [] and t["ppo-b"]["dominated_by_baselines"] == ["proportional-0.8"]
     assert t["ppo-b"]["dominated_by_baselines_less_safe"] == []  # proportional-0.8 is as safe as the baseline
     assert t["ppo-a"]["energy_vs_proportional-0.4"] == pytest.approx(0.15)
+    # the baselines' line: ppo-a 23 against 15 (no-regen to proportional-0.4 at 0.45); ppo-b beyond the strongest
+    assert t["ppo-a"]["energy_over_baseline_line"] == pytest.approx(8.0)
+    assert t["ppo-b"]["energy_over_baseline_line"] == pytest.approx(-5.0)
+    # between two swept levels: undominated, yet under the line joining them
+    pts, *_ = score([*rows[:3], _row("ppo-i", 0.7, 26.0), _row("ppo-j", 0.25, 1.0)],
+                    {**kinds, "ppo-i": "trained", "ppo-j": "trained"}, "pedal_map_deviation_mps2", "recovered_share")
+    ti = targets(pts)
+    assert ti["ppo-i"]["dominated_by_baselines"] == []
+    assert ti["ppo-i"]["energy_over_baseline_line"] == pytest.approx(26.0 - (20.0 + 10.0 * 0.2 / 0.3))
+    assert ti["ppo-j"]["energy_over_baseline_line"] is None  # gentler than the car alone: no line there
     assert t["ppo-a"]["target_10pct_met"] and not t["ppo-b"]["target_10pct_met"]
     assert not t["ppo-c"]["target_10pct_met"]  # invalid runs never meet a target
     assert not t["zoo:x"]["safety_no_worse_than_proportional-0.4"] and not t["zoo:x"]["target_10pct_met"]
