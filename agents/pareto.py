@@ -434,6 +434,10 @@ def select_by_targets(run_dirs: list[str | Path], suite: str | list = "train-fla
     if len(cars) != 1 or None in cars:
         raise ValueError(f"runs {[str(d) for d in run_dirs]}: cars {sorted(map(str, cars))}; expected runs of one "
                          "car, each with its meta.json")
+    periods = {m.get("control_period_s") for m in metas}
+    if len(periods) != 1:
+        raise ValueError(f"runs {[str(d) for d in run_dirs]}: control periods {sorted(map(str, periods))} s; "
+                         "expected runs of one control period (each is scored at it)")
     res = run_pareto(car=cars.pop(), suite=suite if isinstance(suite, str) else drives, weights=(), zoo=False,
                      runs=run_dirs, out=out, progress=progress)
     by = {p["name"]: p for p in res.points}
