@@ -42,14 +42,15 @@ def _cmd_zoo(a: argparse.Namespace) -> int:
         return 0
     if a.select:
         runs = [d for d in a.select.split(",") if d.strip()]
+        suite = a.suite or ("train-flat-driving" if a.by == "targets" else "train")
         if a.by == "targets":
             from agents.pareto import select_by_targets
 
-            ranked = select_by_targets(runs, a.suite or "train-flat-driving", out=a.out, progress=not a.json)
+            ranked = select_by_targets(runs, suite, out=a.out, progress=not a.json)
         else:
             from agents.modelzoo import select_on_training_pool
 
-            ranked = select_on_training_pool(runs, a.suite or "train", progress=not a.json)
+            ranked = select_on_training_pool(runs, suite, progress=not a.json)
         if a.json:
             print(json.dumps(ranked))
             return 0
@@ -57,7 +58,7 @@ def _cmd_zoo(a: argparse.Namespace) -> int:
             if a.by == "targets":
                 vs = r["energy_vs_proportional-0.4"]
                 verdict = "meets the targets" if r["meets_targets"] else f"misses {', '.join(r['missed'])}"
-                print(f"{r['rank']}. {r['run']} (seed {r['seed']}): {verdict} on {a.suite or 'train-flat-driving'}; "
+                print(f"{r['rank']}. {r['run']} (seed {r['seed']}): {verdict} on {suite}; "
                       f"saved {r['energy']:.2f} % at feel {r['feel']:.3f} m/s^2, "
                       f"{'n/a' if vs is None else f'{100 * vs:+.0f} %'} against proportional-0.4; dominated by "
                       f"{', '.join(r['dominated_by_baselines']) or 'none'}; "
@@ -65,7 +66,7 @@ def _cmd_zoo(a: argparse.Namespace) -> int:
                          else f"{d:+.2f} points against the baselines' line"))
                 continue
             print(f"{r['rank']}. {r['run']} (seed {r['seed']}): return {r['episode_return']:.0f} on "
-                  f"{a.suite or 'train'}; saved {r['energy_saved_share']:.2f} % at feel "
+                  f"{suite}; saved {r['energy_saved_share']:.2f} % at feel "
                   f"{r['feel_deviation_mps2']:.3f} m/s^2{'' if r['valid'] else ' (off the trace)'}")
         return 0
     rows = zoo_entries()

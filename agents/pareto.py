@@ -265,7 +265,27 @@ def score(summary: list[dict], kinds: dict[str, str], feel_metric: str, energy_m
     return pts, hv, ref
 
 
-def targets(points: list[dict], baseline: str = "proportional-0.4", margin: float = 0.10) -> dict[str, Any]:
+SAFETY_FIGURES = ("peak_rear_slip", "abs_interventions", "time_above_slip_threshold_s", "rear_adhesion_excess_s")
+# signed (regen_env.metrics): > 0 is the rear over-braked against the ideal share; below 0 the rear is
+# under-braked, the stable side, so only an excess above both the baseline's and 0 is worse
+REAR_SHARE_FIGURES = ("rear_share_excess", "rear_share_excess_max")
+TARGET_MARGIN = 0.10  # issue 11: at least 10 % more energy than the baseline at equal or better feel
+
+
+def worse_safety_figures(m: dict, b: dict, own: dict) -> list[str]:
+    """The safety figures of metrics `m` worse than the baseline's `b`, each judged against the larger of the
+    baseline's figure, the car's own (`own`, no-regen's metrics; {} where unknown) and 0 (targets)."""
+    def limit(s: str) -> float:
+        return max(float(b.get(s, 0.0)), float(own.get(s, 0.0)), 0.0)
+
+    def worse(s: str) -> bool:  # a NaN figure is never "no worse"
+        return not float(m[s]) <= limit(s) + 1e-9
+
+    return ([s for s in SAFETY_FIGURES if s in m and worse(s)]
+            + [s for s in REAR_SHARE_FIGURES if s in m and s in b and worse(s)])
+
+
+def targets(points: list[dict], baseline: str = "proportional-0.4", margin: float = TARGET_MARGIN) -> dict[str, Any]:
     """The issue's targets for the learned points: none dominated by a baseline (valid, and no safety metric
     worse than the baseline's: rear slip, ABS, time above the slip threshold, the rear axle's adhesion
     utilisation beyond the front's (UN R13-H), and the rear brake share beyond the ideal where it is above 0;
@@ -283,11 +303,6 @@ def targets(points: list[dict], baseline: str = "proportional-0.4", margin: floa
     base = next((p for p in points if p["name"] == baseline), None)
     baselines = [p for p in points if p["kind"] == "baseline" and p["valid"]]
     out: dict[str, Any] = {}
-    safety = ("peak_rear_slip", "abs_interventions", "time_above_slip_threshold_s", "rear_adhesion_excess_s")
-    # signed (regen_env.metrics): > 0 is the rear over-braked against the ideal share; below 0 the rear is
-    # under-braked, the stable side, so only an excess above both the baseline's and 0 is worse
-    rear_share = ("rear_share_excess", "rear_share_excess_max")
-
     own = next((p["metrics"] for p in points if p["name"] == "no-regen"), {})
     keep = nondominated([b["feel"] for b in baselines], [b["energy"] for b in baselines])
     front = sorted((b["feel"], b["energy"]) for b, k in zip(baselines, keep, strict=True) if k)
@@ -297,12 +312,8 @@ def targets(points: list[dict], baseline: str = "proportional-0.4", margin: floa
             return None
         return float(p["energy"] - np.interp(p["feel"], [f for f, _ in front], [e for _, e in front]))
 
-    def limit(b: dict, s: str) -> float:  # the baseline's figure, the car's own or 0, whichever is largest
-        return max(float(b.get(s, 0.0)), float(own.get(s, 0.0)), 0.0)
-
     def safety_no_worse(m: dict, b: dict) -> bool:
-        return (all(float(m[s]) <= limit(b, s) + 1e-9 for s in safety if s in m)
-                and all(float(m[s]) <= limit(b, s) + 1e-9 for s in rear_share if s in m and s in b))
+        return not worse_safety_figures(m, b, own)
 
     for p in points:
         if p["kind"] not in ("trained", "zoo"):
@@ -452,7 +463,7 @@ def select_by_targets(run_dirs: list[str | Path], suite: str | list = "train-fla
         missed = [what for what, ok in (("valid", p["valid"]), ("undominated", not t["dominated_by_baselines"]),
                                         ("safety", t.get(safe)), ("feel", t.get("feel_no_worse")),
                                         ("consumption", t.get("consumption_no_worse")),
-                                        ("energy", t.get(vs) is not None and t[vs] >= 0.10)) if not ok]
+                                        ("energy", t.get(vs) is not None and t[vs] >= TARGET_MARGIN)) if not ok]
         rows.append({"run": str(d), "seed": m.get("seed"), "meets_targets": not missed, "missed": missed,
                      "energy": p["energy"], "feel": p["feel"], "valid": p["valid"], vs: t.get(vs),
                      "dominated_by_baselines": t["dominated_by_baselines"], safe: t.get(safe),

@@ -113,9 +113,9 @@ def training_pool(seed: int = 0, n_windows: int = 24, window_s: float = 100.0,
         start = float(rng.uniform(0.0, max(src.duration_s - window_s, 0.0)))
         w = window(src, start, window_s)
         pool.append(Drive(with_grade(w, float(rng.uniform(-0.04, 0.04))), ("dry", "dry", "wet")))
-        flat.append(Drive(with_grade(w, 0.0), ("dry", "dry", "wet")))
-    if flat_copies:
-        pool += flat
+        if flat_copies:
+            flat.append(Drive(with_grade(w, 0.0), ("dry", "dry", "wet")))
+    pool += flat
     if not manoeuvres:
         return pool
     for v0 in (20.0, 27.0, 33.0):
@@ -137,9 +137,9 @@ def refuse_held_out(drives: Sequence[Drive], what: str) -> None:
     """Raise where a drive comes from a HELD_OUT_CYCLES cycle: for model selection, which must never see them."""
     held = sorted({d.scenario.name for d in drives if d.scenario.name.split("[")[0] in HELD_OUT_CYCLES})
     if held:
-        raise ValueError(f"{what}: holds the held-out drives {held}; expected training drives (train, "
-                         "train-driving, train-flat, train-flat-driving or your own): selecting on the held-out "
-                         "cycles would choose on the test set")
+        raise ValueError(f"{what}: holds the held-out drives {held}; expected training drives "
+                         f"({', '.join(POOL_SUITES)} or your own): selecting on the held-out cycles would choose "
+                         "on the test set")
 
 
 def evaluation_suite(name: str = "standard", seed: int = 0) -> list[Drive]:

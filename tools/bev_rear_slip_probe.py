@@ -24,10 +24,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from agents.baselines import SlipRampOut, SpeedGainRegen, make_policy  # noqa: E402
+from agents.pareto import REAR_SHARE_FIGURES, SAFETY_FIGURES, worse_safety_figures  # noqa: E402
 from regen_env.evaluate import evaluate  # noqa: E402
-
-SAFETY = ("peak_rear_slip", "abs_interventions", "time_above_slip_threshold_s", "rear_adhesion_excess_s",
-          "rear_share_excess", "rear_share_excess_max")
 
 
 class SlipAwareSpeedGain(SpeedGainRegen):
@@ -69,11 +67,12 @@ def main(argv: list[str] | None = None) -> int:
     base, own = by["proportional-0.4"], by["no-regen"]
     rows = []
     for r in ev.summary:
-        worse = [k for k in SAFETY if r[k] > max(base[k], own[k], 0.0) + 1e-9]
+        worse = worse_safety_figures(r, base, own)
         rows.append({"policy": r["policy"], "energy_saved_share": r["energy_saved_share"],
                      "feel_deviation_mps2": r["feel_deviation_mps2"], "valid": bool(r["valid"]),
                      "energy_vs_proportional-0.4": r["energy_saved_share"] / base["energy_saved_share"] - 1.0,
-                     "worse_than_proportional-0.4": worse, **{k: r[k] for k in SAFETY}})
+                     "worse_than_proportional-0.4": worse,
+                     **{k: r[k] for k in (*SAFETY_FIGURES, *REAR_SHARE_FIGURES)}})
     if a.json:
         print(json.dumps(rows))
         return 0
