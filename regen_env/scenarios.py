@@ -133,13 +133,36 @@ POOL_SUITES = {"train": {}, "train-driving": {"manoeuvres": False}, "train-flat"
 SUITES = ("wltc", "standard", "low-mu", "held-out", *POOL_SUITES)
 
 
+def held_out_drives(drives: Sequence[Drive]) -> list[str]:
+    """Names of the drives that are held out of training, however they were loaded: a HELD_OUT_CYCLES cycle by
+    its name, a copy of one under another name (the shipped file's stem, or the same speed trace within
+    0.01 m/s), or a measured log of the BMW i3 dataset (vehicle.logs.BMW_I3_SOURCE: its speed traces are held
+    out as a folder)."""
+    from vehicle.logs import BMW_I3_SOURCE
+
+    stems = {cycles.SHIPPED[c].rsplit(".", 1)[0].lower(): c for c in HELD_OUT_CYCLES}
+    traces = {c: cycles.load_cycle(c).target_speed_mps for c in HELD_OUT_CYCLES}
+    held = set()
+    for d in drives:
+        sc = d.scenario
+        base = sc.name.split("[")[0].lower()
+        same = [c for c, v in traces.items() if len(v) == len(sc.target_speed_mps)
+                and float(np.max(np.abs(v - sc.target_speed_mps))) <= 0.01]
+        if (base in HELD_OUT_CYCLES or base in stems or same
+                or str((sc.meta or {}).get("source", "")) == BMW_I3_SOURCE):
+            held.add(sc.name)
+    return sorted(held)
+
+
 def refuse_held_out(drives: Sequence[Drive], what: str) -> None:
-    """Raise where a drive comes from a HELD_OUT_CYCLES cycle: for model selection, which must never see them."""
-    held = sorted({d.scenario.name for d in drives if d.scenario.name.split("[")[0] in HELD_OUT_CYCLES})
+    """Raise where a drive is held out of training (held_out_drives): for model selection, which must never
+    see them."""
+    held = held_out_drives(drives)
     if held:
-        raise ValueError(f"{what}: holds the held-out drives {held}; expected training drives "
-                         f"({', '.join(POOL_SUITES)} or your own): selecting on the held-out cycles would choose "
-                         "on the test set")
+        shown = held if len(held) <= 6 else [*held[:6], f"... {len(held) - 6} more"]
+        raise ValueError(f"{what}: holds the held-out drives {shown}; expected training drives "
+                         f"({', '.join(POOL_SUITES)} or your own): selecting on the held-out cycles or the BMW i3 "
+                         "drives would choose on the test set")
 
 
 def evaluation_suite(name: str = "standard", seed: int = 0) -> list[Drive]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -66,6 +67,27 @@ def test_training_pool_holds_out_whole_cycles():
     assert any(np.any(d.scenario.grade != 0.0) for d in pool[:24]) and len(flat) == len(pool) + 24
 
 
+def test_held_out_drives_are_found_however_they_were_loaded(tmp_path):
+    """Model selection must never see the held-out drives: by name, as the shipped files (TSDC under its file
+    stem), as a renamed copy of a held-out cycle, or as BMW i3 logs; the training cycles and the pool pass."""
+    from agents.pareto import load_drives
+    from regen_env.scenarios import Drive, held_out_drives, refuse_held_out, window
+    from vehicle import cycles
+
+    shipped, _ = load_drives(cycles.DATA_DIR)
+    assert held_out_drives(shipped) == sorted(Path(cycles.SHIPPED[c]).stem for c in HELD_OUT_CYCLES)
+    copy = tmp_path / "my_highway.csv"
+    shutil.copy(cycles.DATA_DIR / cycles.SHIPPED["hwfet"], copy)
+    assert held_out_drives(load_drives(copy)[0]) == ["my_highway"]
+    i3, _ = load_drives(Path(__file__).parent / "data" / "bmw_i3_excerpt.csv")
+    assert held_out_drives(i3) == ["bmw_i3_excerpt"]
+    assert held_out_drives(training_pool(0)) == [] == held_out_drives(evaluation_suite("train-flat-driving"))
+    cut = Drive(window(cycles.load_cycle("us06"), 0.0, 100.0))
+    assert held_out_drives([cut]) == [cut.scenario.name]
+    with pytest.raises(ValueError, match=r"held-out drives \['bmw_i3_excerpt'\].*BMW i3"):
+        refuse_held_out(i3, "--suite")
+
+
 def test_symmetric_action_map_is_affine_and_inverse():
     low, high = np.zeros(2), np.array([1.0, 2.0])
     a = np.array([[-1.0, 1.0], [0.0, 0.5], [-3.0, 3.0]])
@@ -97,6 +119,7 @@ def test_train_writes_model_normalisation_meta_logs_checkpoints_and_curve(ppo_ru
     ev = np.load(out / "evaluations.npz")
     assert ev["timesteps"].tolist() == [128, 256] and ev["results"].shape == (2, 2)
     assert np.all(np.isfinite(ev["results"]))
+    assert not (out / "best").exists()  # a best_model would be chosen on the held-out windows
     assert (out / "model.zip").stat().st_size < 1_000_000
 
 
