@@ -374,7 +374,8 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
 
         eval_env.seed(eval_seed)
         callbacks.append(EvalCallback(eval_env, n_eval_episodes=n_eval, eval_freq=max(eval_freq // n_envs, 1),
-                                      log_path=str(out), best_model_save_path=str(out / "best"),
+                                      # no best_model: it would be a model chosen on the held-out windows
+                                      log_path=str(out), best_model_save_path=None,
                                       deterministic=True, verbose=verbose, callback_after_eval=_Reseed()))
     def meta_now(wall_s: float) -> dict[str, Any]:
         return run_meta(_core_of(model.get_env()), env_id, algo, hp, ekw, seed, n_envs, norm is not None,
