@@ -18,9 +18,10 @@ from agents.baselines import (
     SpeedGainRegen,
     SpeedScheduledRegen,
     WithheldUnderThrottle,
-    make_policy,
+    make_baseline,
 )
 from agents.policy import ControlSpec, Policy
+from agents.registry import make_policy
 from agents.trained import TrainedPolicy
 
 __all__ = [
@@ -43,5 +44,6 @@ __all__ = [
     "SpeedScheduledRegen",
     "TrainedPolicy",
     "WithheldUnderThrottle",
+    "make_baseline",
     "make_policy",
 ]

@@ -49,7 +49,10 @@ __all__ = [
     "SpeedGainRegen",
     "SpeedScheduledRegen",
     "WithheldUnderThrottle",
-    "make_policy",
+    "known_names",
+    "make_baseline",
+    "split_wrappers",
+    "wrap",
 ]
 
 # Relative slack on the ramp steps, so that a ramp of T seconds at period dt reaches its end in ceil(T / dt)
@@ -762,7 +765,7 @@ NEGATIVE_CONTROLS: dict[str, Callable[[], Policy]] = {
     "constant-1.0": ConstantRegen,
     "regen-under-throttle": RegenUnderThrottle,
 }
-"""Strategies built to score badly (tests of the metrics); make_policy knows them, evaluations of the
+"""Strategies built to score badly (tests of the metrics); make_baseline knows them, evaluations of the
 baselines leave them out."""
 
 _WRAPPERS: dict[str, Callable[[Policy], Policy]] = {"slip": SlipRampOut, "panic": PanicRampOut,
@@ -781,15 +784,40 @@ _PARAMETRISED = ((re.compile(r"proportional-(.+)"), ProportionalRegen,
                   "the deceleration per speed of 'retarder-<c>' must be a number > 0 (1/s)"))
 
 
-def _known_names() -> str:
+def known_names() -> str:
+    """The strategy names make_baseline knows, in words (for error messages)."""
     return (f"{sorted(BASELINES) + sorted(NEGATIVE_CONTROLS)}, 'proportional-<k>', 'constant-<level>', "
             "'coast-<decel>', 'retarder-<c>', 'speed-gain-<c>', each "
             "optionally followed by "
             f"{['+' + w for w in _WRAPPERS]} suffixes")
 
 
-def make_policy(name: str) -> Policy:
-    """Build a strategy from its name (unbound).
+def split_wrappers(name: str) -> tuple[str, list[str]]:
+    """(base name, wrapper suffixes) of a strategy name: "proportional-0.3+slip" -> ("proportional-0.3",
+    ["slip"]). A trained model's name ("sb3:PATH", "zoo:NAME") has only known suffixes peeled off its end, as a
+    path may hold "+"."""
+    if name.startswith(("sb3:", "zoo:")):
+        base, suffixes = name, []
+        while (cut := base.rpartition("+"))[1] and cut[2] in _WRAPPERS:
+            base, suffixes = cut[0], [cut[2], *suffixes]
+        return base, suffixes
+    base, *suffixes = name.strip().split("+")
+    return base, suffixes
+
+
+def wrap(policy: Policy, suffixes: list[str], name: str) -> Policy:
+    """`policy` inside the wrappers named by `suffixes` ("slip", "panic", ...), applied left to right."""
+    if len(set(suffixes)) != len(suffixes):
+        raise ValueError(f"name = {name!r}: a wrapper suffix is repeated; known: {known_names()}")
+    for s in suffixes:
+        if s not in _WRAPPERS:
+            raise ValueError(f"name = {name!r}: unknown wrapper suffix {'+' + s!r}; known: {known_names()}")
+        policy = _WRAPPERS[s](policy)
+    return policy
+
+
+def make_baseline(name: str) -> Policy:
+    """Build a hand-coded strategy from its name (unbound).
 
     Description:
         Knows the names of BASELINES and NEGATIVE_CONTROLS, "proportional-<k>" for any k >= 0,
@@ -799,29 +827,21 @@ def make_policy(name: str) -> Policy:
         (PanicRampOut), "+no-throttle" (WithheldUnderThrottle), "+braking-only" (BrakingOnly) and
         "+lift-off-only" (LiftOffOnly), applied
         left to right, so "proportional-0.3+slip+panic" is PanicRampOut(SlipRampOut(ProportionalRegen(0.3))).
-        A policy's name given back to make_policy builds the same strategy (with default wrapper settings).
-        "sb3:PATH" (a `regen train` run directory or model .zip) and "zoo:NAME" (a shipped model, `regen zoo`)
-        load a trained model with its normalisation (agents.trained.TrainedPolicy); wrapper suffixes apply to
-        them too ("zoo:NAME+braking-only"; only known suffixes are taken off a path's end).
+        A policy's name given back to make_baseline builds the same strategy (with default wrapper settings).
+        Trained models ("sb3:PATH", "zoo:NAME") are agents.make_policy's (agents.registry).
 
     Arguments:
         name: the strategy's name.
     """
     if not isinstance(name, str):
-        raise ValueError(f"name = {name!r}: expected a strategy name, one of {_known_names()}")
+        raise ValueError(f"name = {name!r}: expected a strategy name, one of {known_names()}")
     if name in BASELINES:
         return BASELINES[name]()
-    if name.startswith(("sb3:", "zoo:")):  # a path may hold "+": peel only known suffixes off its end
-        base, suffixes = name, []
-        while (cut := base.rpartition("+"))[1] and cut[2] in _WRAPPERS:
-            base, suffixes = cut[0], [cut[2], *suffixes]
-    else:
-        base, *suffixes = name.strip().split("+")
-    if base.startswith(("sb3:", "zoo:")):  # trained models (agents.trained; needs the rl extra)
-        from agents.trained import load_trained
-
-        policy = load_trained(base)
-    elif base in BASELINES:
+    base, suffixes = split_wrappers(name)
+    if base.startswith(("sb3:", "zoo:")):
+        raise ValueError(f"name = {name!r}: a trained model, not a hand-coded strategy; expected one of "
+                         f"{known_names()} (agents.make_policy loads trained models)")
+    if base in BASELINES:
         policy = BASELINES[base]()
     elif base in NEGATIVE_CONTROLS:
         policy = NEGATIVE_CONTROLS[base]()
@@ -834,11 +854,5 @@ def make_policy(name: str) -> Policy:
                     raise ValueError(f"name = {name!r}: {what} ({e})") from None
                 break
         else:
-            raise ValueError(f"name = {name!r}: unknown strategy {base!r}; known: {_known_names()}")
-    if len(set(suffixes)) != len(suffixes):
-        raise ValueError(f"name = {name!r}: a wrapper suffix is repeated; known: {_known_names()}")
-    for s in suffixes:
-        if s not in _WRAPPERS:
-            raise ValueError(f"name = {name!r}: unknown wrapper suffix {'+' + s!r}; known: {_known_names()}")
-        policy = _WRAPPERS[s](policy)
-    return policy
+            raise ValueError(f"name = {name!r}: unknown strategy {base!r}; known: {known_names()}")
+    return wrap(policy, suffixes, name)

@@ -111,30 +111,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         DEFAULT_RETARDERS_PER_S,
         DEFAULT_SPEED_GAINS_S_PER_M,
     )
-    from agents.train import ALGOS
+    from agents.runfiles import ALGOS
+    from agents.train import add_train_arguments
 
     t = sub.add_parser("train", help="train a strategy with stable-baselines3 (rl-zoo3 conventions)")
-    t.add_argument("--car", default="saab-93-ehb", help="saab-93-ehb (RegenBraking-v0) or bev-compact")
-    t.add_argument("--env", default=None, help="env id instead of --car (an entry of the hyper-parameter YAML)")
-    t.add_argument("--algo", default="ppo", choices=ALGOS)
-    t.add_argument("-n", "--n-timesteps", type=int, default=None, help="timesteps (default: the YAML's)")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--n-envs", type=int, default=None, help="envs of the batched vector env (default: the YAML's)")
-    t.add_argument("-params", "--hyperparams", dest="params", nargs="+", default=None, metavar="KEY:VALUE",
-                   help="override hyper-parameters, e.g. -params learning_rate:1e-4 n_steps:256")
-    t.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE",
-                   help="env arguments, e.g. --env-kwargs control_period_s:0.1 "
-                        "reward_weights:\"{decel_error_per_mps2_sq_s: 4}\"")
-    t.add_argument("--eval-freq", type=int, default=20_000, help="timesteps between held-out evaluations (0: none)")
-    t.add_argument("--n-eval-episodes", type=int, default=None, help="default: one per held-out window")
-    t.add_argument("--save-freq", type=int, default=100_000, help="timesteps between checkpoints (0: none)")
-    t.add_argument("-i", "--trained-agent", default=None, metavar="PATH",
-                   help="resume from a run directory or checkpoint .zip (trains --n-timesteps more)")
-    t.add_argument("--torch-threads", type=int, default=1)
-    t.add_argument("--no-tensorboard", action="store_true")
-    t.add_argument("--out", default=None, help="run directory (default out/train/<algo>_<env>_<seed>)")
-    t.add_argument("--json", action="store_true", help="print the run's meta as one JSON object")
-    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_train_arguments(t)
     t.set_defaults(func=_cmd_train)
 
     z = sub.add_parser("zoo", help="list the shipped trained models (or publish a run into the zoo)")

@@ -7,6 +7,7 @@ added by `publish`, the held-out metrics of the model beside the thesis's propor
 
 from __future__ import annotations
 
+import argparse
 import json
 import shutil
 from pathlib import Path
@@ -116,14 +117,14 @@ def checkpoint_meta(checkpoint: str | Path, command: str) -> dict[str, Any]:
     the run's first TensorBoard event to the checkpoint's file."""
     import shlex
 
-    from agents.train import ENV_IDS, find_model_files, load_hyperparams, make_venv, parse_overrides, run_meta
-    from regen_env.cli import build_parser
+    from agents.runfiles import find_model_files
+    from agents.train import ENV_IDS, add_train_arguments, load_hyperparams, make_venv, parse_overrides, run_meta
 
     model_zip, vn = find_model_files(checkpoint)
     argv = shlex.split(command)
     if argv[:2] != ["regen", "train"]:
         raise ValueError(f"command {command!r}: expected the run's `regen train ...` command")
-    a = build_parser().parse_args(argv[1:])
+    a = add_train_arguments(argparse.ArgumentParser(prog="regen train")).parse_args(argv[2:])
     env_id = a.env or ENV_IDS[a.car]
     hp = load_hyperparams(a.algo, env_id, parse_overrides(a.params))
     ekw = {**dict(hp.get("env_kwargs") or {}), **parse_overrides(a.env_kwargs)}
@@ -153,7 +154,7 @@ def publish(run_dir: str | Path, name: str, zoo_dir: Path = ZOO_DIR, evaluate: b
     if run.suffix == ".zip":
         if command is None:
             raise ValueError("publishing a checkpoint needs the run's `regen train` command (--command)")
-        from agents.train import find_model_files
+        from agents.runfiles import find_model_files
 
         model_zip, vn = find_model_files(run)
         staging = zoo_dir / f".{name}.staging"

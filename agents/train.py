@@ -10,6 +10,7 @@ curve.png (the evaluation callback on held-out drives). Why SB3 directly and not
 
 from __future__ import annotations
 
+import argparse
 import functools
 import json
 import math
@@ -23,33 +24,42 @@ from typing import Any
 
 import numpy as np
 
+from agents.runfiles import ALGOS, algo_class, find_model_files, residual_spec
+
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
-ALGOS = ("ppo", "sac", "td3", "tqc")
 ENV_IDS = {"saab-93-ehb": "RegenBraking-v0", "bev-compact": "RegenBrakingBEV-v0"}
 CARS = {v: k for k, v in ENV_IDS.items()}
 # keys of a hyper-parameter entry that are not arguments of the algorithm's constructor (rl-zoo3's own)
 _ZOO_KEYS = ("n_timesteps", "policy", "n_envs", "normalize", "env_kwargs", "noise_type", "noise_std",
              "initial_action", "residual_of", "residual_scale", "residual_mode")
-DEFAULT_RESIDUAL_SCALE = 0.5  # the residual's full range, +- half of peak regen torque
 HELD_OUT_WINDOW_S = 120.0
 
 
-def algo_class(algo: str):
-    """The stable-baselines3 / sb3-contrib class of an algorithm name (ppo, sac, td3, tqc)."""
-    if algo == "ppo":
-        from stable_baselines3 import PPO as cls
-    elif algo == "sac":
-        from stable_baselines3 import SAC as cls
-    elif algo == "td3":
-        from stable_baselines3 import TD3 as cls
-    elif algo == "tqc":
-        try:
-            from sb3_contrib import TQC as cls
-        except ImportError:
-            raise ValueError("algo = 'tqc' needs sb3-contrib: pip install 'regen-env[rl]'") from None
-    else:
-        raise ValueError(f"algo = {algo!r}: expected one of {ALGOS}")
-    return cls
+def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The arguments of `regen train` (rl-zoo3's names) on parser `p`; returns p. The zoo parses a model's
+    train_command with them again."""
+    p.add_argument("--car", default="saab-93-ehb", help="saab-93-ehb (RegenBraking-v0) or bev-compact")
+    p.add_argument("--env", default=None, help="env id instead of --car (an entry of the hyper-parameter YAML)")
+    p.add_argument("--algo", default="ppo", choices=ALGOS)
+    p.add_argument("-n", "--n-timesteps", type=int, default=None, help="timesteps (default: the YAML's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--n-envs", type=int, default=None, help="envs of the batched vector env (default: the YAML's)")
+    p.add_argument("-params", "--hyperparams", dest="params", nargs="+", default=None, metavar="KEY:VALUE",
+                   help="override hyper-parameters, e.g. -params learning_rate:1e-4 n_steps:256")
+    p.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE",
+                   help="env arguments, e.g. --env-kwargs control_period_s:0.1 "
+                        "reward_weights:\"{decel_error_per_mps2_sq_s: 4}\"")
+    p.add_argument("--eval-freq", type=int, default=20_000, help="timesteps between held-out evaluations (0: none)")
+    p.add_argument("--n-eval-episodes", type=int, default=None, help="default: one per held-out window")
+    p.add_argument("--save-freq", type=int, default=100_000, help="timesteps between checkpoints (0: none)")
+    p.add_argument("-i", "--trained-agent", default=None, metavar="PATH",
+                   help="resume from a run directory or checkpoint .zip (trains --n-timesteps more)")
+    p.add_argument("--torch-threads", type=int, default=1)
+    p.add_argument("--no-tensorboard", action="store_true")
+    p.add_argument("--out", default=None, help="run directory (default out/train/<algo>_<env>_<seed>)")
+    p.add_argument("--json", action="store_true", help="print the run's meta as one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
 
 
 # ------------------------------------------------------------------------------------------ hyper-parameters
@@ -190,25 +200,6 @@ def held_out_windows(window_s: float = HELD_OUT_WINDOW_S):
     return drives
 
 
-def residual_spec(hp: dict[str, Any]) -> tuple[str, float, str] | None:
-    """(base strategy, scale, mode) of a residual run's hyper-parameters (`residual_of`, `residual_scale`,
-    `residual_mode`: agents.policy.residual_action), or None."""
-    base = hp.get("residual_of")
-    if base in (None, "", "none"):
-        return None
-    from agents.baselines import make_policy
-    from agents.policy import RESIDUAL_MODES
-
-    make_policy(str(base))  # a clear error for an unknown strategy before any training
-    scale = float(hp.get("residual_scale", DEFAULT_RESIDUAL_SCALE))
-    if not (math.isfinite(scale) and 0.0 < scale <= 1.0):
-        raise ValueError(f"residual_scale = {hp.get('residual_scale')!r}: expected a number in (0, 1]")
-    mode = str(hp.get("residual_mode", "add"))
-    if mode not in RESIDUAL_MODES:
-        raise ValueError(f"residual_mode = {mode!r}: expected one of {RESIDUAL_MODES}")
-    return str(base), scale, mode
-
-
 def make_venv(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any] | None = None,
               residual: tuple[str, float, str] | None = None):
     """SB3 VecEnv on the native vector env (one batched core for all n_envs), symmetric actions, VecMonitor;
@@ -237,10 +228,10 @@ def _residual_wrapper_class():
         its symmetric box. A fresh model starting at residual 0 drives as its base does."""
 
         def __init__(self, venv, base: str, scale: float, mode: str = "add") -> None:
-            from agents.baselines import make_policy
+            from agents.baselines import make_baseline
 
             super().__init__(venv)
-            self.base = make_policy(base)
+            self.base = make_baseline(base)
             self.base.bind(venv.vector_env.unwrapped.core.spec, venv.num_envs)
             self.scale, self.mode = float(scale), str(mode)
             self._obs: np.ndarray | None = None
@@ -453,27 +444,6 @@ def _default_command(env_id, algo, total, seed, n_envs, hyperparams, out) -> str
     if hyperparams:
         cmd += ["-params", *(f"{k}:{v}" for k, v in hyperparams.items())]
     return shlex.join(cmd)
-
-
-def find_model_files(path: str | Path) -> tuple[Path, Path | None]:
-    """(model .zip, VecNormalize .pkl or None) of a run directory, a model .zip, or a checkpoint
-    (checkpoints/model_<N>_steps.zip beside model_vecnormalize_<N>_steps.pkl)."""
-    p = Path(path)
-    if p.is_dir():
-        model = p / "model.zip"
-        vn = p / "vecnormalize.pkl"
-    else:
-        model = p if p.suffix == ".zip" else p.with_suffix(".zip")
-        vn = model.with_name("vecnormalize.pkl")
-        stem = model.stem
-        if stem.endswith("_steps") and "_" in stem:
-            prefix, _, rest = stem.partition("_")
-            ck = model.with_name(f"{prefix}_vecnormalize_{rest}.pkl")
-            vn = ck if ck.exists() else vn
-    if not model.exists():
-        raise ValueError(f"model {str(path)!r}: no {model.name} there (expected a run directory with model.zip, "
-                         "or a model .zip file)")
-    return model, (vn if vn.exists() else None)
 
 
 def training_curve(tb_dir: str | Path, tag: str = "rollout/ep_rew_mean", max_step: int | None = None):

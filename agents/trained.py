@@ -35,7 +35,7 @@ def zoo_names() -> list[str]:
 
 
 def _load_model(model_zip: Path, algo: str | None):
-    from agents.train import ALGOS, algo_class
+    from agents.runfiles import ALGOS, algo_class
 
     order = [algo] if algo else list(ALGOS)
     errors = []
@@ -72,7 +72,7 @@ class TrainedPolicy:
     """
 
     def __init__(self, path: str | Path, name: str | None = None) -> None:
-        from agents.train import find_model_files
+        from agents.runfiles import find_model_files
 
         model_zip, vn_path = find_model_files(path)
         meta_path = model_zip.with_name("meta.json")
@@ -90,14 +90,14 @@ class TrainedPolicy:
         self._low = np.asarray(box.low, dtype=np.float64)
         self._high = np.asarray(box.high, dtype=np.float64)
         self.name = name or f"sb3:{path}"
-        from agents.train import residual_spec
+        from agents.runfiles import residual_spec
 
         self.residual = residual_spec(self.meta.get("hyperparams") or {})
         self.base: Policy | None = None
         if self.residual is not None:
-            from agents.baselines import make_policy
+            from agents.baselines import make_baseline
 
-            self.base = make_policy(self.residual[0])
+            self.base = make_baseline(self.residual[0])
             if not (np.all(self._low == -1.0) and np.all(self._high == 1.0)):
                 raise ValueError(f"model {str(path)!r}: a residual model acts in [-1, 1], its box is "
                                  f"[{self._low}, {self._high}]")

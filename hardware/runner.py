@@ -159,7 +159,7 @@ def load_policy(policy: str | Policy | Callable) -> Policy:
     """A Policy from a make_policy name ("proportional-0.4", "sb3:PATH" where agents supports it), a saved
     stable-baselines3 model (a .zip path, through make_policy("sb3:PATH")), a Policy object, or a callable
     obs (1, n_obs) -> action (1, n_motors)."""
-    from agents.baselines import make_policy
+    from agents.registry import make_policy
 
     if isinstance(policy, str):
         name = policy_name(policy)

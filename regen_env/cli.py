@@ -150,7 +150,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
 
 def _evaluate(policies: list[str], suite: str, car, control_period: float, progress: bool, out: str):
     """The arguments checked (strategy names, then --out) before the rollout, then the evaluation."""
-    from agents.baselines import make_policy
+    from agents.registry import make_policy
 
     from .evaluate import evaluate
 

@@ -17,8 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.baselines import BASELINES, make_policy
+from agents.baselines import BASELINES
 from agents.policy import Policy
+from agents.registry import make_policy
 from vehicle.params import per_env
 from vehicle.signals import LOG_INDEX
 

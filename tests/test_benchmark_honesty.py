@@ -155,7 +155,7 @@ def test_reward_terms_sum_to_the_metric_totals(evaluation):
 def test_evaluate_return_is_the_sum_of_the_env_rewards(evaluation):
     """The single env on the evaluation's first drive with the same strategy and seed gives, step by step, the
     rewards that evaluate summed (envs of one batch share nothing)."""
-    from agents.baselines import make_policy
+    from agents.registry import make_policy
 
     env = gym.make("RegenBrakingBEV-v0" if evaluation.car == "bev-compact" else "RegenBraking-v0",
                    suite=drives()[:1], randomisation=Randomisation.none(), seed=0,

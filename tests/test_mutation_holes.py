@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from agents.baselines import make_policy
+from agents.registry import make_policy
 from regen_env.core import RegenCore, car_setup
 from regen_env.evaluate import rollout
 from regen_env.metrics import TRACE_ARRAYS, MetricSettings, Trace, episode_metrics

@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 import yaml
 
-from agents.baselines import BrakingOnly, make_policy
-from agents.train import ALGOS, HYPERPARAMS_DIR, algo_kwargs, find_model_files, load_hyperparams, parse_overrides
+from agents.baselines import BrakingOnly
+from agents.registry import make_policy
+from agents.runfiles import ALGOS, find_model_files
+from agents.train import HYPERPARAMS_DIR, algo_kwargs, load_hyperparams, parse_overrides
 from agents.train import train as train_run
 from regen_env.envs import RegenBrakingVectorEnv
 from regen_env.sb3 import from_symmetric, to_symmetric

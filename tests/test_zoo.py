@@ -8,8 +8,8 @@ import re
 import numpy as np
 import pytest
 
-from agents.baselines import make_policy
 from agents.modelzoo import MAX_MODEL_BYTES, ZOO_FILES, zoo_entries
+from agents.registry import make_policy
 from agents.train import CARS
 from agents.trained import ZOO_DIR
 from regen_env.cli import main

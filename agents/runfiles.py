@@ -1,0 +1,69 @@
+"""A `regen train` run's files and algorithms: what training (agents.train) writes and what loading a trained
+model (agents.trained) reads, below both."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+from agents.baselines import make_baseline
+from agents.policy import RESIDUAL_MODES
+
+ALGOS = ("ppo", "sac", "td3", "tqc")
+DEFAULT_RESIDUAL_SCALE = 0.5  # the residual's full range, +- half of peak regen torque
+
+
+def algo_class(algo: str):
+    """The stable-baselines3 / sb3-contrib class of an algorithm name (ppo, sac, td3, tqc)."""
+    if algo == "ppo":
+        from stable_baselines3 import PPO as cls
+    elif algo == "sac":
+        from stable_baselines3 import SAC as cls
+    elif algo == "td3":
+        from stable_baselines3 import TD3 as cls
+    elif algo == "tqc":
+        try:
+            from sb3_contrib import TQC as cls
+        except ImportError:
+            raise ValueError("algo = 'tqc' needs sb3-contrib: pip install 'regen-env[rl]'") from None
+    else:
+        raise ValueError(f"algo = {algo!r}: expected one of {ALGOS}")
+    return cls
+
+
+def residual_spec(hp: dict[str, Any]) -> tuple[str, float, str] | None:
+    """(base strategy, scale, mode) of a residual run's hyper-parameters (`residual_of`, `residual_scale`,
+    `residual_mode`: agents.policy.residual_action), or None."""
+    base = hp.get("residual_of")
+    if base in (None, "", "none"):
+        return None
+    make_baseline(str(base))  # a clear error for an unknown strategy before any training
+    scale = float(hp.get("residual_scale", DEFAULT_RESIDUAL_SCALE))
+    if not (math.isfinite(scale) and 0.0 < scale <= 1.0):
+        raise ValueError(f"residual_scale = {hp.get('residual_scale')!r}: expected a number in (0, 1]")
+    mode = str(hp.get("residual_mode", "add"))
+    if mode not in RESIDUAL_MODES:
+        raise ValueError(f"residual_mode = {mode!r}: expected one of {RESIDUAL_MODES}")
+    return str(base), scale, mode
+
+
+def find_model_files(path: str | Path) -> tuple[Path, Path | None]:
+    """(model .zip, VecNormalize .pkl or None) of a run directory, a model .zip, or a checkpoint
+    (checkpoints/model_<N>_steps.zip beside model_vecnormalize_<N>_steps.pkl)."""
+    p = Path(path)
+    if p.is_dir():
+        model = p / "model.zip"
+        vn = p / "vecnormalize.pkl"
+    else:
+        model = p if p.suffix == ".zip" else p.with_suffix(".zip")
+        vn = model.with_name("vecnormalize.pkl")
+        stem = model.stem
+        if stem.endswith("_steps") and "_" in stem:
+            prefix, _, rest = stem.partition("_")
+            ck = model.with_name(f"{prefix}_vecnormalize_{rest}.pkl")
+            vn = ck if ck.exists() else vn
+    if not model.exists():
+        raise ValueError(f"model {str(path)!r}: no {model.name} there (expected a run directory with model.zip, "
+                         "or a model .zip file)")
+    return model, (vn if vn.exists() else None)
