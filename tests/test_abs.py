@@ -73,6 +73,17 @@ def test_no_wheel_stays_locked_with_abs(car, road):
     assert res.signal("meas_abs_active")[0].max() == 1.0
 
 
+def test_abs_keeps_the_wheels_turning_through_a_long_slide_on_ice(car):
+    """A stop that asks more than ice gives (0.8 m/s^2 against mu 0.05): every wheel slides together for ~30 s,
+    so the fastest wheel no longer tells the car's speed. The reference speed, falling no faster than the
+    accelerometer's deceleration plus its margin, must not drift below the ABS cut-off while the car still
+    moves (with a 0.5 m/s^2 margin it did, at 7.5 m/s, and all four wheels locked for 8 s)."""
+    res = simulate(car, cycles.stop(15.0, 0.8, dt_s=0.1), road="ice", log_period_s=0.01, duration_s=40.0)
+    assert res.signal("speed_mps")[0][-1] < 0.5  # it does stop, on ice's own friction
+    assert _locked_time_s(res) < 0.15
+    assert res.signal("meas_abs_active")[0].max() == 1.0
+
+
 def test_gentle_braking_leaves_the_abs_idle(car):
     res = simulate(car, cycles.stop(20.0, 2.0), log_period_s=0.01)
     assert res.signal("meas_abs_active")[0].max() == 0.0

@@ -108,7 +108,8 @@ def test_preset_is_shipped_and_is_a_bev(bev: PlantParams) -> None:
     assert isinstance(bev.motor, D.MotorParams) and isinstance(bev.battery, D.BatteryParams)
     assert isinstance(bev.power_electronics, D.PowerElectronicsParams)
     assert set(bev.sections()) == (set(SECTIONS) - {"engine", "ehb"}) | {"propulsion", "motor", "power_electronics",
-                                                                         "battery"}
+                                                                         "battery", "abs"}
+    assert bev.abs.enabled == "yes" and bev.abs.engine_drag_control == "yes"  # ABS, and regen suspended under it
 
 
 def test_preset_sources_cover_every_number(bev: PlantParams) -> None:

@@ -52,11 +52,14 @@ def test_pass_follows_the_criterion():
     assert na.passed is None and na.as_dict()["pass"] is None and na.as_dict()["ours"] is None
 
 
-def test_rows_that_do_not_apply_to_the_bev_are_listed_not_crashed():
+def test_rows_that_do_not_apply_to_the_bev_are_listed_and_its_abs_keeps_the_wheels_turning():
     bev = load_preset("bev-compact")
-    assert not bev.has_ehb and bev.abs is None
+    assert not bev.has_ehb and bev.abs is not None
     for fn in EHB_OR_ABS_CHECKS:
         rows = fn(bev)
+        if fn is V.abs_checks:  # the BEV has ABS: its wheels must not lock; the Saab's stopping distance is n/a
+            assert [r.passed for r in rows] == [None, True, True, True, True, None], rows
+            rows = [rows[0], rows[-1]]
         assert rows and all(r.criterion == "n/a" and r.passed is None and r.reason for r in rows), fn.__name__
 
 
@@ -64,7 +67,8 @@ def test_validate_counts_rows_that_do_not_apply_apart(monkeypatch, capsys):
     monkeypatch.setattr(V, "ALL_CHECKS", [V.ehb_step_checks, V.abs_checks])
     assert main(["validate", "--preset", "bev-compact"]) == 0
     out = capsys.readouterr().out
-    assert "n/a" in out and "0 of 0 checks pass" in out and "do not apply to this car" in out
+    assert "n/a" in out and "4 of 4 checks pass" in out and "do not apply to this car" in out
     assert main(["validate", "--preset", "bev-compact", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert rows and all(r["pass"] is None and r["kind"] in V.KINDS and r["source"] for r in rows)
+    assert rows and all(r["kind"] in V.KINDS and r["source"] for r in rows)
+    assert sum(r["pass"] is None for r in rows) == len(rows) - 4  # the EHB rows, the Saab's stop distance

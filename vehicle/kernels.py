@@ -430,7 +430,7 @@ def engine_drag(w, kp):
 
 # ---------------------------------------------------------------------------------------------- motor
 @nb.njit(cache=True)
-def motor_command(st, kp, mp, ms, bs, ml, w_m, wheel_speed_mps, throttle, ext_regen_nm, aux_w, neutral):
+def motor_command(st, kp, mp, ms, bs, ml, w_m, wheel_speed_mps, throttle, ext_regen_nm, aux_w, neutral, regen_off=0):
     """Motor torque (Nm, positive forward) of the battery-electric drive; also stores its envelope in `st`.
 
     Envelope: vehicle.driveline.motor_limits_env at the motor speed, the battery's open-circuit voltage, the
@@ -441,6 +441,8 @@ def motor_command(st, kp, mp, ms, bs, ml, w_m, wheel_speed_mps, throttle, ext_re
     regen_lift_off_decel_mps2 (motor braking force = mass * decel), faded linearly to zero below
     regen_fade_speed_mps; a host's regen request (>= 0, braking torque at the motor) adds to it and the
     sum saturates at the motor's regen limit. Regen opposes the rotation. In neutral only the host acts.
+    regen_off 1: no regen at all (the ESC suspends it while the ABS acts on the driven axle, as MSR lifts an
+    engine's drag torque; Reif 2014, ESP).
     """
     ocv = bs.open_circuit_voltage_v
     p_drive = max(bs.discharge_power_limit_w - aux_w, 0.0) * kp.inv_eta
@@ -461,7 +463,7 @@ def motor_command(st, kp, mp, ms, bs, ml, w_m, wheel_speed_mps, throttle, ext_re
     if neutral == 0:
         drive = throttle * t_fwd
         lift = (1.0 - throttle) * t_lift
-    regen = min(lift + max(ext_regen_nm, 0.0), t_reg_max)
+    regen = 0.0 if regen_off == 1 else min(lift + max(ext_regen_nm, 0.0), t_reg_max)
     return drive - regen if w_m >= 0.0 else drive + regen
 
 
@@ -776,7 +778,10 @@ def _propulsion(i, st, kp, t, is_motor, neutral, srow, sdt, scn, sc_aux, regen_r
         w_m = w_drv * kp.m_ratio
         aux = kp.aux_w + sample(sc_aux, srow, t, sdt, scn)
         ext = regen_req[i]
-        t_m = motor_command(st, kp, mp, ms, bs, ml, w_m, w_drv * kp.radius[2 * ax], st.throttle, ext, aux, neutral)
+        abs_axle = st.abs_mode[2 * ax] != ABS_OFF or st.abs_mode[2 * ax + 1] != ABS_OFF
+        regen_off = 1 if kp.abs_msr == 1 and abs_axle else 0
+        t_m = motor_command(st, kp, mp, ms, bs, ml, w_m, w_drv * kp.radius[2 * ax], st.throttle, ext, aux, neutral,
+                            regen_off)
         st.regen_req_now = ext
         st.aux_now = aux
         td_axle = t_m * kp.m_ratio * (kp.m_eta if t_m * w_m >= 0.0 else 1.0 / kp.m_eta)

@@ -193,9 +193,9 @@ class ABSParams(_Validated):
     min_speed_mps: Scalar = _f(0.0, 10.0, "no control below this reference speed (the wheels may stop)")
     reference_decel_margin_mps2: Scalar = _f(0.0, 5.0, "the reference speed falls at most this much faster than "
                                                        "the accelerometer's deceleration")
-    engine_drag_control: str = _choice(("yes", "no"), "the ESC cancels the engine's drag torque while the ABS acts "
-                                       "on a driven wheel (MSR), so engine braking cannot hold a wheel locked",
-                                       default="yes")
+    engine_drag_control: str = _choice(("yes", "no"), "the ESC cancels the engine's drag torque (MSR), or suspends "
+                                       "the motor's regen, while the ABS acts on a driven wheel, so engine braking or "
+                                       "regen cannot hold a wheel locked", default="yes")
 
     def _check(self) -> None:
         if np.any(np.asarray(self.hold_slip) >= np.asarray(self.dump_slip)):

@@ -436,6 +436,9 @@ def _locked_time_s(res, v_min: float = 3.0) -> float:
     return worst
 
 
+ABS_STOP_CAR = "saab-93-ehb"  # the car (preset name prefix) whose road tests give the ABS stopping distance
+
+
 def abs_checks(p: PlantParams) -> list[Check]:
     out = []
     if p.abs is None or p.abs.enabled != "yes":
@@ -450,7 +453,10 @@ def abs_checks(p: PlantParams) -> list[Check]:
         t_brake = _first(t, res.signal("oem_pressure_front_pa")[0] > 1e5)
         x0 = float(np.interp(t_brake, t, x))
         stop = _first(t, v < 0.05)
-        out.append(ABS_ROWS[0](float(np.interp(stop, t, x)) - x0 if math.isfinite(stop) else math.nan))
+        if p.name.startswith(ABS_STOP_CAR):
+            out.append(ABS_ROWS[0](float(np.interp(stop, t, x)) - x0 if math.isfinite(stop) else math.nan))
+        else:
+            out += _na(ABS_ROWS[:1], f"the published stopping distances are the Saab 9-3's ({ABS_STOP_CAR})")
         for row, road in zip(ABS_ROWS[1:5], ("wet", "snow", "ice", "split:dry:ice"), strict=True):
             res = simulate(p, sc, road=road, log_period_s=0.002, duration_s=min(sc.duration_s, 25.0))
             out.append(row(_locked_time_s(res)))
