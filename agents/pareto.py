@@ -168,13 +168,21 @@ def load_drives(suite: str | Sequence, format: str = "auto", dt_s: float = 0.1):
     files = sorted(f for f in p.iterdir() if f.suffix.lower() in (".csv", ".parquet")) if p.is_dir() else [p]
     if format == "cycle":
         return [Drive(cycles.load_cycle(f)) for f in files], str(p)
-    try:
-        logs = read_logs(p, format)
-    except ValueError:
-        if format != "auto":
-            raise
-        return [Drive(cycles.load_cycle(f)) for f in files], str(p)
-    return [Drive(log.to_scenario(dt_s)) for log in logs], str(p)
+    drives = []
+    for f in files:
+        try:
+            logs = read_logs(f, format)
+        except ValueError:
+            if format != "auto":
+                raise
+            logs = None
+        # format auto: a file that is no log, or a table without speed_mps (TSDC: time_s, mps, grade), is a
+        # speed-trace cycle
+        if format == "auto" and (logs is None or any("speed_mps" not in lg for lg in logs)):
+            drives.append(Drive(cycles.load_cycle(f)))
+        else:
+            drives.extend(Drive(lg.to_scenario(dt_s)) for lg in logs)
+    return drives, str(p)
 
 
 # ------------------------------------------------------------------------------------------ the benchmark

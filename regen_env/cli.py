@@ -65,10 +65,21 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
     out = _out_dir(a.out)
     res = simulate(params, scenario, n_envs=a.n, road=a.road, log_period_s=a.log_period, seed=a.seed,
                    duration_s=a.duration, progress=not a.quiet)
-    stem = out / f"{params.name}_{scenario.name}".replace(":", "_").replace("/", "_")
-    csv_path = res.write_csv(stem.with_suffix(".csv"))
-    pq_path = res.write_parquet(stem.with_suffix(".parquet"))
-    png_path = plot_run(res, stem.with_suffix(".png"))
+    # the file name keeps the whole --cycle spec, dots included (27.8, -0.5): "stop:v0_mps=27.8" ->
+    # "<preset>_stop_v0_mps=27.8.csv". Where other characters had to be replaced ("/", spaces, brackets) or the
+    # name is too long, a hash of the spec keeps two specs from sharing a file.
+    import hashlib
+    import re
+
+    spec = a.cycle.strip().replace(":", "_", 1)
+    safe = re.sub(r"[^A-Za-z0-9._=,+-]", "_", spec)
+    name = re.sub(r"[^A-Za-z0-9._=,+-]", "_", params.name) + "_" + safe
+    if safe != spec or len(name) > 200:
+        name = name[:180] + "_" + hashlib.sha1(a.cycle.strip().encode()).hexdigest()[:10]
+    stem = str(out / name)
+    csv_path = res.write_csv(stem + ".csv")
+    pq_path = res.write_parquet(stem + ".parquet")
+    png_path = plot_run(res, stem + ".png")
     summary = res.summary()
     if a.json:
         print(json.dumps({"summary": summary, "csv": str(csv_path), "parquet": str(pq_path),
@@ -102,15 +113,34 @@ def _cmd_validate(a: argparse.Namespace) -> int:
 
 def _cmd_replay(a: argparse.Namespace) -> int:
     from vehicle.identify.cli import preset_from_args
-    from vehicle.logs import read_logs
+    from vehicle.logs import read_logs_report
     from vehicle.replay import median_abs_error_percent, replay
 
     params = preset_from_args(a)
-    logs = read_logs(a.log, a.format)
-    results = replay(params, logs, progress=not a.json, heating=a.heating)
+    # a folder's unreadable file is skipped with its reason (--strict: an error), as in regen calibrate
+    logs, skipped = read_logs_report(a.log, a.format, strict=a.strict)
+    usable = []
+    for lg in logs:  # a signal table without a speed cannot be replayed: skipped as unreadable
+        if "speed_mps" in lg:
+            usable.append(lg)
+            continue
+        f = str(lg.meta.get("file", lg.name))
+        why = f"log {lg.name!r} has no signal 'speed_mps'; it has {sorted(lg.signals)}"
+        if a.strict or not Path(a.log).is_dir():
+            raise ValueError(f"{f}: {why}")
+        if f not in (s_ for s_, _ in skipped):  # one entry per file, not per env
+            skipped.append((f, why))
+    for f, why in skipped:  # the warning, once per file
+        print(f"regen replay: skipped {f}: {why.removeprefix(f'{f}: ')}", file=sys.stderr)
+    if not usable:
+        raise ValueError(f"{a.log}: no usable log ({len(skipped)} skipped)")
+    results = replay(params, usable, progress=not a.json, heating=a.heating)
     rows = [r.as_dict() for r in results]
     if a.json:
-        print(json.dumps(rows[0] if len(rows) == 1 and not Path(a.log).is_dir() else rows))
+        if Path(a.log).is_dir():
+            print(json.dumps({"logs": rows, "skipped": [{"file": f, "reason": why} for f, why in skipped]}))
+        else:
+            print(json.dumps(rows[0] if len(rows) == 1 else rows))
         return 0
     head = ("log", "km", "measured kWh", "predicted kWh", "error %", "aux kWh", "speed rms m/s")
     print(" | ".join(head))
@@ -122,6 +152,8 @@ def _cmd_replay(a: argparse.Namespace) -> int:
     med = median_abs_error_percent(results)
     if med == med:
         print(f"median |battery energy error|: {med:.1f} % over {len(results)} log(s)")
+    for f, why in skipped:
+        print(f"skipped {f}: {why.removeprefix(f'{f}: ')}")
     return 0
 
 
@@ -206,7 +238,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--format", default="auto", choices=("auto", "bmw-i3", "table"))
     r.add_argument("--heating", default="can", choices=("can", "lin", "auto", "none"),
                    help="which heating signal counts as auxiliary load (BMW i3 logs)")
-    r.add_argument("--json", action="store_true", help="last line: one JSON object (a list for a folder)")
+    r.add_argument("--strict", action="store_true", help="fail on any unreadable log instead of skipping it")
+    r.add_argument("--json", action="store_true",
+                   help='last line: one JSON object; for a folder {"logs": [...], "skipped": [{"file", "reason"}]}')
     r.set_defaults(func=_cmd_replay)
     from agents.baselines import BASELINES
 

@@ -69,3 +69,67 @@ def test_simulate_out_that_is_a_file_is_refused(tmp_path, capsys):
     f.write_text("")
     assert main(["simulate", "--duration", "1", "--out", str(f), "--quiet"]) == 2
     _one_line_error(capsys, "--out", "is a file")
+
+
+def _i3_folder(tmp_path, *bad: str):
+    """A folder of a short good BMW i3 log (30 s of the excerpt) and the named bad ones: 'naninf' (a 'nan'
+    cell), 'fast' (a 9000 km/h sample)."""
+    from pathlib import Path
+
+    lines = (Path(__file__).parent / "data" / "bmw_i3_excerpt.csv").read_bytes().decode("latin-1").splitlines(True)
+    lines = lines[:301]
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    (folder / "good.csv").write_bytes("".join(lines).encode("latin-1"))
+    for name, (r, col, cell) in {"naninf": (101, 7, "nan"), "fast": (200, 1, "9000")}.items():
+        if name in bad:
+            f = lines[r].split(";")
+            f[col] = cell
+            (folder / f"{name}.csv").write_bytes("".join(lines[:r] + [";".join(f)] + lines[r + 1:]).encode("latin-1"))
+    return folder
+
+
+def test_replay_folder_skips_unreadable_files_with_the_reason(tmp_path, capsys):
+    import json
+
+    folder = _i3_folder(tmp_path, "naninf", "fast")
+    assert main(["replay", "--log", str(folder), "--format", "bmw-i3", "--json"]) == 0
+    cap = capsys.readouterr()
+    out = json.loads(cap.out.strip().splitlines()[-1])
+    assert [r["log"] for r in out["logs"]] == ["good"]
+    reasons = {s["file"]: s["reason"] for s in out["skipped"]}
+    assert set(reasons) == {str(folder / "fast.csv"), str(folder / "naninf.csv")}
+    assert "'nan' is not a finite number" in reasons[str(folder / "naninf.csv")]
+    assert "9000 km/h" in reasons[str(folder / "fast.csv")]
+    warned = [ln for ln in cap.err.splitlines() if ln.startswith("regen replay: skipped")]
+    assert sorted(ln.split()[3].rstrip(":") for ln in warned) == sorted(reasons)  # once per file
+    assert main(["replay", "--log", str(folder), "--format", "bmw-i3"]) == 0
+    text = capsys.readouterr().out
+    assert f"skipped {folder / 'naninf.csv'}: row 101" in text and f"skipped {folder / 'fast.csv'}: row 200" in text
+
+
+def test_replay_strict_or_no_usable_file_is_an_error(tmp_path, capsys):
+    folder = _i3_folder(tmp_path, "naninf")
+    assert main(["replay", "--log", str(folder), "--format", "bmw-i3", "--strict"]) == 2
+    _one_line_error(capsys, "naninf.csv", "row 101", "'nan' is not a finite number")
+    (folder / "good.csv").unlink()
+    assert main(["replay", "--log", str(folder), "--format", "bmw-i3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == f"regen: error: {folder}: no usable log (1 skipped)"
+
+
+def test_simulate_file_names_keep_the_whole_scenario_spec(tmp_path, capsys):
+    import json
+
+    names = {}
+    for spec in ("stop:v0_mps=27.8,decel_mps2=5", "stop:v0_mps=27.8,decel_mps2=4", "downhill:grade=-0.5",
+                 "downhill"):
+        assert main(["simulate", "--cycle", spec, "--duration", "0.2", "--out", str(tmp_path), "--json",
+                     "--quiet"]) == 0
+        out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        names[spec] = [out[k].rsplit("/", 1)[1] for k in ("csv", "parquet", "plot")]
+    assert names["stop:v0_mps=27.8,decel_mps2=5"] == [f"saab-93-ehb_stop_v0_mps=27.8,decel_mps2=5.{x}"
+                                                       for x in ("csv", "parquet", "png")]
+    assert names["downhill:grade=-0.5"][0] == "saab-93-ehb_downhill_grade=-0.5.csv"
+    files = [n for v in names.values() for n in v]
+    assert len(set(files)) == len(files) == len(list(tmp_path.iterdir()))  # none overwritten

@@ -113,3 +113,65 @@ def test_folder_skips_a_bad_file_with_its_reason(tmp_path):
     assert "0 data row(s)" in reasons[str(tmp_path / "TripC.csv")]
     with pytest.raises(ValueError, match="TripB.csv: no column for"):
         read_logs_report(tmp_path, "bmw-i3", strict=True)
+
+
+def _with_speed(lines: list[str], rows: range, kmh: str) -> list[str]:
+    out = list(lines)
+    for r in rows:
+        f = out[r].split(";")
+        f[1] = kmh  # Velocity [km/h]
+        out[r] = ";".join(f)
+    return out
+
+
+def test_impossible_speeds_are_refused_naming_row_time_value_and_limit(tmp_path):
+    from vehicle.cycles import MAX_SPEED_MPS
+
+    fast = _write(tmp_path, _with_speed(_lines(), range(200, 201), "9000"), "fast.csv")
+    with pytest.raises(ValueError) as e:
+        read_bmw_i3(fast)
+    msg = str(e.value)
+    for part in (str(fast), "row 200 (line 201)", "'Velocity [km/h]'", "9000 km/h", "t = 19.9 s",
+                 f"is above {MAX_SPEED_MPS} m/s"):
+        assert part in msg, msg
+    backwards = _write(tmp_path, _with_speed(_lines(), range(1, 101), "-30"), "backwards.csv")
+    with pytest.raises(ValueError) as e:
+        read_bmw_i3(backwards)
+    msg = str(e.value)
+    for part in (str(backwards), "row 1 (line 2)", "-30 km/h", "t = 0 s", "is negative; expected a speed >= 0"):
+        assert part in msg, msg
+    # in a folder, such a file is skipped with that reason
+    _write(tmp_path, _lines(), "good.csv")
+    logs, skipped = read_logs_report(tmp_path, "bmw-i3")
+    assert [lg.name for lg in logs] == ["good"]
+    reasons = dict(skipped)
+    assert "is negative" in reasons[str(backwards)] and "is above" in reasons[str(fast)]
+
+
+def test_speed_noise_just_below_zero_is_set_to_zero_with_a_note(tmp_path, clean):
+    lg, w = _read_warned(_write(tmp_path, _with_speed(_lines(), range(1, 11), "-0.3"), "noise.csv"))
+    assert len(w) == 1 and "10 sample(s) of 'speed_mps' slightly negative (down to -0.3 km/h" in str(w[0].message)
+    assert np.all(lg["speed_mps"] >= 0.0) and np.all(lg["speed_mps"][:10] == 0.0)
+    np.testing.assert_array_equal(lg["speed_mps"][10:], clean["speed_mps"][10:])
+
+
+def test_log_without_speed_gives_a_clean_value_error():
+    from vehicle.logs import MeasuredLog
+
+    lg = MeasuredLog("trace", np.arange(3.0), {"mps": np.ones(3)}, meta={"file": "trace.csv"})
+    with pytest.raises(ValueError, match=r"^log 'trace' \(trace.csv\): no signal 'speed_mps' .*it has \['mps'\]$"):
+        lg.to_scenario()
+
+
+def test_pareto_folder_with_the_tsdc_trip_reads_it_as_a_cycle(tmp_path):
+    import shutil
+
+    from agents.pareto import load_drives
+    from vehicle import cycles
+
+    shutil.copy(cycles.DATA_DIR / "TSDC_tripno_42648_cycle.csv", tmp_path)  # columns time_s, mps, grade
+    drives, _ = load_drives(str(tmp_path))
+    ref = cycles.load_cycle("tsdc")
+    assert len(drives) == 1
+    np.testing.assert_array_equal(drives[0].scenario.target_speed_mps, ref.target_speed_mps)
+    np.testing.assert_array_equal(drives[0].scenario.grade, ref.grade)

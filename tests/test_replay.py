@@ -46,10 +46,11 @@ def test_cli_replay_json(capsys):
     assert obj["predicted_battery_energy_kwh"] > 0
 
 
-def test_cli_replay_folder_gives_a_list(tmp_path, capsys):
+def test_cli_replay_folder_gives_the_logs_and_the_skipped_files(tmp_path, capsys):
     (tmp_path / "a.csv").write_bytes(EXCERPT.read_bytes())
     (tmp_path / "b.csv").write_bytes(EXCERPT.read_bytes())
     assert main(["replay", "--log", str(tmp_path), "--format", "bmw-i3", "--json"]) == 0
-    rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert isinstance(rows, list) and len(rows) == 2
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    rows = out["logs"]
+    assert out["skipped"] == [] and isinstance(rows, list) and len(rows) == 2
     assert rows[0]["predicted_battery_energy_kwh"] == pytest.approx(rows[1]["predicted_battery_energy_kwh"])

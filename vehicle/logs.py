@@ -71,6 +71,8 @@ GRADE_MAX_ABS = 0.25
 GRADE_KNOT_TOL_M = 0.05
 
 _KMH = 1.0 / 3.6
+# read_bmw_i3: speeds down to this far below 0 are sensor noise at rest (clipped to 0), below it an error
+BMW_NEGATIVE_SPEED_TOL_MPS = 0.5 * _KMH
 
 # BMW i3 columns: (header prefixes, signal name, {unit: scale}, default unit).
 # A header matches when its normalised text starts with a prefix followed by a space, "[", "(" or the end;
@@ -346,6 +348,10 @@ class MeasuredLog:
         """
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise ValueError(f"to_scenario: dt_s = {dt_s!r}, expected a finite value > 0")
+        if "speed_mps" not in self.signals:
+            where = f" ({self.meta['file']})" if "file" in self.meta else ""
+            raise ValueError(f"log {self.name!r}{where}: no signal 'speed_mps' for the scenario's target speed; "
+                             f"it has {sorted(self.signals)}")
         v = np.clip(self.signal("speed_mps"), 0.0, MAX_SPEED_MPS)
         g = self.grade()
         try:
@@ -616,6 +622,26 @@ def _fill_gaps(arr: np.ndarray, names: list[str], j_t: int, notes: list[str]) ->
 # --------------------------------------------------------------------------------------------- BMW i3
 
 
+def _check_bmw_speed(p: Path, v_mps: np.ndarray, t_s: np.ndarray, row_no: np.ndarray, lines: np.ndarray,
+                     v_header: str) -> None:
+    """ValueError naming the file, row, line, time and value of the first speed (m/s; empty cells, NaN, are
+    not checked) below -BMW_NEGATIVE_SPEED_TOL_MPS or above MAX_SPEED_MPS, as the cycle reader refuses."""
+    bad = np.isfinite(v_mps) & ((v_mps < -BMW_NEGATIVE_SPEED_TOL_MPS) | (v_mps > MAX_SPEED_MPS))
+    if not np.any(bad):
+        return
+    k = int(np.argmax(bad))
+    v = float(v_mps[k])
+    scale = _match_bmw(v_header)[1]
+    unit = _unit_of(v_header) or "km/h"
+    if v < 0:
+        what = (f"is negative; expected a speed >= 0 (down to {-BMW_NEGATIVE_SPEED_TOL_MPS / _KMH:g} km/h is "
+                "read as sensor noise and set to 0)")
+    else:
+        what = f"is above {MAX_SPEED_MPS} m/s; expected a speed in [0, {MAX_SPEED_MPS}] m/s"
+    raise ValueError(f"{p}: row {int(row_no[k])} (line {int(lines[k])}), column {v_header.strip()!r}: speed "
+                     f"{v / scale:g} {unit} ({v:.4g} m/s) at t = {float(t_s[k]):g} s {what}")
+
+
 def read_bmw_i3(path: str | os.PathLike) -> MeasuredLog:
     """Read one BMW i3 drive (TripA01.csv, ...) of the Steinstraeter et al. data set into a MeasuredLog.
 
@@ -624,8 +650,9 @@ def read_bmw_i3(path: str | os.PathLike) -> MeasuredLog:
     unknown columns are kept under a slug of their header, unnamed (empty-header) columns are ignored.
     Values are converted to SI (km/h -> m/s, kW -> W, % throttle -> 0..1) and the battery current is
     negated to positive = discharge. Rows that repeat the previous row's time are dropped (counted in
-    meta["dropped_duplicate_rows"]); time running backwards, truncated rows and non-numeric or empty cells
-    raise ValueError naming the file, the data row (1-based), the line and the column.
+    meta["dropped_duplicate_rows"]); time running backwards, truncated rows, non-numeric or non-finite cells
+    and speeds below -0.5 km/h or above MAX_SPEED_MPS (as the cycle reader) raise ValueError naming the file,
+    the data row (1-based), the line and the column; smaller negative speeds (sensor noise) are set to 0.
     """
     p = Path(path)
     header, rows = _read_text_rows(p, "latin-1", ";")
@@ -668,18 +695,25 @@ def read_bmw_i3(path: str | os.PathLike) -> MeasuredLog:
     names = [n for n, k in zip(names, keep_cols, strict=True) if k]
     arr = arr[:, keep_cols] * np.asarray([s_ for s_, k in zip(scales, keep_cols, strict=True) if k])
     j_t = names.index("time_s")
-    lines_all = [ln for ln, _ in rows]
+    lines_all = np.array([ln for ln, _ in rows])
+    row_no = np.arange(1, len(rows) + 1)  # data row (1-based) of each kept row, for messages
     has_t = np.isfinite(arr[:, j_t])
     if not np.all(has_t):
         notes.append(f"{int((~has_t).sum())} row(s) without a time: dropped")
-        arr = arr[has_t]
-        lines_all = [ln for ln, k in zip(lines_all, has_t, strict=True) if k]
+        arr, lines_all, row_no = arr[has_t], lines_all[has_t], row_no[has_t]
     keep = _check_time(p, arr[:, j_t], lines_all, header[cols[j_t]].strip())
-    dropped = [r + 1 for r in np.flatnonzero(~keep)]
-    arr = arr[keep]
+    dropped = [int(r) for r in row_no[~keep]]
+    arr, lines_all, row_no = arr[keep], lines_all[keep], row_no[keep]
     if arr.shape[0] < 2:
         raise ValueError(f"{p}: fewer than 2 rows with distinct times")
+    j_v = names.index("speed_mps")
+    _check_bmw_speed(p, arr[:, j_v], arr[:, j_t], row_no, lines_all, header[cols[j_v]])
     _fill_gaps(arr, names, j_t, notes)
+    neg = arr[:, j_v] < 0.0
+    if np.any(neg):  # within the tolerance (checked above): sensor noise at rest
+        notes.append(f"{int(neg.sum())} sample(s) of 'speed_mps' slightly negative (down to "
+                     f"{float(arr[neg, j_v].min()) / _KMH:.3g} km/h, sensor noise): set to 0")
+        arr[neg, j_v] = 0.0
     signals = {n: arr[:, j].copy() for j, n in enumerate(names) if n != "time_s"}
     if "battery_current_a" in signals:
         signals["battery_current_a"] = -signals["battery_current_a"]  # the log has negative = discharge
