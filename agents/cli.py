@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 
@@ -19,10 +20,13 @@ def _env_id(a: argparse.Namespace) -> str:
 
 def _cmd_train(a: argparse.Namespace) -> int:
     from agents.train import command_line, parse_overrides, train
+    from vehicle.identify.cli import check_out_dir
 
     out = Path(a.out) if a.out else Path("out/train") / f"{a.algo}_{_env_id(a)}_{a.seed}"
+    check_out_dir(out)  # train checks every number, key and env argument before it builds or writes anything
     res = train(_env_id(a), a.algo, a.n_timesteps, a.seed, a.n_envs, parse_overrides(a.params), out,
-                env_kwargs=parse_overrides(a.env_kwargs), eval_freq=a.eval_freq, n_eval_episodes=a.n_eval_episodes,
+                env_kwargs=parse_overrides(a.env_kwargs, "--env-kwargs"),
+                eval_freq=a.eval_freq, n_eval_episodes=a.n_eval_episodes,
                 checkpoint_freq=a.save_freq, resume=a.trained_agent, progress=not (a.quiet or a.json),
                 tensorboard=not a.no_tensorboard, command=command_line(), torch_threads=a.torch_threads)
     if a.json:
@@ -36,12 +40,16 @@ def _cmd_train(a: argparse.Namespace) -> int:
 def _cmd_zoo(a: argparse.Namespace) -> int:
     from agents.modelzoo import publish, zoo_entries
 
+    for flag, value in (("--publish", a.publish), ("--select", a.select)):
+        if value is not None and not value.strip(" ,"):
+            raise ValueError(f"{flag} {value!r}: names no run directory; expected "
+                             + ("a run directory" if flag == "--publish" else "comma-separated run directories"))
     if a.publish:
         dest = publish(a.publish, a.name or Path(a.publish).name, command=a.command)
         print(f"published {a.publish} as zoo:{dest.name} ({dest})")
         return 0
-    if a.select:
-        runs = [d for d in a.select.split(",") if d.strip()]
+    if a.select is not None:
+        runs = [d.strip() for d in a.select.split(",") if d.strip()]
         suite = a.suite or ("train-flat-driving" if a.by == "targets" else "train")
         if a.by == "targets":
             from agents.pareto import select_by_targets
@@ -82,17 +90,70 @@ def _cmd_zoo(a: argparse.Namespace) -> int:
     return 0
 
 
+def _floats(flag: str, text: str | None) -> list[float]:
+    """A comma-separated list of numbers ("0.1,0.2" -> [0.1, 0.2]; "" -> []); ValueError naming the flag."""
+    out = []
+    for x in (text or "").split(","):
+        if not x.strip():
+            continue
+        try:
+            out.append(float(x))
+        except ValueError:
+            raise ValueError(f"{flag} {text!r}: {x.strip()!r} is not a number; expected comma-separated "
+                             "numbers, e.g. 0.1,0.2") from None
+    return out
+
+
+def pareto_metrics() -> tuple[list[str], list[str]]:
+    """(the metrics an energy axis may use, the metrics a pedal-feel axis may use), from the evaluation's
+    columns and their directions (regen_env.evaluate.COLUMN_BETTER): energy, the higher-is-better ones in an
+    energy unit (kWh, %, km, kWh/100 km; not the validity flag or the reward); feel, the lower-is-better ones;
+    neither a context metric (regen_env.metrics.CONTEXT_METRICS), which describes the drive more than the
+    strategy."""
+    from regen_env.evaluate import COLUMN_BETTER, COLUMN_UNITS
+    from regen_env.metrics import CONTEXT_METRICS
+
+    usable = {k: b for k, b in COLUMN_BETTER.items() if k not in CONTEXT_METRICS}
+    energy = [k for k, b in usable.items() if b == "higher" and COLUMN_UNITS.get(k, "-") not in ("-", "")]
+    feel = [k for k, b in usable.items() if b == "lower"]
+    return energy, feel
+
+
+def _check_pareto_args(a: argparse.Namespace) -> None:
+    """The metrics, counts and weights of `regen pareto`, before any training."""
+    energy, feel = pareto_metrics()
+    if a.energy_metric not in energy:
+        raise ValueError(f"--energy-metric {a.energy_metric!r}: expected a higher-is-better energy metric, one of "
+                         f"{', '.join(energy)}")
+    if a.feel_metric not in feel:
+        raise ValueError(f"--feel-metric {a.feel_metric!r}: expected a lower-is-better metric, one of "
+                         f"{', '.join(feel)}")
+    if a.workers < 1:
+        raise ValueError(f"--workers {a.workers}: expected a number of trainings at once >= 1")
+    if a.n_timesteps < 1:
+        raise ValueError(f"--n-timesteps {a.n_timesteps}: expected a number of timesteps >= 1")
+    if not 0 <= a.seed < 2**32:
+        raise ValueError(f"--seed {a.seed}: expected a seed in [0, 2**32 - 1]")
+    for w in _floats("--weights", a.weights):
+        if not (math.isfinite(w) and w >= 0):
+            raise ValueError(f"--weights {a.weights!r}: {w!r} is not a pedal-feel weight factor; expected finite "
+                             "numbers >= 0")
+    from vehicle.identify.cli import check_out_dir
+
+    check_out_dir(a.out)
+
+
 def _cmd_pareto(a: argparse.Namespace) -> int:
     from agents.pareto import run_pareto
 
-    def floats(text: str | None) -> list[float]:  # "0.1,0.2" -> [0.1, 0.2]; "" -> []
-        return [float(x) for x in (text or "").split(",") if x.strip()]
-
-    res = run_pareto(car=a.car, suite=a.suite, weights=floats(a.weights), n_timesteps=a.n_timesteps, algo=a.algo,
-                     gains=floats(a.gains), backend=a.backend, address=a.address, out=a.out, seed=a.seed,
-                     feel_metric=a.feel_metric, energy_metric=a.energy_metric, workers=a.workers,
-                     progress=not (a.quiet or a.json), format=a.format, coast_decels=floats(a.coast_decels),
-                     retarders=floats(a.retarders), speed_gains=floats(a.speed_gains),
+    _check_pareto_args(a)
+    res = run_pareto(car=a.car, suite=a.suite, weights=_floats("--weights", a.weights), n_timesteps=a.n_timesteps,
+                     algo=a.algo, gains=_floats("--gains", a.gains), backend=a.backend, address=a.address,
+                     out=a.out, seed=a.seed, feel_metric=a.feel_metric, energy_metric=a.energy_metric,
+                     workers=a.workers, progress=not (a.quiet or a.json), format=a.format,
+                     coast_decels=_floats("--coast-decels", a.coast_decels),
+                     retarders=_floats("--retarders", a.retarders),
+                     speed_gains=_floats("--speed-gains", a.speed_gains),
                      runs=[r for r in (a.runs or "").split(",") if r.strip()])
     if a.json:
         print(json.dumps(res.as_dict()))
@@ -163,7 +224,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "net of the propulsion the strategy's braking causes)")
     p.add_argument("--backend", default="local", choices=("local", "ray"))
     p.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray)")
-    p.add_argument("--workers", type=int, default=1, help="local backend: trainings at once")
+    p.add_argument("--workers", type=int, default=1, help="local backend: trainings at once (>= 1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="out/pareto")
     p.add_argument("--json", action="store_true")

@@ -32,6 +32,13 @@ CARS = {v: k for k, v in ENV_IDS.items()}
 # keys of a hyper-parameter entry that are not arguments of the algorithm's constructor (rl-zoo3's own)
 _ZOO_KEYS = ("n_timesteps", "policy", "n_envs", "normalize", "env_kwargs", "noise_type", "noise_std",
              "initial_action", "residual_of", "residual_scale", "residual_mode")
+# constructor arguments of the algorithm that `train` sets itself (policy and env positionally), never a hyper-parameter
+_TRAIN_SETS = {"env": "the env is built from --env/--car and --env-kwargs", "seed": "--seed",
+               "device": "training runs on the cpu", "verbose": "set by train's verbose argument",
+               "tensorboard_log": "--no-tensorboard and --out", "_init_setup_model": "internal to SB3",
+               "action_noise": "give noise_type (normal, ornstein-uhlenbeck) and noise_std instead"}
+# arguments of the env's constructor that `make_venv` sets itself
+_ENV_SETS = {"num_envs": "--n-envs", "seed": "--seed"}
 HELD_OUT_WINDOW_S = 120.0
 
 
@@ -63,16 +70,18 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 # ------------------------------------------------------------------------------------------ hyper-parameters
-def parse_overrides(items: Sequence[str] | None) -> dict[str, Any]:
+def parse_overrides(items: Sequence[str] | None, flag: str = "-params") -> dict[str, Any]:
     """rl-zoo3's `-params key:value ...`: values read as YAML (numbers, booleans, lists); strings stay strings
-    ("lin_3e-4", "dict(net_arch=[64, 64])" are interpreted where the hyper-parameter is used)."""
+    ("lin_3e-4", "dict(net_arch=[64, 64])" are interpreted where the hyper-parameter is used). `flag` names the
+    option in the error for a malformed item (-params, --env-kwargs)."""
     import yaml
 
+    example = "control_period_s:0.1" if flag == "--env-kwargs" else "learning_rate:1e-4"
     out: dict[str, Any] = {}
     for item in items or ():
         key, sep, raw = item.partition(":")
         if not sep or not key.strip():
-            raise ValueError(f"-params {item!r}: expected key:value, e.g. learning_rate:1e-4")
+            raise ValueError(f"{flag} {item!r}: expected key:value, e.g. {example}")
         try:
             value = yaml.safe_load(raw) if raw.strip() else None
         except yaml.YAMLError:
@@ -98,6 +107,136 @@ def load_hyperparams(algo: str, env_id: str, overrides: dict[str, Any] | None = 
     hp = dict(table[env_id])
     hp.update(overrides or {})
     return hp
+
+
+def _signature_names(fn) -> tuple[dict[str, Any], bool]:
+    """{name: default} of the keyword-passable parameters of a callable (a class: its __init__, without self),
+    and whether it takes **kwargs."""
+    import inspect
+
+    params = inspect.signature(fn).parameters.values()
+    kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    names = {p.name: p.default for p in params if p.kind in kinds and p.name != "self"}
+    return names, any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params)
+
+
+def _unknown(what: str, key: str, value: Any, accepted: Sequence[str], owner: str) -> ValueError:
+    import difflib
+
+    close = difflib.get_close_matches(key, accepted, n=1)
+    hint = f" (did you mean {close[0]}?)" if close else ""
+    return ValueError(f"{what} {key} = {value!r}: not an argument of {owner}{hint}; expected one of "
+                      f"{', '.join(sorted(accepted))}")
+
+
+def hyperparam_names(algo: str) -> list[str]:
+    """The keys a hyper-parameter entry of `algo` may have: the constructor arguments of its SB3 / sb3-contrib
+    class that `train` does not set itself, and rl-zoo3's own keys that train handles (_ZOO_KEYS)."""
+    names, _ = _signature_names(algo_class(algo))
+    return sorted({*(n for n in names if n not in _TRAIN_SETS and n not in ("policy", "env")), *_ZOO_KEYS})
+
+
+def check_hyperparams(algo: str, hp: dict[str, Any]) -> None:
+    """Refuse, before anything is built, a hyper-parameter key (YAML entry or -params) that the algorithm's
+    constructor does not take and rl-zoo3's conventions do not name, or one that `train` sets itself."""
+    cls = algo_class(algo)
+    _, open_ended = _signature_names(cls)
+    accepted = hyperparam_names(algo)
+    for key, value in hp.items():
+        if key in _TRAIN_SETS:
+            raise ValueError(f"hyper-parameter {key} = {value!r}: set by regen train itself ({_TRAIN_SETS[key]}); "
+                             f"expected it out of -params and the YAML entry")
+        if key not in accepted and not open_ended:
+            raise _unknown("hyper-parameter", key, value, accepted, f"{cls.__name__} ({algo}) nor an rl-zoo3 key")
+
+
+def env_kwargs_of(hp: dict[str, Any]) -> dict[str, Any]:
+    """The YAML entry's (or -params') env_kwargs as a dict ("dict(...)" strings as rl-zoo3 writes them)."""
+    raw = _literal("env_kwargs", hp.get("env_kwargs"))
+    if raw is None:
+        return {}
+    if not isinstance(raw, dict):
+        raise ValueError(f"hyper-parameter env_kwargs = {hp.get('env_kwargs')!r}: expected a mapping of env "
+                         "arguments, e.g. {control_period_s: 0.1}")
+    return dict(raw)
+
+
+def env_kwarg_names(env_id: str) -> tuple[dict[str, Any] | None, str]:
+    """({name: default} of the arguments the env id's vector env takes from --env-kwargs, or None where its
+    entry point takes any **kwargs it does not forward to a known class), the constructor's name). The ids of
+    regen_env forward to regen_env.envs.RegenBrakingVectorEnv."""
+    import gymnasium as gym
+    from gymnasium.envs.registration import load_env_creator
+
+    import regen_env  # noqa: F401  (registers the ids)
+
+    try:
+        spec = gym.spec(env_id)
+    except gym.error.Error as e:
+        raise ValueError(f"env {env_id!r}: not a registered gymnasium id ({e})") from None
+    ep = spec.vector_entry_point
+    if ep is None:
+        raise ValueError(f"env {env_id!r}: has no vector entry point; regen train needs a native vector env")
+    creator = load_env_creator(ep) if isinstance(ep, str) else ep
+    names, open_ended = _signature_names(creator)
+    owner = getattr(creator, "__qualname__", str(creator))
+    if open_ended:
+        if not str(getattr(creator, "__module__", "")).startswith("regen_env"):
+            return None, owner
+        from regen_env.envs import RegenBrakingVectorEnv
+
+        cls_names, _ = _signature_names(RegenBrakingVectorEnv)
+        names = {**cls_names, **names}
+        owner = RegenBrakingVectorEnv.__name__
+    return {k: v for k, v in names.items() if k not in _ENV_SETS}, owner
+
+
+def check_env_kwargs(env_id: str, ekw: dict[str, Any]) -> None:
+    """Refuse, before any env is built, an env argument (--env-kwargs or the YAML's env_kwargs) that the env's
+    constructor does not take, one that `train` sets itself, or a non-number where the constructor's default
+    is a number."""
+    names, owner = env_kwarg_names(env_id)
+    for key, value in ekw.items():
+        if key in _ENV_SETS:
+            raise ValueError(f"env kwarg {key} = {value!r}: set by regen train itself ({_ENV_SETS[key]}); "
+                             "expected it out of --env-kwargs and the YAML's env_kwargs")
+        if names is None:
+            continue
+        if key not in names:
+            raise _unknown("env kwarg", key, value, list(names), f"{owner} ({env_id})")
+        default = names[key]
+        if isinstance(default, (int, float)) and not isinstance(default, bool):
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            if ok and isinstance(default, int) and not float(value).is_integer():
+                ok = False
+            if not ok:
+                kind = "an integer" if isinstance(default, int) else "a finite number"
+                raise ValueError(f"env kwarg {key} = {value!r}: expected {kind} (default {default!r})")
+
+
+# train's integer arguments: (the `regen train` flag, what the value counts, its least value)
+_COUNTS = {"n_timesteps": ("-n/--n-timesteps", "a number of timesteps", 1),
+           "n_envs": ("--n-envs", "a number of envs", 1),
+           "seed": ("--seed", "a seed", 0),
+           "torch_threads": ("--torch-threads", "a number of threads", 1),
+           "eval_freq": ("--eval-freq", "a number of timesteps (0: no evaluation)", 0),
+           "checkpoint_freq": ("--save-freq", "a number of timesteps (0: no checkpoints)", 0),
+           "n_eval_episodes": ("--n-eval-episodes", "a number of episodes", 1)}
+
+
+def _count(name: str, value: Any) -> int:
+    """An integer argument of train (or its YAML default) checked against _COUNTS; ValueError naming the
+    argument, its `regen train` flag and the value."""
+    flag, what, lo = _COUNTS[name]
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        x = float("nan")
+    hi = 2**32 if name == "seed" else math.inf  # numpy's and torch's seeds are 32-bit
+    if isinstance(value, bool) or not (math.isfinite(x) and lo <= x < hi and x == int(x)):
+        bound = f"an integer in [{lo}, 2**32 - 1]" if name == "seed" else f"an integer >= {lo}"
+        raise ValueError(f"{name} = {value!r} ({flag}): expected {what}, {bound}")
+    return int(x)
 
 
 def _schedule(value: Any) -> Any:
@@ -127,7 +266,9 @@ def _literal(key: str, value: Any) -> Any:
 
 
 def algo_kwargs(algo: str, hp: dict[str, Any], n_actions: int) -> dict[str, Any]:
-    """Constructor arguments of the algorithm from a hyper-parameter entry (rl-zoo3's conversions)."""
+    """Constructor arguments of the algorithm from a hyper-parameter entry (rl-zoo3's conversions); ValueError
+    for a key the algorithm does not take (check_hyperparams)."""
+    check_hyperparams(algo, hp)
     kw = {k: v for k, v in hp.items() if k not in _ZOO_KEYS}
     for key in ("learning_rate", "clip_range", "clip_range_vf"):
         if key in kw:
@@ -304,22 +445,35 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
     from stable_baselines3.common.vec_env import VecNormalize
 
+    # every argument checked before anything is built or written
     cls = algo_class(algo)
     hp = load_hyperparams(algo, env_id, hyperparams)
-    total = int(n_timesteps if n_timesteps is not None else float(hp["n_timesteps"]))
-    n_envs = int(n_envs if n_envs is not None else hp.get("n_envs", 1))
-    if total < 1:
-        raise ValueError(f"n_timesteps = {total}: expected a positive integer")
-    if n_envs < 1:
-        raise ValueError(f"n_envs = {n_envs}: expected a positive integer")
-    ekw = {**dict(hp.get("env_kwargs") or {}), **dict(env_kwargs or {})}
+    check_hyperparams(algo, hp)
+    if n_timesteps is None and "n_timesteps" not in hp:
+        raise ValueError(f"n_timesteps: not given and the {algo}.yml entry of {env_id} has none; expected "
+                         "-n/--n-timesteps")
+    total = _count("n_timesteps", n_timesteps if n_timesteps is not None else hp["n_timesteps"])
+    n_envs = _count("n_envs", n_envs if n_envs is not None else hp.get("n_envs", 1))
+    seed = _count("seed", seed)
+    torch_threads = _count("torch_threads", torch_threads)
+    eval_freq = _count("eval_freq", eval_freq)
+    checkpoint_freq = _count("checkpoint_freq", checkpoint_freq)
+    if n_eval_episodes is not None:
+        n_eval_episodes = _count("n_eval_episodes", n_eval_episodes)
+    if env_kwargs is not None and not isinstance(env_kwargs, dict):
+        raise ValueError(f"env_kwargs = {env_kwargs!r}: expected a mapping of env arguments")
+    ekw = {**env_kwargs_of(hp), **dict(env_kwargs or {})}
+    check_env_kwargs(env_id, ekw)
+    residual = residual_spec(hp)
+    _normalize_kwargs(hp)
+    if resume is not None:
+        find_model_files(resume)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"out = {str(out)!r} is a file: expected a directory to write the run into")
     out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(int(torch_threads))
+    torch.set_num_threads(torch_threads)
 
-    residual = residual_spec(hp)
     venv = make_venv(env_id, n_envs, seed, ekw, residual)
     norm = _normalize_kwargs(hp)
     start_steps = 0

@@ -5,9 +5,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
 from pathlib import Path
+
+# classical CAN (ISO 11898-1): at most 1 Mbit/s on the bus; the usual rates are 10k to 1M
+MAX_CAN_BITRATE = 1_000_000
 
 
 def _fmt(x) -> str:
@@ -18,8 +22,53 @@ def _fmt(x) -> str:
     return str(x)
 
 
+def _check_duration(duration: float | None) -> None:
+    """--duration: None (to the drive's end, or Ctrl-C) or a finite number of seconds of at least one runner
+    period (a shorter run sends no command and compares nothing)."""
+    if duration is None:
+        return
+    from .runner import RunnerConfig
+
+    period = RunnerConfig().period_s
+    if not (math.isfinite(duration) and duration >= period):
+        raise ValueError(f"--duration {duration:g}: expected a number of seconds > 0, at least one runner period "
+                         f"({period:g} s)")
+
+
+def _check_seed(seed: int) -> None:
+    if not 0 <= seed < 2**32:
+        raise ValueError(f"--seed {seed}: expected an integer in [0, 2**32 - 1]")
+
+
+def _check_deploy_args(a: argparse.Namespace) -> None:
+    """Every number of `regen deploy`, before the bus is opened: one line naming the flag and the value."""
+    _check_duration(a.duration)
+    if not 0 < a.bitrate <= MAX_CAN_BITRATE:
+        raise ValueError(f"--bitrate {a.bitrate}: expected a CAN bitrate in bit/s, > 0 and at most "
+                         f"{MAX_CAN_BITRATE} (classical CAN; 500000 in the car)")
+    try:
+        lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+    except (AttributeError, OSError):
+        lo, hi = 1, 99  # Linux's SCHED_FIFO range
+    if not lo <= a.priority <= hi:
+        raise ValueError(f"--priority {a.priority}: expected a SCHED_FIFO priority in {lo}..{hi}")
+    if a.cpu is not None:
+        try:
+            cpus = sorted(os.sched_getaffinity(0))
+        except AttributeError:
+            cpus = list(range(os.cpu_count() or 1))
+        if a.cpu not in cpus:
+            raise ValueError(f"--cpu {a.cpu}: not a CPU this process may run on; expected one of {cpus}")
+    from vehicle.identify.cli import check_out_dir
+
+    check_out_dir(a.out)
+
+
 def _cmd_sil(a: argparse.Namespace) -> int:
     from .faults import FAULTS, list_faults, run_fault
+
+    _check_duration(a.duration)
+    _check_seed(a.seed)
 
     if a.list_faults:
         rows = list_faults()
@@ -44,15 +93,21 @@ def _cmd_sil(a: argparse.Namespace) -> int:
         ok = all(r["unsafe_commands"] == 0 and r["reaction_periods"] is not None and r["reaction_periods"] <= 1
                  for r in results)
         return 0 if ok else 1
+    from vehicle.identify.cli import check_out_dir
+
     from .sil import PARITY_KEYS, PARITY_TOLERANCE_PERCENT, run_sil
 
     policies = [p.strip() for p in a.policy.split(",") if p.strip()]
     if not policies:
         raise ValueError("--policy: expected at least one strategy name")
+    check_out_dir(a.out)
+    out_dirs = {pol: Path(a.out) / pol.replace("/", "_").replace(":", "_") for pol in policies}
+    for d in out_dirs.values():  # one folder per policy below --out: none of them may be a file
+        check_out_dir(d)
     out_rows = []
     for pol in policies:
         res = run_sil(pol, preset=a.preset, cycle=a.cycle, realtime=a.realtime, duration_s=a.duration,
-                      seed=a.seed, out_dir=Path(a.out) / pol.replace("/", "_").replace(":", "_"),
+                      seed=a.seed, out_dir=out_dirs[pol],
                       progress=not (a.json or a.quiet), interface=a.interface)
         out_rows.append(res.as_dict())
         if not a.json:
@@ -75,6 +130,7 @@ def _cmd_sil(a: argparse.Namespace) -> int:
 
 
 def _cmd_deploy(a: argparse.Namespace) -> int:
+    _check_deploy_args(a)
     import can
 
     from . import rt
@@ -124,8 +180,10 @@ def add_subparsers(sub) -> None:
     s.add_argument("--realtime", action="store_true", help="car and runner on the wall clock (else lock step)")
     s.add_argument("--interface", default="virtual", choices=("virtual", "udp_multicast"),
                    help="python-can interface between runner and simulated car")
-    s.add_argument("--duration", type=float, default=None, help="stop after this many seconds of the drive")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--duration", type=float, default=None,
+                   help="stop after this many seconds of the drive (> 0, at least one 0.01 s period; default: "
+                        "the drive's end)")
+    s.add_argument("--seed", type=int, default=0, help="env seed, 0 to 2**32 - 1")
     s.add_argument("--inject", default=None, metavar="FAULT", help="inject a fault (see --list-faults; 'all')")
     s.add_argument("--list-faults", action="store_true", help="list the injectable faults")
     s.add_argument("--out", default="out/sil")
@@ -136,12 +194,15 @@ def add_subparsers(sub) -> None:
     d.add_argument("--policy", required=True, help="strategy name or a saved model .zip")
     d.add_argument("--interface", default="socketcan", help="python-can interface (socketcan in the car)")
     d.add_argument("--channel", default="can0")
-    d.add_argument("--bitrate", type=int, default=500_000)
+    d.add_argument("--bitrate", type=int, default=500_000,
+                   help=f"CAN bitrate in bit/s, 1 to {MAX_CAN_BITRATE} (default 500000)")
     d.add_argument("--preset", default="saab-93-ehb")
     d.add_argument("--dry-run", action="store_true", help="listen and compute, send nothing")
-    d.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
-    d.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority of the loop")
-    d.add_argument("--cpu", type=int, default=None, help="core to pin the loop to (default: the last)")
+    d.add_argument("--duration", type=float, default=None,
+                   help="stop after this many seconds (> 0, at least one 0.01 s period; default: Ctrl-C)")
+    d.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority of the loop, 1 to 99 (default 50)")
+    d.add_argument("--cpu", type=int, default=None,
+                   help="core to pin the loop to, one this process may run on (default: the last)")
     d.add_argument("--no-realtime", action="store_true", help="skip SCHED_FIFO, mlockall and pinning")
     d.add_argument("--out", default="out/deploy", help="folder for the frame log, signal table and events")
     d.add_argument("--json", action="store_true", help="print the run's statistics as JSON")

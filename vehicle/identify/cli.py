@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -30,6 +31,27 @@ def parse_sets(items: list[str]) -> dict:
         except json.JSONDecodeError:
             val = raw.strip()
         out[key] = val
+    return out
+
+
+def check_out_dir(path: str | Path, flag: str = "--out") -> Path:
+    """An output folder checked before any work, nothing created: an existing folder, or a path whose nearest
+    existing parent is a folder this process may write into. ValueError naming the flag and the path otherwise
+    (a file there, a file above it, a folder it cannot write in)."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{flag} {path}: is a file, expected a folder to write the results into (or a path "
+                         "that does not exist yet)")
+    probe = out
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ValueError(f"{flag} {path}: cannot be created, {probe} is a file; expected a folder to write the "
+                         "results into (or a path that does not exist yet)")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"{flag} {path}: cannot write in {probe}; expected a writable folder")
     return out
 
 
@@ -93,6 +115,9 @@ def cmd_calibrate(a: argparse.Namespace) -> int:
     from .replay import TARGETS, default_target
     from .report import stages_summary, write_stage_outputs
 
+    check_out_dir(a.out)  # before the logs are read and the calibration runs: it writes only at the end
+    if a.folds is not None and a.folds < 2:
+        raise ValueError(f"--folds {a.folds}: expected at least 2 folds (or leave it out for the default)")
     params = preset_from_args(a)
     fmt = "table" if a.format == "signals" else a.format
     logs, skipped = read_logs_report(a.log, fmt, strict=a.strict)
