@@ -190,6 +190,9 @@ class MetricSettings:
         rest_speed_mps: the car is at rest at or below this speed.
         slip_threshold: rear braking slip magnitude counted in time_above_slip_threshold_s.
         abs_slip_threshold: rear braking slip magnitude counted as an ABS intervention (thesis 2.2).
+        slip_min_speed_mps: the safety figures of rear slip count samples at or above this speed: below it an
+            ABS car's wheels may lock (its control ends at walking pace, ~1.5 m/s) and the slip ratio, a wheel
+            speed difference over the speed, says nothing of stability.
         step_in_window_s: window after a brake application over which the step-in gain is taken (thesis 7).
         ideal_share_min_decel_mps2: brake-share samples need at least this deceleration.
         trace_budget_s: a drive with more time than this outside the drive-trace tolerance is invalid
@@ -207,12 +210,13 @@ class MetricSettings:
     rest_speed_mps: float = 0.05
     slip_threshold: float = 0.10
     abs_slip_threshold: float = 0.15
+    slip_min_speed_mps: float = 2.0
     step_in_window_s: float = 0.5
     ideal_share_min_decel_mps2: float = 1.0
     trace_budget_s: float = 10.0
 
     def __post_init__(self) -> None:
-        nonneg = {"min_speed_mps", "transition_window_s", "stop_window_s", "rest_speed_mps",
+        nonneg = {"min_speed_mps", "slip_min_speed_mps", "transition_window_s", "stop_window_s", "rest_speed_mps",
                   "ideal_share_min_decel_mps2", "trace_budget_s"}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
@@ -353,7 +357,7 @@ def suite_metrics(traces: Sequence[Trace], settings: MetricSettings = MetricSett
             braking_pedal_min_m within it are skipped; nan when none is left.
         n_brake_applications: number of applications (all, skipped ones included).
     Safety (thesis 2.2), rear braking slip s = max(-slip_rl, -slip_rr, 0):
-        peak_rear_slip: max s.
+        peak_rear_slip: max s at speeds >= slip_min_speed_mps (as the two below).
         time_above_slip_threshold_s: time with s > slip_threshold [s].
         abs_interventions: number of runs of s > abs_slip_threshold (rising edges; a run at the start counts).
         rear_share_excess: mean of rear / (front + rear) brake force minus the ideal rear share
@@ -538,7 +542,7 @@ def _episode_parts(t: Trace, s: MetricSettings) -> dict:
     parts["step_in_gains"] = (decel[apps + w] - decel[apps]) / pedal[apps + w]
 
     # rear slip (thesis 2.2)
-    slip = np.maximum(np.maximum(-t.slip_rl, -t.slip_rr), 0.0)
+    slip = np.maximum(np.maximum(-t.slip_rl, -t.slip_rr), 0.0) * (t.speed_mps >= s.slip_min_speed_mps)
     parts["peak_slip"] = float(np.max(slip))
     parts["time_above_s"] = float(np.count_nonzero(slip > s.slip_threshold)) * dt
     above = slip > s.abs_slip_threshold

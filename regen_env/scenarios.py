@@ -179,14 +179,17 @@ def evaluation_suite(name: str = "standard", seed: int = 0) -> list[Drive]:
         return [Drive(cycles.load_cycle(n)) for n in HELD_OUT_CYCLES]
     if name == "wltc":
         return [Drive(cycles.load_cycle("wltc3b"))]
+    # each stop within its road's grip (the ice curve peaks at mu 0.05, 0.49 m/s^2: a 0.8 m/s^2 stop there left
+    # every strategy, the car alone included, off the trace and the suite ranking nothing)
     low_mu = [Drive(cycles.stop(v0_mps=15.0, decel_mps2=d, dt_s=0.1), (r,))
-              for r, d in (("wet", 3.0), ("snow", 1.5), ("ice", 0.8))]
+              for r, d in (("wet", 3.0), ("snow", 1.5), ("ice", 0.4))]
     if name == "low-mu":
         return low_mu + [Drive(cycles.stop(v0_mps=15.0, decel_mps2=1.5, dt_s=0.1), ("split:dry:ice",))]
     if name == "standard":
         return ([Drive(cycles.load_cycle(n)) for n in ("wltc3b", "udds", "hwfet")]
                 + [Drive(cycles.panic_stop(30.0))] + low_mu
-                + [Drive(cycles.repeated_stops(n_stops=5, dt_s=0.1)), Drive(cycles.downhill())])
+                # 1.5 m/s^2 up to 120 km/h, which the thesis car can hold (its default 2 m/s^2 it cannot)
+                + [Drive(cycles.repeated_stops(n_stops=5, accel_mps2=1.5, dt_s=0.1)), Drive(cycles.downhill())])
     if name in POOL_SUITES:
         return training_pool(seed, **POOL_SUITES[name])
     raise ValueError(f"suite {name!r}: expected one of {SUITES}")

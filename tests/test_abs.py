@@ -84,6 +84,38 @@ def test_abs_keeps_the_wheels_turning_through_a_long_slide_on_ice(car):
     assert res.signal("meas_abs_active")[0].max() == 1.0
 
 
+def test_abs_reference_ignores_a_driven_wheel_spinning_under_drive_torque():
+    """The BEV pulls away on a mu-split (its ice-side rear wheel spins under the motor's torque), then stops:
+    the reference speed must stay with the car (a spinning wheel as the 'fastest wheel' lifted it 2 m/s above
+    and the ABS then held the dry-side pressures low through the whole stop), and the stop must brake."""
+    from vehicle.plant import Plant
+
+    bev = load_preset("bev-compact")
+    plant = Plant(bev, n_envs=1)
+    plant.reset(cycles.stop(v0_mps=15.0, decel_mps2=1.5, dt_s=0.1), road="split:dry:ice")
+    worst, v_start = 0.0, float(plant.state["v"][0])
+    for _ in range(12):
+        plant.advance(int(round(1.0 / plant.dt_s)))
+        st = plant.state[0]
+        worst = max(worst, abs(float(st["abs_v_ref"]) - float(st["v"])))
+    assert worst < 0.3, worst
+    assert v_start - float(plant.state["v"][0]) > 10.0  # 12 s later it has shed most of its 15 m/s
+
+
+def test_one_pedal_regen_on_ice_does_not_lock_the_rear_wheels():
+    """Lift-off regen alone (1.5 m/s^2 on the rear, no pedal) on ice: the ESC lifts it while a driven wheel
+    slips beyond the ABS hold slip (MSR, with or without the pedal), so the rear wheels keep turning."""
+    def rear_slip_at_speed(p):  # rear braking slip while the car moves above 3 m/s, every 10 ms
+        res = simulate(p, cycles.stop(15.0, 0.4, dt_s=0.1), road="ice", log_period_s=0.01, duration_s=40.0)
+        s = -np.minimum(res.signal("slip_rl")[0], res.signal("slip_rr")[0])
+        return s[res.signal("speed_mps")[0] > 3.0]
+
+    bev = load_preset("bev-compact")
+    assert rear_slip_at_speed(bev).max() < bev.abs.dump_slip
+    off = rear_slip_at_speed(bev.replace(**{"abs.engine_drag_control": "no"}))
+    assert np.count_nonzero(off > 0.5) * 0.01 > 10.0  # without it the regen drags them along at ~98 % slip
+
+
 def test_gentle_braking_leaves_the_abs_idle(car):
     res = simulate(car, cycles.stop(20.0, 2.0), log_period_s=0.01)
     assert res.signal("meas_abs_active")[0].max() == 0.0

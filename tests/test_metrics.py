@@ -233,6 +233,23 @@ def test_slip_run_at_start_counts():
     assert episode_metrics(make(100, slip_rl=rl))["abs_interventions"] == 1.0
 
 
+def test_slip_figures_leave_out_walking_pace():
+    """A wheel locked below slip_min_speed_mps (2 m/s: the ABS has let go, the car is at walking pace) is no
+    safety figure; the same lock at speed is."""
+    n = 400
+    v = np.linspace(10.0, 0.0, n)
+    rl = np.zeros(n)
+    rl[v < 1.5] = -1.0  # locked at the end of a stop
+    crawl = episode_metrics(make(n, speed_mps=v, slip_rl=rl))
+    assert crawl["peak_rear_slip"] == 0.0 and crawl["abs_interventions"] == 0.0
+    assert crawl["time_above_slip_threshold_s"] == 0.0
+    rl2 = np.zeros(n)
+    rl2[(v > 4.0) & (v < 5.0)] = -1.0
+    fast = episode_metrics(make(n, speed_mps=v, slip_rl=rl2))
+    assert fast["peak_rear_slip"] == 1.0 and fast["abs_interventions"] == 1.0
+    assert fast["time_above_slip_threshold_s"] == pytest.approx(np.count_nonzero(rl2) * DT, rel=1e-12)
+
+
 def rear_share_trace(rear_share) -> Trace:
     n = 300
     decel, force = np.full(n, 5.0), np.full(n, MASS * 5.0)

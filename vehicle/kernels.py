@@ -157,6 +157,8 @@ STATE_DTYPE = np.dtype([
     ("regen_req_now", "f8"), ("aux_now", "f8"), ("i2_acc", "f8"),
     # OEM wheel-cylinder pressures after the ABS modulator, its per-corner mode and reference speed
     ("p_wheel", "f8", (4,)), ("abs_mode", "i8", (4,)), ("abs_v_ref", "f8"),
+    # drag torque control (MSR): 1 while a driven wheel is braked beyond the hold slip (pedal or not)
+    ("abs_msr_on", "i8"),
 ], align=True)
 
 
@@ -441,8 +443,8 @@ def motor_command(st, kp, mp, ms, bs, ml, w_m, wheel_speed_mps, throttle, ext_re
     regen_lift_off_decel_mps2 (motor braking force = mass * decel), faded linearly to zero below
     regen_fade_speed_mps; a host's regen request (>= 0, braking torque at the motor) adds to it and the
     sum saturates at the motor's regen limit. Regen opposes the rotation. In neutral only the host acts.
-    regen_off 1: no regen at all (the ESC suspends it while the ABS acts on the driven axle, as MSR lifts an
-    engine's drag torque; Reif 2014, ESP).
+    regen_off 1: no regen at all (the ESC suspends it while the ABS acts on the driven axle or a driven wheel
+    slips beyond the ABS hold slip, as MSR lifts an engine's drag torque; Reif 2014, ESP).
     """
     ocv = bs.open_circuit_voltage_v
     p_drive = max(bs.discharge_power_limit_w - aux_w, 0.0) * kp.inv_eta
@@ -778,7 +780,7 @@ def _propulsion(i, st, kp, t, is_motor, neutral, srow, sdt, scn, sc_aux, regen_r
         w_m = w_drv * kp.m_ratio
         aux = kp.aux_w + sample(sc_aux, srow, t, sdt, scn)
         ext = regen_req[i]
-        abs_axle = st.abs_mode[2 * ax] != ABS_OFF or st.abs_mode[2 * ax + 1] != ABS_OFF
+        abs_axle = st.abs_mode[2 * ax] != ABS_OFF or st.abs_mode[2 * ax + 1] != ABS_OFF or st.abs_msr_on == 1
         regen_off = 1 if kp.abs_msr == 1 and abs_axle else 0
         t_m = motor_command(st, kp, mp, ms, bs, ml, w_m, w_drv * kp.radius[2 * ax], st.throttle, ext, aux, neutral,
                             regen_off)
@@ -793,8 +795,9 @@ def _propulsion(i, st, kp, t, is_motor, neutral, srow, sdt, scn, sc_aux, regen_r
             w_e = w_e_wh
             te = st.throttle * engine_full_torque(w_e, kp, torque_rpm, torque_nm) \
                 - (1.0 - st.throttle) * engine_drag(w_e, kp)
-            if te < 0.0 and kp.abs_msr == 1 and (st.abs_mode[2 * ax] != ABS_OFF or st.abs_mode[2 * ax + 1] != ABS_OFF):
-                te = 0.0  # engine drag torque control (MSR): the ESC cancels drag while ABS acts on the driven axle
+            if te < 0.0 and kp.abs_msr == 1 and (st.abs_mode[2 * ax] != ABS_OFF or st.abs_mode[2 * ax + 1] != ABS_OFF
+                                                 or st.abs_msr_on == 1):
+                te = 0.0  # engine drag torque control (MSR): no drag while ABS acts or a driven wheel slips
         elif st.throttle > 0.0:  # slipping clutch at launch
             st.clutch = 0.5
             w_e = kp.w_idle * 1.5
@@ -816,15 +819,26 @@ def _propulsion(i, st, kp, t, is_motor, neutral, srow, sdt, scn, sc_aux, regen_r
 @nb.njit(cache=True)
 def _abs_control(st, kp):
     """OEM ABS controller, once per control period (thesis 2.2; slip-threshold logic of Bosch-type ABS, Reif
-    2014): the reference speed is the fastest wheel's, falling no faster than the accelerometer's deceleration
-    plus a margin; per corner, dump beyond the dump slip, hold beyond the hold slip, else build back towards the
+    2014): the reference speed is the fastest wheel's (not counting driven wheels under drive torque), falling
+    no faster than the accelerometer's deceleration plus a margin; per corner, dump beyond the dump slip, hold beyond the hold slip, else build back towards the
     driver's pressure, and leave control once the wheel pressure is back at it. Off below the minimum speed."""
     period = kp.abs_period_steps * kp.dt
     v_wheels = 0.0
     for c in range(4):
+        if st.td[c] > 0.0:
+            continue  # a driven wheel under drive torque may spin: it does not tell the car's speed
         v_wheels = max(v_wheels, st.omega[c] * kp.radius[c])
     v_ref = max(v_wheels, st.abs_v_ref + (min(st.a, 0.0) - kp.abs_margin) * period)
     st.abs_v_ref = v_ref
+    # MSR (Reif 2014, ESP): engine drag or regen braking a driven wheel beyond the hold slip is lifted, with or
+    # without the pedal, until its slip is back under half the hold slip
+    msr = 0
+    if v_ref >= kp.abs_v_min:
+        for c in range(2 * kp.drive_axle, 2 * kp.drive_axle + 2):
+            s = (st.omega[c] * kp.radius[c] - v_ref) / v_ref
+            if s < -kp.abs_hold_slip or (st.abs_msr_on == 1 and s < -0.5 * kp.abs_hold_slip):
+                msr = 1
+    st.abs_msr_on = msr
     for c in range(4):
         p_circuit = st.p_oem[c // 2]
         if v_ref < kp.abs_v_min or p_circuit <= 0.0:

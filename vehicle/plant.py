@@ -377,6 +377,7 @@ class Plant:
         v0 = np.array([self.pool[k].initial_speed_mps for k in r])
         st["v"][idx] = v0
         st["omega"][idx] = v0[:, None] / kp["radius"][idx]
+        st["abs_v_ref"][idx] = v0  # the ABS reference starts at the car's speed (then slope-limited)
         gear = np.ones(m, dtype=np.int64)  # start in the gear the shift schedule would hold at this speed
         for j, i in enumerate(idx):
             w_wh = v0[j] / kp["radius"][i, 0]
