@@ -820,8 +820,9 @@ def _propulsion(i, st, kp, t, is_motor, neutral, srow, sdt, scn, sc_aux, regen_r
 def _abs_control(st, kp):
     """OEM ABS controller, once per control period (thesis 2.2; slip-threshold logic of Bosch-type ABS, Reif
     2014): the reference speed is the fastest wheel's (not counting driven wheels under drive torque), falling
-    no faster than the accelerometer's deceleration plus a margin; per corner, dump beyond the dump slip, hold beyond the hold slip, else build back towards the
-    driver's pressure, and leave control once the wheel pressure is back at it. Off below the minimum speed."""
+    no faster than the accelerometer's deceleration plus a margin; per corner, dump beyond the dump slip, hold
+    beyond the hold slip, else build back towards the driver's pressure, and leave control once the wheel
+    pressure is back at it. Off below the minimum speed. Also the MSR flag (st.abs_msr_on), see below."""
     period = kp.abs_period_steps * kp.dt
     v_wheels = 0.0
     for c in range(4):
