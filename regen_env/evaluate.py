@@ -110,12 +110,17 @@ def _suite(suite: str | Sequence[Drive]) -> tuple[list[Drive], str]:
     return list(suite), "custom"
 
 
+ROLLOUT_LOG_BUDGET_BYTES = 3 * 2**30  # the plant log of one batched rollout; more is run in chunks
+
+
 def rollout(policies: Sequence[str | Policy], suite: str | Sequence[Drive] = "standard",
             car: str | CarSetup = "saab-93-ehb",
             control_period_s: float = DEFAULT_CONTROL_PERIOD_S, reward_weights: RewardWeights | None = None,
             seed: int = 0, progress: bool = False) -> tuple[dict[str, list[Trace]], dict[str, np.ndarray]]:
     """Run every policy on every drive (each drive once, on its first road, no randomisation).
 
+    Policies and drives are batched into one plant run while its log fits ROLLOUT_LOG_BUDGET_BYTES, else run
+    in chunks (by policies, then by drives) with the same results: each drive meets the same sensor noise.
     Returns ({policy name: [Trace per drive]}, {policy name: episode return per drive}).
     """
     drives, _ = _suite(suite)
@@ -125,13 +130,58 @@ def rollout(policies: Sequence[str | Policy], suite: str | Sequence[Drive] = "st
         raise ValueError("policies: none given; expected at least one strategy name (e.g. no-regen)")
     if len(set(names)) != len(names):
         raise ValueError(f"policies {names}: each policy must appear once")
+    setup = car if isinstance(car, CarSetup) else car_setup(car)
+    traces: dict[str, list] = {name: [None] * len(drives) for name in names}
+    rets = {name: np.zeros(len(drives)) for name in names}
+    for group, idx in _chunks(pols, drives, control_period_s):
+        tr, rt = _rollout_batch(group, [drives[i] for i in idx], idx, setup, control_period_s, reward_weights,
+                                seed, progress)
+        for name in tr:
+            for i, t, r in zip(idx, tr[name], rt[name], strict=True):
+                traces[name][i], rets[name][i] = t, r
+    return traces, rets
+
+
+def _chunks(pols: list[Policy], drives: list[Drive], control_period_s: float):
+    """(policies, suite indices of the drives) batches whose plant log fits ROLLOUT_LOG_BUDGET_BYTES."""
+    from vehicle.signals import LOG_NAMES
+
+    def log_bytes(ds: list[Drive]) -> float:
+        steps = max(d.scenario.duration_s for d in ds) / control_period_s + 3
+        return len(ds) * steps * len(LOG_NAMES) * 8.0
+
+    per_policy = log_bytes(drives)
+    if per_policy <= ROLLOUT_LOG_BUDGET_BYTES:
+        k = max(int(ROLLOUT_LOG_BUDGET_BYTES // per_policy), 1)
+        for i in range(0, len(pols), k):
+            yield pols[i:i + k], list(range(len(drives)))
+        return
+    order = np.argsort([-d.scenario.duration_s for d in drives], kind="stable")  # long drives together
+    batches, cur = [], []
+    for j in order:
+        if cur and log_bytes([drives[i] for i in [*cur, j]]) > ROLLOUT_LOG_BUDGET_BYTES:
+            batches.append(cur)
+            cur = []
+        cur.append(int(j))
+    batches.append(cur)
+    for p in pols:
+        for b in batches:
+            yield [p], sorted(b)
+
+
+def _rollout_batch(pols: list[Policy], drives: list[Drive], index: list[int], setup: CarSetup,
+                   control_period_s: float, reward_weights: RewardWeights | None, seed: int,
+                   progress: bool) -> tuple[dict[str, list[Trace]], dict[str, np.ndarray]]:
+    """One batched rollout of `pols` over `drives`, whose suite indices are `index` (the sensor noise each
+    drive meets)."""
+    names = [p.name for p in pols]
     n_d = len(drives)
     n = n_d * len(pols)
-    setup = car if isinstance(car, CarSetup) else car_setup(car)
     rows = np.tile(np.arange(n_d), len(pols))
     # every policy meets the same sensor noise on a drive: a comparison, not a draw of noise per policy
     core = RegenCore(setup, n, control_period_s, pool=drives, randomisation=Randomisation.none(),
-                     reward_weights=reward_weights, max_episode_steps=0, seed=seed, noise_index=rows)
+                     reward_weights=reward_weights, max_episode_steps=0, seed=seed,
+                     noise_index=np.tile(np.asarray(index), len(pols)))
     core.reset_envs(rows=rows)
     for p in pols:
         p.bind(core.spec, n_d)

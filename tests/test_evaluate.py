@@ -9,14 +9,16 @@ import numpy as np
 import pytest
 
 from agents.baselines import ProportionalRegen, SlipRampOut
-from regen_env.core import car_setup
+from agents.registry import make_policy
+from regen_env.core import DEFAULT_CONTROL_PERIOD_S, car_setup
 from regen_env.evaluate import evaluate, rollout
-from regen_env.metrics import suite_metrics
-from regen_env.scenarios import Drive
+from regen_env.metrics import episode_metrics, suite_metrics
+from regen_env.scenarios import Drive, window
 from vehicle import cycles
 from vehicle import kernels as K
 from vehicle.chain import ChainParams
 from vehicle.params import load_preset
+from vehicle.signals import LOG_NAMES
 
 POLICIES = ("no-regen", "proportional-0.4", "proportional-0.2", "speed-scheduled", "random-toggle")
 
@@ -76,6 +78,27 @@ def test_slip_wrapper_lowers_peak_rear_slip_on_ice():
     assert wrapped["time_above_slip_threshold_s"] < plain["time_above_slip_threshold_s"]
     assert wrapped["rear_slip_excess_s"] < 0.5 * plain["rear_slip_excess_s"]  # and far less deep (7.2 against 19.6)
     assert wrapped["regen_energy_kwh"] > plain["regen_energy_kwh"]  # a turning wheel regenerates, a locked one not
+
+
+def test_a_rollout_too_large_for_one_batch_runs_in_chunks_with_the_same_results(monkeypatch):
+    """A plant log over the budget (a Pareto sweep over the 32 BMW i3 drives asked for 52 GiB) is run in
+    chunks, by policies and then by drives; every drive meets the same sensor noise, so the figures equal the
+    one-batch run's."""
+    import regen_env.evaluate as E
+
+    drives = [Drive(window(cycles.load_cycle(c), 100.0, dur)) for c, dur in (("wltc3b", 60.0), ("udds", 30.0),
+                                                                          ("hwfet", 45.0))]
+    pols = ["no-regen", "proportional-0.4", "speed-scheduled"]
+    one, r_one = E.rollout(pols, drives)
+    steps = 60.0 / DEFAULT_CONTROL_PERIOD_S + 3
+    for budget in (2.5 * 3 * steps * len(LOG_NAMES) * 8, 1.5 * steps * len(LOG_NAMES) * 8):  # 2 policies; 1 drive
+        monkeypatch.setattr(E, "ROLLOUT_LOG_BUDGET_BYTES", budget)
+        assert len(list(E._chunks([make_policy(p) for p in pols], drives, DEFAULT_CONTROL_PERIOD_S))) > 1
+        many, r_many = E.rollout(pols, drives)
+        for p in pols:
+            np.testing.assert_array_equal(r_many[p], r_one[p])
+            for a, b in zip(many[p], one[p], strict=True):
+                assert episode_metrics(a) == episode_metrics(b)
 
 
 def test_the_standard_suite_is_drivable_by_the_car_alone():
