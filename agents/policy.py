@@ -22,6 +22,7 @@ class ControlSpec:
         vehicle_mass_kg: the car's nominal mass.
         pedal_travel_max_m: full brake pedal travel.
         control_period_s: time between two actions.
+        car: the car's preset name (PlantParams.name; "" where unknown): a trained model checks it.
     """
 
     observation_names: tuple[str, ...]
@@ -32,6 +33,7 @@ class ControlSpec:
     vehicle_mass_kg: float
     pedal_travel_max_m: float
     control_period_s: float
+    car: str = ""
 
     def index(self, name: str) -> int:
         """Column of a named observation signal; KeyError naming the known signals otherwise."""

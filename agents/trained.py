@@ -121,6 +121,13 @@ class TrainedPolicy:
         if self._low.size != spec.n_motors:
             raise ValueError(f"{self.name}: the model gives {self._low.size} action(s), this env has "
                              f"{spec.n_motors} motor(s)")
+        trained_on, here = str(self.meta.get("car") or ""), spec.car
+        if trained_on and here and trained_on != here:
+            msg = (f"{self.name}: trained on the car {trained_on!r}, bound to {here!r}; its actions are fractions "
+                   f"of that car's peak regen torque and its normalisation that car's observations")
+            if not (here.startswith(trained_on) or trained_on.startswith(here)):
+                raise ValueError(msg + "; retrain it on this car (regen train --car ...)")
+            warnings.warn(msg, stacklevel=2)  # a variant of the same preset (a calibrated copy)
         period = self.meta.get("control_period_s")
         if period is not None and abs(float(period) - spec.control_period_s) > 1e-9:
             warnings.warn(f"{self.name}: trained at a control period of {period} s, run at "

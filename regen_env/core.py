@@ -258,7 +258,7 @@ class RegenCore:
                            wheel_radius_m=float(np.max(per_env(radius, 1))),
                            vehicle_mass_kg=float(np.max(per_env(car.chassis.mass_kg, 1))),
                            pedal_travel_max_m=float(np.max(per_env(car.oem_brake.pedal_travel_max_m, 1))),
-                           control_period_s=self.control_period_s)
+                           control_period_s=self.control_period_s, car=str(car.name))
 
     def _bind(self, log: np.ndarray | None = None, log_stride: int = 0) -> None:
         """(Re)create the compiled control loop on the present arrays (they are only changed in place)."""

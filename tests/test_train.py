@@ -174,6 +174,11 @@ def test_trained_policy_refuses_another_env_and_bad_names(ppo_run, tmp_path):
     two = RegenBrakingVectorEnv(num_envs=1, layout="fwd2")
     with pytest.raises(ValueError, match="observations"):
         pol.bind(two.control_spec, 1)
+    bev = RegenBrakingVectorEnv(num_envs=1, car="bev-compact")  # the same observations, another car's torques
+    assert bev.control_spec.observation_names == pol.bind(RegenBrakingVectorEnv(num_envs=1).control_spec,
+                                                          1).spec.observation_names
+    with pytest.raises(ValueError, match="trained on the car 'saab-93-ehb', bound to 'bev-compact'"):
+        pol.bind(bev.control_spec, 1)
     with pytest.raises(ValueError, match="no model.zip"):
         make_policy(f"sb3:{tmp_path}")
     with pytest.raises(ValueError, match="zoo model 'nope' is not shipped"):
