@@ -302,7 +302,7 @@ def run_sil(policy, preset: str | CarSetup = "saab-93-ehb", cycle="wltc3b", road
     if with_env:
         traces, _ = rollout([policy_name(policy) if isinstance(policy, str) else runner.policy], [drive], setup,
                             control_period_s=period, seed=seed)
-        tr = next(iter(traces.values()))[0]
+        tr = next(iter(traces.values()))[0].head(trace.n_samples)  # the same stretch of the drive as the SIL
         env_metrics = episode_metrics(tr, MetricSettings())
         diff = {k: _diff_percent(sil_metrics[k], env_metrics[k]) for k in sil_metrics
                 if isinstance(sil_metrics[k], int | float) and k in env_metrics}

@@ -155,6 +155,14 @@ class Trace:
     def n_samples(self) -> int:
         return int(self.speed_mps.size)
 
+    def head(self, n_samples: int) -> Trace:
+        """The first n_samples (>= 2) of this trace (the whole trace where it is shorter)."""
+        n = int(n_samples)
+        if n < 2:
+            raise ValueError(f"Trace.head: n_samples = {n_samples!r}, expected an integer >= 2")
+        return Trace.from_arrays(self.dt_s, {k: getattr(self, k)[:n] for k in TRACE_ARRAYS},
+                                 {k: getattr(self, k) for k in TRACE_META})
+
     @property
     def duration_s(self) -> float:
         return (self.n_samples - 1) * self.dt_s

@@ -47,6 +47,14 @@ def test_sil_matches_the_env_within_two_percent(sil_run):
     assert res.parity_ok()
 
 
+def test_a_shortened_sil_is_compared_with_the_same_stretch_of_the_env():
+    """--duration D: the env side of the parity covers the same D seconds as the SIL (it covered the whole
+    drive, so the parity read NO for every shortened run: 4.171 kWh against 8e-05 kWh)."""
+    res = run_sil("proportional-0.4", cycle=STOP, duration_s=6.0)
+    assert res.env["distance_km"] == pytest.approx(res.sil["distance_km"], rel=1e-3)
+    assert res.parity_ok(), res.difference_percent
+
+
 def test_sil_without_the_gate_active_recovers_nothing():
     """Negative control: never armed, the same drive and policy recover no energy over CAN (the parity above
     is not a comparison of the env with itself)."""
