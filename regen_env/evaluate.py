@@ -24,7 +24,16 @@ from vehicle.params import per_env
 from vehicle.signals import LOG_INDEX
 
 from .core import DEFAULT_CONTROL_PERIOD_S, CarSetup, RegenCore, car_setup
-from .metrics import METRIC_BETTER, METRIC_UNITS, MetricSettings, Trace, episode_metrics, json_safe, suite_metrics
+from .metrics import (
+    CONTEXT_METRICS,
+    METRIC_BETTER,
+    METRIC_UNITS,
+    MetricSettings,
+    Trace,
+    episode_metrics,
+    json_safe,
+    suite_metrics,
+)
 from .reward import RewardWeights, corner_brake_force_n, effective_mass_kg, reference_decel_trace
 from .scenarios import Drive, Randomisation, evaluation_suite
 
@@ -63,8 +72,8 @@ class Evaluation:
         widths = [max(len(str(x)) for x in col) for col in zip(head, units, *rows, strict=True)]
         line = lambda cells: "  ".join(str(c).rjust(w) if k else str(c).ljust(w)  # noqa: E731
                                        for k, (c, w) in enumerate(zip(cells, widths, strict=True)))
-        better = ["", *("" if c == "rank" else "(" + ("↑" if COLUMN_BETTER[c] == "higher" else "↓") + ")"
-                        for c in columns)]
+        better = ["", *("" if c == "rank" else "(context)" if c in CONTEXT_METRICS
+                        else "(" + ("↑" if COLUMN_BETTER[c] == "higher" else "↓") + ")" for c in columns)]
         return "\n".join([line(head), line(units), line(better), *(line(r) for r in rows)])
 
     def write(self, out_dir: str | Path) -> dict[str, Path]:

@@ -194,3 +194,12 @@ def test_a_policy_scores_the_same_whichever_policies_share_its_rollout():
 
     with pytest.raises(ValueError, match=r"noise_index: expected 2 integers >= 0 \(one per env\), got \[0\]"):
         RegenCore(car_setup("saab-93-ehb"), 2, noise_index=[0])
+
+
+def test_the_table_marks_context_columns_apart_from_the_ranked_ones():
+    """braking_reference_kwh is the drives' own braking demand, the same for every strategy: no arrow."""
+    ev = evaluate(["no-regen", "proportional-0.4"], [Drive(window(cycles.load_cycle("udds"), 200.0, 40.0))])
+    cols = ("energy_saved_share", "feel_deviation_mps2", "braking_reference_kwh")
+    head, _, better = ev.table(cols).splitlines()[:3]
+    marks = dict(zip(head.split()[1:], better.split(), strict=True))  # the policy column has no mark
+    assert marks == {"energy_saved_share": "(↑)", "feel_deviation_mps2": "(↓)", "braking_reference_kwh": "(context)"}
