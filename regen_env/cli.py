@@ -242,7 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true",
                    help='last line: one JSON object; for a folder {"logs": [...], "skipped": [{"file", "reason"}]}')
     r.set_defaults(func=_cmd_replay)
-    from agents.baselines import BASELINES
+    from agents.baselines import BASELINES, NEGATIVE_CONTROLS, known_names
 
     from .core import DEFAULT_CONTROL_PERIOD_S
     from .scenarios import SUITES
@@ -252,11 +252,12 @@ def build_parser() -> argparse.ArgumentParser:
         e = sub.add_parser(name, help=helptext)
         if name == "evaluate":
             e.add_argument("--policies", default=",".join(BASELINES),
-                           help="comma-separated strategy names: " + ", ".join(BASELINES)
-                                + ", proportional-<k>, and the adversaries constant-1.0, regen-under-throttle, "
-                                "random-toggle; trained models: sb3:RUN_DIR_OR_ZIP, zoo:NAME (regen zoo); each "
-                                "optionally with +slip, +panic, +no-throttle and +braking-only (regen only while "
-                                "the brake pedal is pressed)")
+                           help="comma-separated strategy names: "  # make_baseline's names, as it lists them
+                                + known_names().translate(str.maketrans("", "", "[]'"))
+                                + f" ({', '.join(NEGATIVE_CONTROLS)}: adversaries, built to score badly); trained "
+                                "models: sb3:RUN_DIR_OR_ZIP, zoo:NAME (regen zoo), with the same suffixes "
+                                "(+braking-only: regen only while the brake pedal is pressed, +lift-off-only: only "
+                                "while it is released)")
             e.add_argument("--suite", default="standard", choices=SUITES)
             e.add_argument("--car", default="saab-93-ehb", help="saab-93-ehb (EHB emulation) or bev-compact")
             add_preset_args(e, None)

@@ -59,10 +59,11 @@ def car_setup(car: str | PlantParams = "saab-93-ehb", driveline: str | Driveline
     if layout is not None:
         chain = dataclasses.replace(chain or (ChainParams() if params.propulsion_kind != "motor" else
                                               car_setup(params).chain), layout=layout)
-        if params.propulsion_kind == "motor" and layout[:3] != ("rwd" if params.effective_propulsion.driven_axle
-                                                                == "rear" else "fwd"):
-            raise ValueError(f"layout = {layout!r}: the {params.name} drives its "
-                             f"{params.effective_propulsion.driven_axle} axle; its regen motor sits there")
+        own = "rwd1" if params.effective_propulsion.driven_axle == "rear" else "fwd1"
+        if params.propulsion_kind == "motor" and layout != own:  # rwd2 would give it two copies of its one motor
+            raise ValueError(f"layout = {layout!r}: the {params.name} regenerates through its own motor on its "
+                             f"{params.effective_propulsion.driven_axle} axle, layout {own!r}; expected None or "
+                             f"{own!r}")
     if params.propulsion_kind == "motor":
         dl = driveline if isinstance(driveline, DrivelineParams) else (
             load_driveline_preset(driveline) if driveline else

@@ -35,8 +35,9 @@ _DOC = """
     A bounded `Box` of named signals in SI units (`env.unwrapped.observation_names`), built by
     regen_env.observation.ObservationBuilder, the one builder the hardware runner uses as well: speed,
     longitudinal acceleration, brake pedal travel and rate, throttle, OEM pressures, the chain's OEM torque
-    estimate, four wheel slips, SOC, per motor winding temperature, regen torque available and given, and
-    the chain's four disc temperatures. Values are clipped into the bounds.
+    estimate, four wheel slips, SOC, per motor winding temperature, regen torque available and given, the
+    chain's four disc temperatures, and `abs_active`, the ABS/ESC unit's active flag (0 or 1; thesis 2.2).
+    Values are clipped into the bounds.
 
     ## Rewards
     Per control period: energy - pedal_feel - safety - trace (regen_env.reward.RewardWeights), each an
@@ -67,8 +68,7 @@ _DOC = """
     render_mode=None, layout=None, seed=None)`: control period, a multiple of the 1 ms physics step; suite: a name of
     regen_env.scenarios.evaluation_suite or a list of Drive; randomisation: Randomisation or None (default
     ranges); reward_weights: RewardWeights or a dict of its fields; render_mode: "rgb_array" (dashboard image
-    of the last seconds) or "human"; layout: thesis 4.8 drivetrain layout of the emulated motors (fwd1, fwd2,
-    rwd1, rwd2; two motors give a two-entry action); seed: sensor-noise seed.
+    of the last seconds) or "human"; layout: {layout}; seed: sensor-noise seed.
 
     ## Vectorized environment
     `gym.make_vec("{env_id}", num_envs=N, vectorization_mode="vector_entry_point")` gives the native
@@ -123,7 +123,9 @@ class _Common:
 class RegenBrakingEnv(_Common, gym.Env):
     __doc__ = "Additive regen braking on the thesis car (SAAB 9-3 with an EHB emulating the motor)." + _DOC.format(
         car="the thesis's test car", env_id="RegenBraking-v0", vec_cls="RegenBrakingVectorEnv",
-        regen="the emulation chain turns it into EHB pressure so the calipers give the torque a motor would")
+        regen="the emulation chain turns it into EHB pressure so the calipers give the torque a motor would",
+        layout="thesis 4.8 drivetrain layout of the emulated motors (fwd1, fwd2, rwd1, rwd2; two motors give a "
+        "two-entry action)")
 
     def __init__(self, car: str = "saab-93-ehb", control_period_s: float = DEFAULT_CONTROL_PERIOD_S,
                  suite: str | Sequence[Drive] = "train",
@@ -187,7 +189,8 @@ class RegenBrakingBEVEnv(RegenBrakingEnv):
     __doc__ = "Additive regen braking on a battery-electric compact car (BMW i3 class)." + _DOC.format(
         car="a battery-electric compact car (bev-compact)", env_id="RegenBrakingBEV-v0",
         vec_cls="RegenBrakingVectorEnv with car='bev-compact'", regen="its own motor gives it, on top of the "
-        "car's lift-off regen")
+        "car's lift-off regen", layout='None or "rwd1", the car\'s own single rear motor (another layout would '
+        "give it motors it does not have: ValueError)")
 
     def __init__(self, car: str = "bev-compact", **kwargs: Any) -> None:
         super().__init__(car=car, **kwargs)
@@ -199,6 +202,7 @@ class RegenBrakingVectorEnv(_Common, VectorEnv):
     Arguments:
         num_envs: batch size.
         car: "saab-93-ehb" (RegenBraking-v0) or "bev-compact" (RegenBrakingBEV-v0), or any preset.
+        layout: as RegenBrakingEnv (a battery-electric car takes only its own).
         max_episode_steps: truncation after this many control periods (0: only at the drive's end).
         control_period_s, suite, randomisation, reward_weights, render_mode: as RegenBrakingEnv.
 

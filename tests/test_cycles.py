@@ -165,6 +165,17 @@ def test_fastsim_style_csv_with_grade(tmp_path) -> None:
     np.testing.assert_allclose(s.grade, [0.01, 0.02, 0.03])
 
 
+def test_duplicate_speed_columns_warn_once_naming_the_column_used(tmp_path) -> None:
+    p = _write(tmp_path, "time_s,speed_mps,speed_kmh\n0,0,0\n1,2,36\n2,0,0\n")
+    with pytest.warns(UserWarning) as rec:
+        _, v, _ = cycles.read_cycle_csv(p)
+    assert len(rec) == 1
+    msg = str(rec[0].message)
+    for pat in (str(p), "speed", "'speed_mps' (m/s)", "ignored ['speed_kmh']"):
+        assert pat in msg, (pat, msg)
+    np.testing.assert_allclose(v, [0, 2, 0])  # the m/s column, as before
+
+
 def test_unknown_cycle_name() -> None:
     with pytest.raises(ValueError, match="udds"):
         cycles.load_cycle("no_such_cycle")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -9,7 +11,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from gymnasium.vector import AutoresetMode
 
 import regen_env  # noqa: F401  (registers the ids)
-from regen_env.envs import RegenBrakingVectorEnv
+from regen_env.envs import RegenBrakingBEVEnv, RegenBrakingEnv, RegenBrakingVectorEnv
 from regen_env.reward import RewardWeights
 from regen_env.scenarios import Drive, Randomisation
 from vehicle import cycles
@@ -250,6 +252,39 @@ def test_two_motor_layout_has_two_actions():
     env.reset(seed=0)
     env.step(np.array([0.2, 0.3], np.float32))
     assert ChainParams(layout="rwd2").layout == "rwd2"
+
+
+@pytest.mark.parametrize("layout", ["rwd2", "fwd1", "fwd2"])
+def test_bev_refuses_a_layout_other_than_its_own_motor(layout):
+    """The BEV regenerates through its one rear motor: "rwd2" would give it two copies of it, fwd* a front motor."""
+    for make in (lambda: gym.make("RegenBrakingBEV-v0", layout=layout),
+                 lambda: gym.make_vec("RegenBrakingBEV-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                                      layout=layout)):
+        with pytest.raises(ValueError, match=rf"layout = '{layout}': the bev-compact .*expected None or 'rwd1'"):
+            make()
+    assert gym.make("RegenBrakingBEV-v0", layout="rwd1").action_space.shape == (1,)
+
+
+@pytest.mark.parametrize("cls", [RegenBrakingEnv, RegenBrakingBEVEnv])
+def test_docstring_lists_every_kind_of_observation_signal(cls):
+    doc = cls.__doc__
+    section = doc[doc.index("## Observation Space"):doc.index("## Rewards")]
+    assert "abs_active" in section and "ABS/ESC" in section
+
+
+def test_evaluate_help_lists_every_strategy_name_make_baseline_knows(capsys, monkeypatch):
+    from agents.baselines import known_names
+    from regen_env.cli import main
+
+    monkeypatch.setenv("COLUMNS", "1000")  # no wrapping inside a name
+    with pytest.raises(SystemExit) as e:
+        main(["evaluate", "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    names = re.findall(r"'([^']+)'", known_names())
+    assert {"retarder-<c>", "speed-gain-<c>", "coast-<decel>", "constant-<level>", "+lift-off-only"} <= set(names)
+    for name in [*names, "sb3:", "zoo:"]:
+        assert name in out, (name, out)
 
 
 @pytest.mark.parametrize("mode", ["rgb_array"])

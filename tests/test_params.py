@@ -372,6 +372,16 @@ def test_unknown_preset_name_lists_the_shipped_ones() -> None:
     assert "'saab-95'" in str(e.value) and PRESET in str(e.value)
 
 
+def test_missing_preset_file_names_its_absolute_path_and_the_shipped_presets(tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ParameterError) as e:
+        load_preset("my-car.toml")
+    msg = str(e.value)
+    assert msg == (f"preset 'my-car.toml': no such file ({tmp_path.resolve() / 'my-car.toml'}) and no shipped "
+                   f"preset of that name; shipped: {', '.join(preset_names())}")
+    assert PRESET in msg
+
+
 def test_section_that_is_not_a_table_refused() -> None:
     data = tomllib.loads(preset_text())
     data["sim"] = 5

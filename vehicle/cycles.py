@@ -11,6 +11,7 @@ import csv
 import inspect
 import math
 import os
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
@@ -116,6 +117,12 @@ def _pick(header: list[str], names: Sequence[str]) -> int | None:
     return None
 
 
+def _matches(header: list[str], names: Sequence[str]) -> list[int]:
+    """Indices of every header column one of `names` matches, in header order."""
+    wanted = {_norm(n) for n in names}
+    return [i for i, h in enumerate(header) if _norm(h) in wanted]
+
+
 def _sniff_delimiter(header_line: str) -> str:
     counts = {d: header_line.count(d) for d in (",", ";", "\t")}
     best = max(counts, key=lambda d: counts[d])
@@ -135,7 +142,9 @@ def read_cycle_csv(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.
     Comma, semicolon or tab separated (sniffed from the header), optional UTF-8 BOM, header names matched
     case-insensitively (see TIME_COLUMNS, SPEED_MPS_COLUMNS, SPEED_KMH_COLUMNS, GRADE_COLUMNS). With a
     semicolon separator a decimal comma is accepted. Bad files raise ValueError naming the file, the row
-    (1-based data row) or column and the value.
+    (1-based data row) or column and the value. Where several columns give the same signal (two speed
+    columns, say), the first accepted name's column is used (m/s before km/h) and one UserWarning per file
+    names the file, the column used and the ones ignored.
     """
     p = Path(path)
     try:
@@ -166,6 +175,13 @@ def read_cycle_csv(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.
         raise ValueError(f"{p}: no {' or '.join(missing)} column; found columns {header} "
                          f"(separator {delim!r}); accepted: {accepted}")
     cols = [("time", i_t), ("speed", i_v)] + ([("grade", i_g)] if i_g is not None else [])
+    repeats = []  # signals more than one column gives: warned about once the file has been read
+    for what, i, names in (("time", i_t, TIME_COLUMNS), ("speed", i_v, SPEED_MPS_COLUMNS + SPEED_KMH_COLUMNS),
+                           ("grade", i_g, GRADE_COLUMNS)):
+        ignored = [header[j] for j in _matches(header, names) if j != i]
+        if i is not None and ignored:
+            unit = (" (km/h)" if kmh else " (m/s)") if what == "speed" else ""
+            repeats.append(f"{what} from column {header[i]!r}{unit}, ignored {ignored}")
 
     data: list[tuple[float, ...]] = []
     row_no = 0
@@ -219,6 +235,8 @@ def read_cycle_csv(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.
         r = int(np.argmax(bad_g))
         raise ValueError(f"{p}: row {r + 1}, column {header[i_g]!r}: grade {float(g[r])!r} is not finite "
                          f"or |grade| > {MAX_ABS_GRADE} (grade is rise over run, 0.05 = 5 %)")
+    if repeats:
+        warnings.warn(f"{p}: several columns give the same signal: " + "; ".join(repeats), stacklevel=2)
     return t - t[0], v, g
 
 

@@ -623,12 +623,19 @@ def preset_names() -> list[str]:
 def load_preset(name_or_path: str | Path, **overrides: Any) -> PlantParams:
     """Load a shipped preset by name (see `preset_names`) or a TOML file, then apply overrides."""
     path = Path(name_or_path)
-    if path.suffix == ".toml" and path.exists():
+    if path.suffix == ".toml" and path.is_file():
         text, origin = path.read_text(encoding="utf-8"), str(path)
     else:
         names = preset_names()
         if str(name_or_path) not in names:
-            raise ParameterError(f"preset {str(name_or_path)!r} not found; shipped presets: {names}")
+            shipped = ", ".join(names)
+            if path.suffix == ".toml" or len(path.parts) > 1:  # meant as a file
+                what = ("no such file" if not path.exists() else "not a file" if not path.is_file()
+                        else "not a .toml file")
+                raise ParameterError(f"preset {str(name_or_path)!r}: {what} ({path.resolve()}) and no shipped "
+                                     f"preset of that name; shipped: {shipped}")
+            raise ParameterError(f"preset {str(name_or_path)!r}: no shipped preset of that name (a preset file "
+                                 f"is a path ending in .toml); shipped: {shipped}")
         text = resources.files("vehicle.presets").joinpath(f"{name_or_path}.toml").read_text(encoding="utf-8")
         origin = f"preset {name_or_path}"
     try:
