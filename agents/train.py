@@ -465,7 +465,7 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
     ekw = {**env_kwargs_of(hp), **dict(env_kwargs or {})}
     check_env_kwargs(env_id, ekw)
     residual = residual_spec(hp)
-    _normalize_kwargs(hp)
+    norm = _normalize_kwargs(hp)
     if resume is not None:
         find_model_files(resume)
     out = Path(out)
@@ -475,7 +475,6 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
     torch.set_num_threads(torch_threads)
 
     venv = make_venv(env_id, n_envs, seed, ekw, residual)
-    norm = _normalize_kwargs(hp)
     start_steps = 0
     if resume is not None:
         model_zip, vn_path = find_model_files(resume)

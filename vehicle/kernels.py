@@ -780,8 +780,7 @@ def _propulsion(i, st, kp, t, is_motor, neutral, srow, sdt, scn, sc_aux, regen_r
         w_m = w_drv * kp.m_ratio
         aux = kp.aux_w + sample(sc_aux, srow, t, sdt, scn)
         ext = regen_req[i]
-        abs_axle = st.abs_mode[2 * ax] != ABS_OFF or st.abs_mode[2 * ax + 1] != ABS_OFF or st.abs_msr_on == 1
-        regen_off = 1 if kp.abs_msr == 1 and abs_axle else 0
+        regen_off = 1 if _msr_lifts(st, kp) else 0
         t_m = motor_command(st, kp, mp, ms, bs, ml, w_m, w_drv * kp.radius[2 * ax], st.throttle, ext, aux, neutral,
                             regen_off)
         st.regen_req_now = ext
@@ -795,9 +794,8 @@ def _propulsion(i, st, kp, t, is_motor, neutral, srow, sdt, scn, sc_aux, regen_r
             w_e = w_e_wh
             te = st.throttle * engine_full_torque(w_e, kp, torque_rpm, torque_nm) \
                 - (1.0 - st.throttle) * engine_drag(w_e, kp)
-            if te < 0.0 and kp.abs_msr == 1 and (st.abs_mode[2 * ax] != ABS_OFF or st.abs_mode[2 * ax + 1] != ABS_OFF
-                                                 or st.abs_msr_on == 1):
-                te = 0.0  # engine drag torque control (MSR): no drag while ABS acts or a driven wheel slips
+            if te < 0.0 and _msr_lifts(st, kp):
+                te = 0.0  # engine drag torque control (MSR)
         elif st.throttle > 0.0:  # slipping clutch at launch
             st.clutch = 0.5
             w_e = kp.w_idle * 1.5
@@ -814,6 +812,15 @@ def _propulsion(i, st, kp, t, is_motor, neutral, srow, sdt, scn, sc_aux, regen_r
     st.w_engine = w_e
     st.t_engine = te
     return td_axle, t_m, w_m, aux
+
+
+@nb.njit(cache=True)
+def _msr_lifts(st, kp):
+    """Whether the ESC lifts the engine's drag or the motor's regen now (MSR, `abs.engine_drag_control`): while
+    the ABS acts on a driven wheel, or a driven wheel slips beyond the hold slip (st.abs_msr_on)."""
+    ax = kp.drive_axle
+    return kp.abs_msr == 1 and (st.abs_mode[2 * ax] != ABS_OFF or st.abs_mode[2 * ax + 1] != ABS_OFF
+                                or st.abs_msr_on == 1)
 
 
 @nb.njit(cache=True)
