@@ -28,7 +28,8 @@ def _cmd_train(a: argparse.Namespace) -> int:
                 env_kwargs=parse_overrides(a.env_kwargs, "--env-kwargs"),
                 eval_freq=a.eval_freq, n_eval_episodes=a.n_eval_episodes,
                 checkpoint_freq=a.save_freq, resume=a.trained_agent, progress=not (a.quiet or a.json),
-                tensorboard=not a.no_tensorboard, command=command_line(), torch_threads=a.torch_threads)
+                tensorboard=not a.no_tensorboard, command=command_line(), torch_threads=a.torch_threads,
+                overwrite=a.overwrite)
     if a.json:
         print(json.dumps({"out": str(res.out_dir), "model": str(res.model_path), **res.meta}))
     else:

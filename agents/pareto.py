@@ -92,7 +92,7 @@ def train_trial(config: dict[str, Any]) -> dict[str, Any]:
                 env_kwargs={"reward_weights": feel_weights(w), **config.get("env_kwargs", {})},
                 eval_freq=int(config.get("eval_freq", 0)), checkpoint_freq=0, progress=False,
                 tensorboard=bool(config.get("tensorboard", False)),
-                command=config.get("command"))
+                command=config.get("command"), overwrite=True)  # the sweep's folder is its own: a rerun replaces it
     return {"weight": w, "run_dir": str(res.out_dir), "wall_time_s": time.perf_counter() - t0,
             "n_timesteps": res.meta["n_timesteps"]}
 

@@ -63,6 +63,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="resume from a run directory or checkpoint .zip (trains --n-timesteps more)")
     p.add_argument("--torch-threads", type=int, default=1)
     p.add_argument("--no-tensorboard", action="store_true")
+    p.add_argument("--overwrite", action="store_true", help="replace a trained run already in --out")
     p.add_argument("--out", default=None, help="run directory (default out/train/<algo>_<env>_<seed>)")
     p.add_argument("--json", action="store_true", help="print the run's meta as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -425,7 +426,7 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
           env_kwargs: dict[str, Any] | None = None, eval_freq: int = 20_000, n_eval_episodes: int | None = None,
           checkpoint_freq: int = 100_000, resume: str | Path | None = None, progress: bool = True,
           tensorboard: bool = True, verbose: int = 0, command: str | None = None,
-          torch_threads: int = 1) -> TrainResult:
+          torch_threads: int = 1, overwrite: bool = False) -> TrainResult:
     """Train `algo` on `env_id` and save model, normalisation, meta, checkpoints, logs and curve under `out`.
 
     Arguments:
@@ -440,6 +441,7 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
         resume: a run directory or a checkpoint .zip to continue from (n_timesteps more, same normalisation).
         command: the command line recorded in meta.json as `train_command`.
         torch_threads: torch's intra-op threads (1: the simulation keeps the other core).
+        overwrite: replace a model already in `out` (without it, and without `resume`, that is an error).
     """
     import torch
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
@@ -471,6 +473,9 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"out = {str(out)!r} is a file: expected a directory to write the run into")
+    if (out / "model.zip").exists() and resume is None and not overwrite:
+        raise ValueError(f"out = {str(out)!r} already holds a trained model (model.zip): expected a new "
+                         "directory, --overwrite to replace it, or -i/--trained-agent to continue it")
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(torch_threads)
 
@@ -494,6 +499,10 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
             set_initial_action(model, 0.5)
         elif hp.get("initial_action") is not None:
             set_initial_action(model, hp["initial_action"])
+    if not tensorboard:  # SB3's default logger would leave an empty SB3-<date> folder in the temp dir per run
+        from stable_baselines3.common.logger import configure
+
+        model.set_logger(configure(str(out), ["stdout"] if verbose else []))
 
     callbacks = []
     if checkpoint_freq > 0:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -133,6 +134,24 @@ def test_resume_continues_from_a_checkpoint_with_its_normalisation(ppo_run, tmp_
                     out=tmp_path, eval_freq=0, checkpoint_freq=0, resume=ck, progress=False, tensorboard=False)
     assert res.meta["n_timesteps"] == 256 and res.meta["trained_timesteps_this_run"] == 128
     assert res.meta["resumed_from"] == str(ck)
+
+
+def test_train_refuses_to_overwrite_a_trained_run_and_leaves_nothing_in_the_temp_dir(ppo_run, tmp_path,
+                                                                                       monkeypatch):
+    before = (ppo_run.out_dir / "model.zip").read_bytes()
+    with pytest.raises(ValueError, match="already holds a trained model .*--overwrite"):
+        train_run("RegenBraking-v0", "ppo", n_timesteps=8, out=ppo_run.out_dir, progress=False)
+    assert (ppo_run.out_dir / "model.zip").read_bytes() == before  # refused before anything was written
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    out = tmp_path / "run"
+    for overwrite in (False, True):  # the second run replaces the first only when asked
+        train_run("RegenBraking-v0", "ppo", n_timesteps=64, seed=1, n_envs=4, hyperparams=TINY_PPO, out=out,
+                  eval_freq=0, checkpoint_freq=0, progress=False, tensorboard=False, overwrite=overwrite)
+    assert (out / "model.zip").is_file() and not (out / "tb").exists()
+    assert list(tmp.iterdir()) == []  # SB3's default logger made an SB3-<date> folder there per run
 
 
 def test_trained_model_is_a_policy_with_its_normalisation_inside(ppo_run):
