@@ -8,12 +8,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 
 import pytest
 
 from vehicle.params import ParameterError, PlantParams, load_preset
 
 PRESET = "saab-93-ehb"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _sb3_logs_in_the_session_tmp(tmp_path_factory):
+    """A bare SB3 model.learn() logs into SB3_LOGDIR, else into a new SB3-<date> folder of the temp dir."""
+    os.environ.setdefault("SB3_LOGDIR", str(tmp_path_factory.mktemp("sb3_logs")))
 
 
 @pytest.fixture(scope="session")
