@@ -266,3 +266,26 @@ def test_cross_validation_scores_each_drive_on_a_fit_that_never_saw_it():
         assert cv.fold_x[i][0] == pytest.approx(x_fit, rel=1e-6)
         assert cv.errors[i] == pytest.approx(100.0 * (x_fit - x_i) / x_i, rel=1e-6)
     assert abs(cv.errors[3]) > 50.0  # the outlier is not predicted by the others
+
+
+def test_each_measured_drive_is_replayed_in_its_own_air():
+    """A log with elevation and ambient temperature fixes the air density of its env (ISO 2533); a model's own
+    value for it takes precedence (vehicle.identify.replay.run_envs)."""
+    import dataclasses
+
+    from vehicle.identify.replay import EnvSpec, prepare_drives, run_envs
+    from vehicle.logs import read_bmw_i3
+    from vehicle.road import air_density_kg_m3
+
+    log = read_bmw_i3(Path(__file__).parent / "data" / "bmw_i3_excerpt.csv")
+    up = {**log.signals, "elevation_m": log.signal("elevation_m") + 2000.0}
+    high = dataclasses.replace(log, name="high", signals=up)
+    bev = load_preset("bev-compact")
+    drives = prepare_drives(bev, [log, high], "battery_energy")
+    amb = log.signal("ambient_temperature_c").mean()
+    rho = [air_density_kg_m3(lg.signal("elevation_m").mean(), amb) for lg in (log, high)]
+    assert [d.preset_values["chassis.air_density_kg_m3"] for d in drives] == pytest.approx(rho)
+    np.testing.assert_allclose(drives[0].scenario.grade, drives[1].scenario.grade)  # the same road, higher up
+    preds = run_envs(bev, drives, [EnvSpec.of(0), EnvSpec.of(1), EnvSpec.of(1, {"chassis.air_density_kg_m3": rho[0]})])
+    assert preds[1].energy_j < preds[0].energy_j
+    assert preds[2].energy_j == pytest.approx(preds[0].energy_j, rel=1e-9)

@@ -54,3 +54,37 @@ def test_cli_replay_folder_gives_the_logs_and_the_skipped_files(tmp_path, capsys
     rows = out["logs"]
     assert out["skipped"] == [] and isinstance(rows, list) and len(rows) == 2
     assert rows[0]["predicted_battery_energy_kwh"] == pytest.approx(rows[1]["predicted_battery_energy_kwh"])
+
+
+def test_air_density_follows_the_standard_atmosphere():
+    from vehicle.road import air_density_kg_m3
+
+    # ISO 2533 table: 1.2250 kg/m^3 at sea level (15 degC), 1.1117 at 1000 m (8.5 degC), 0.9091 at 3000 m (-4.5 degC)
+    assert air_density_kg_m3(0.0, 15.0) == pytest.approx(1.2250, abs=2e-4)
+    assert air_density_kg_m3(1000.0, 8.5) == pytest.approx(1.1117, abs=2e-4)
+    assert air_density_kg_m3(3000.0, -4.5) == pytest.approx(0.9091, abs=2e-4)
+    # ideal gas at one pressure: density inversely proportional to the absolute temperature
+    assert air_density_kg_m3(574.0, 35.0) / air_density_kg_m3(574.0, 5.0) == pytest.approx(278.15 / 308.15)
+    with pytest.raises(ValueError, match="altitude_m .* -500 .. 9000"):
+        air_density_kg_m3(12_000.0, 15.0)
+    with pytest.raises(ValueError, match="temperature_c .* -60 .. 60"):
+        air_density_kg_m3(0.0, float("nan"))
+
+
+def test_replay_takes_the_air_density_from_the_logs_elevation_and_ambient_temperature(result):
+    import dataclasses
+
+    from vehicle.road import air_density_kg_m3
+
+    log = read_log(EXCERPT, "bmw-i3")
+    rho = air_density_kg_m3(log.signal("elevation_m").mean(), log.signal("ambient_temperature_c").mean())
+    assert 1.05 < rho < 1.15  # Munich, ~520 m, summer
+    assert result.air_density_kg_m3 == pytest.approx(rho)
+    # without elevation the preset's density stays; 2000 m higher (the same grades) the thinner air needs less energy
+    flat = dataclasses.replace(log, signals={k: v for k, v in log.signals.items() if k != "elevation_m"})
+    assert flat.preset_values() == {}
+    high = dataclasses.replace(log, signals={**log.signals, "elevation_m": log.signal("elevation_m") + 2000.0})
+    up = replay(load_preset("bev-compact"), high)[0]
+    assert up.air_density_kg_m3 == pytest.approx(air_density_kg_m3(log.signal("elevation_m").mean() + 2000.0,
+                                                                   log.signal("ambient_temperature_c").mean()))
+    assert up.predicted_battery_energy_kwh < result.predicted_battery_energy_kwh

@@ -54,6 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from vehicle.cycles import MAX_SPEED_MPS, resample
+from vehicle.road import air_density_kg_m3
 from vehicle.scenario import Scenario
 
 FORMATS = ("auto", "bmw-i3", "table")
@@ -188,6 +189,14 @@ class MeasuredLog:
 
     def _integral(self, y: np.ndarray) -> float:
         return float(np.trapezoid(y, self.time_s))
+
+    def preset_values(self) -> dict[str, float]:
+        """Preset values the drive's measured conditions fix: the air density from the mean elevation and
+        ambient temperature (vehicle.road.air_density_kg_m3) where the log has both; {} otherwise."""
+        if "elevation_m" not in self.signals or "ambient_temperature_c" not in self.signals:
+            return {}
+        return {"chassis.air_density_kg_m3": float(air_density_kg_m3(
+            float(np.mean(self.signals["elevation_m"])), float(np.mean(self.signals["ambient_temperature_c"]))))}
 
     # ------------------------------------------------------------------ energy
 

@@ -27,6 +27,7 @@ class ReplayResult:
     measured_soc_change_percent: float | None
     predicted_soc_change_percent: float | None
     measured_aux_energy_kwh: float | None
+    air_density_kg_m3: float
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -37,7 +38,7 @@ def _is_electric(p: PlantParams) -> bool:
     return prop is not None and getattr(prop, "kind", "engine") == "motor"
 
 
-def _compare(log: MeasuredLog, res: SimResult, env: int, electric: bool) -> ReplayResult:
+def _compare(log: MeasuredLog, res: SimResult, env: int, electric: bool, rho: float) -> ReplayResult:
     v_meas = log.signal("speed_mps")
     t_sim = res.signal("time_s")[env]
     v_pred = np.interp(log.time_s - log.time_s[0], t_sim, res.signal("speed_mps")[env])
@@ -65,13 +66,16 @@ def _compare(log: MeasuredLog, res: SimResult, env: int, electric: bool) -> Repl
                         duration_s=float(log.time_s[-1] - log.time_s[0]), speed_rms_error_mps=rms,
                         measured_battery_energy_kwh=e_meas, predicted_battery_energy_kwh=e_pred,
                         battery_energy_error_percent=err, measured_soc_change_percent=soc_meas,
-                        predicted_soc_change_percent=soc_pred, measured_aux_energy_kwh=aux)
+                        predicted_soc_change_percent=soc_pred, measured_aux_energy_kwh=aux,
+                        air_density_kg_m3=rho)
 
 
 def replay(params: PlantParams, logs: MeasuredLog | Sequence[MeasuredLog], dt_s: float = 0.1,
            progress: bool = False, heating: str = "can") -> list[ReplayResult]:
     """Drive the plant along each log's measured speed (grade from elevation, measured auxiliary load) and
-    compare. Each log runs to its own end; the first measured SOC and the mean ambient temperature start it."""
+    compare. Each log runs to its own end; the first measured SOC and the mean ambient temperature start it,
+    and its conditions fix what they measure (the air density from elevation and ambient temperature:
+    MeasuredLog.preset_values)."""
     from tqdm import tqdm
 
     logs = [logs] if isinstance(logs, MeasuredLog) else list(logs)
@@ -86,8 +90,9 @@ def replay(params: PlantParams, logs: MeasuredLog | Sequence[MeasuredLog], dt_s:
         if "ambient_temperature_c" in lg.names:
             kwargs["initial_temperature_c"] = float(np.mean(lg.signal("ambient_temperature_c")))
         sc = lg.to_scenario(dt_s, heating=heating)
-        res = simulate(params, sc, log_period_s=0.1, duration_s=sc.duration_s, **kwargs)
-        out.append(_compare(lg, res, 0, electric))
+        p = params.replace(**lg.preset_values()) if lg.preset_values() else params
+        res = simulate(p, sc, log_period_s=0.1, duration_s=sc.duration_s, **kwargs)
+        out.append(_compare(lg, res, 0, electric, float(np.mean(p.chassis.air_density_kg_m3))))
     return out
 
 

@@ -1,7 +1,8 @@
-"""Road surfaces: Burckhardt's mu-slip curve mu(s) = c1 (1 - exp(-c2 s)) - c3 s.
+"""Road surfaces: Burckhardt's mu-slip curve mu(s) = c1 (1 - exp(-c2 s)) - c3 s; and the air along the road.
 
 Source: M. Burckhardt, Fahrwerktechnik: Radschlupf-Regelsysteme, Vogel 1993; coefficients as tabulated in
-U. Kiencke and L. Nielsen, Automotive Control Systems, Springer 2005, Table 7.2.
+U. Kiencke and L. Nielsen, Automotive Control Systems, Springer 2005, Table 7.2. Air: ISO 2533:1975
+(International Standard Atmosphere).
 """
 
 from __future__ import annotations
@@ -16,6 +17,27 @@ SURFACES: dict[str, tuple[float, float, float]] = {
     "snow": (0.1946, 94.129, 0.0646),
     "ice": (0.05, 306.39, 0.0),
 }
+
+
+# ISO 2533 troposphere: sea-level pressure, temperature lapse, and the exponent g M / (R L)
+ISA_P0_PA = 101_325.0
+ISA_T0_K = 288.15
+ISA_LAPSE_K_PER_M = 0.0065
+ISA_EXPONENT = 5.25588
+DRY_AIR_GAS_CONSTANT_J_KG_K = 287.05
+
+
+def air_density_kg_m3(altitude_m: float | np.ndarray, temperature_c: float | np.ndarray) -> np.ndarray:
+    """Dry-air density at an altitude (ISA pressure, ISO 2533) and the air's own temperature (ideal gas,
+    rho = p / (R T)): 1.225 at sea level and 15 degC, 1.106 at 574 m and 25 degC (Munich in summer)."""
+    h = np.asarray(altitude_m, dtype=float)
+    t = np.asarray(temperature_c, dtype=float)
+    if not np.all(np.isfinite(h)) or np.any((h < -500.0) | (h > 9000.0)):
+        raise ValueError(f"altitude_m = {h!r}: expected finite metres within -500 .. 9000 (the ISA troposphere)")
+    if not np.all(np.isfinite(t)) or np.any((t < -60.0) | (t > 60.0)):
+        raise ValueError(f"temperature_c = {t!r}: expected finite degC within -60 .. 60")
+    p = ISA_P0_PA * (1.0 - ISA_LAPSE_K_PER_M * h / ISA_T0_K) ** ISA_EXPONENT
+    return p / (DRY_AIR_GAS_CONSTANT_J_KG_K * (t + 273.15))
 
 
 def peak_mu(surface: str) -> float:

@@ -133,6 +133,8 @@ class Drive:
             effects that depend on them.
         start: keyword arguments of Plant.reset for this drive (initial SOC, initial temperature).
         heating_w, other_aux_w: the scenario-grid parts of the measured auxiliary load (heating, the rest).
+        preset_values: dotted preset values the drive's measured conditions fix (MeasuredLog.preset_values:
+            the air density); an env's own model values take precedence.
     """
 
     name: str
@@ -147,6 +149,7 @@ class Drive:
     start: dict[str, float] = field(default_factory=dict)
     heating_w: np.ndarray | None = None
     other_aux_w: np.ndarray | None = None
+    preset_values: dict[str, float] = field(default_factory=dict)
 
     @property
     def duration_s(self) -> float:
@@ -255,7 +258,7 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
                 other = np.maximum(sc.meta["aux_power_w"] - heat, 0.0)
         drives.append(Drive(name=lg.name, log=lg, scenario=sc, t_s=t_rec, target=target, measured=measured,
                             measured_energy_j=e_meas, signals=signals, conditions=cond, start=start,
-                            heating_w=heat, other_aux_w=other))
+                            heating_w=heat, other_aux_w=other, preset_values=lg.preset_values()))
     return drives
 
 
@@ -353,12 +356,13 @@ def run_envs(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSp
 def _run_group(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSpec], dt: float,
                bar) -> list[Prediction]:
     n = len(specs)
-    keys = sorted({k for s in specs for k, _ in s.values if not k.startswith("input.")})
+    keys = sorted({k for s in specs for k, _ in s.values if not k.startswith("input.")}
+                  | {k for s in specs for k in drives[s.drive].preset_values})
     over = {}
     for k in keys:
         sec, name = k.split(".", 1)
         nominal = float(np.mean(getattr(getattr(params, sec), name)))
-        over[k] = tuple(dict(s.values).get(k, nominal) for s in specs)
+        over[k] = tuple(dict(s.values).get(k, drives[s.drive].preset_values.get(k, nominal)) for s in specs)
     p = params.replace(**over) if over else params
     cache: dict = {}
     scen = []
