@@ -68,7 +68,8 @@ _DOC = """
     render_mode=None, layout=None, seed=None)`: control period, a multiple of the 1 ms physics step; suite: a name of
     regen_env.scenarios.evaluation_suite or a list of Drive; randomisation: Randomisation or None (default
     ranges); reward_weights: RewardWeights or a dict of its fields; render_mode: "rgb_array" (dashboard image
-    of the last seconds) or "human"; layout: {layout}; seed: sensor-noise seed.
+    of the last seconds) or "human"; layout: {layout}; seed: seeds the training pool's windows, the sensor noise and,
+    where the first reset() gives none, the episode draws (so `gym.make(..., seed=s)` then reset() repeats).
 
     ## Vectorized environment
     `gym.make_vec("{env_id}", num_envs=N, vectorization_mode="vector_entry_point")` gives the native
@@ -138,12 +139,15 @@ class RegenBrakingEnv(_Common, gym.Env):
         self.action_space, self.observation_space = self._spaces()
         self.render_mode = render_mode
         self._started = False
+        self._init_seed = seed
         from .render import History
 
         self.history = History(self.core, seconds=20.0) if render_mode else None
         self._viewer = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is None and not self._started:  # the constructor's seed seeds the first episode's draw
+            seed = self._init_seed
         super().reset(seed=seed)
         rows = None
         if options and "drive" in options:
@@ -228,6 +232,7 @@ class RegenBrakingVectorEnv(_Common, VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.render_mode = render_mode
         self._started = False
+        self._init_seed = seed
         self._term_names = tuple(f"reward_{t}" for t in TERMS)
         from .render import History
 
@@ -238,6 +243,8 @@ class RegenBrakingVectorEnv(_Common, VectorEnv):
         seed per env as SyncVectorEnv takes them: env i's first episode is drawn from its own seed[i] (None:
         from the shared generator), and the shared generator for the autoresets after it is seeded from the
         whole list."""
+        if seed is None and not self._started:  # the constructor's seed seeds the first episodes' draws
+            seed = self._init_seed
         per_env = None
         if isinstance(seed, (list, tuple, np.ndarray)):
             per_env = list(seed)

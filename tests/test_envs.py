@@ -123,6 +123,23 @@ def test_seeded_reset_reproduces_the_episode_and_other_seeds_differ():
     assert da == db and da != dc
 
 
+def test_a_constructor_seed_repeats_the_episodes_without_a_reset_seed():
+    def run(make, seed, resets=2):
+        env = make(seed)
+        out = []
+        for _ in range(resets):  # the first reset() takes the constructor's seed, the second goes on from it
+            obs = env.reset()[0]
+            out.append(np.concatenate([np.ravel(obs)] + [np.ravel(env.step(env.action_space.sample() * 0 + 0.3)[0])
+                                                        for _ in range(10)]))
+        return np.array(out)
+
+    for make in (lambda s: gym.make("RegenBraking-v0", control_period_s=0.1, seed=s),
+                 lambda s: RegenBrakingVectorEnv(num_envs=3, control_period_s=0.1, seed=s)):
+        a, b, c = run(make, 3), run(make, 3), run(make, 4)
+        np.testing.assert_array_equal(a, b)
+        assert not np.allclose(a[0], c[0]) and not np.allclose(a[0], a[1])
+
+
 def test_randomisation_draws_within_its_ranges():
     rz = Randomisation(added_mass_kg=(100.0, 200.0), ambient_temperature_c=(0.0, 5.0),
                        disc_temperature_above_ambient_c=(50.0, 60.0), initial_soc_percent=(40.0, 45.0))
