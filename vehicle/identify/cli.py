@@ -80,7 +80,8 @@ def add_calibrate_parser(sub) -> None:
                         "side on the energy). Default: battery_energy for a BEV, torque_wheel for the thesis car")
     c.add_argument("--candidates", default="all", help="'all' or comma-separated library effect names")
     c.add_argument("--folds", type=int, default=None, help="k folds by drive (default: leave-one-drive-out up to "
-                                                           "12 drives, else 8)")
+                                                           "12 drives, else 8; k at or above the drives: "
+                                                           "leave-one-drive-out)")
     c.add_argument("--train", default=None, help="comma-separated training drive names, or 'odd'/'even' (trip "
                                                  "order); the rest is held out")
     c.add_argument("--heating", default="can", choices=("can", "lin", "auto", "none"))
