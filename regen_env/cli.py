@@ -8,6 +8,7 @@ import json
 import math
 import os
 import sys
+import warnings
 from pathlib import Path
 
 
@@ -276,13 +277,26 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _plain_warning(message, category, filename, lineno, line=None) -> str:
+    """A UserWarning (what a user's input or data caused) as one line, without the project's source line."""
+    if issubclass(category, UserWarning):
+        return f"regen: warning: {message}\n"
+    return _default_formatwarning(message, category, filename, lineno, line)
+
+
+_default_formatwarning = warnings.formatwarning
+
+
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
+    fmt, warnings.formatwarning = warnings.formatwarning, _plain_warning
     try:
         return a.func(a)
     except (ValueError, KeyError) as e:
         print(f"regen: error: {e}", file=sys.stderr)
         return 2
+    finally:
+        warnings.formatwarning = fmt
 
 
 if __name__ == "__main__":

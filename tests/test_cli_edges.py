@@ -133,3 +133,18 @@ def test_simulate_file_names_keep_the_whole_scenario_spec(tmp_path, capsys):
     assert names["downhill:grade=-0.5"][0] == "saab-93-ehb_downhill_grade=-0.5.csv"
     files = [n for v in names.values() for n in v]
     assert len(set(files)) == len(files) == len(list(tmp_path.iterdir()))  # none overwritten
+
+
+def test_a_data_warning_reads_as_one_line_without_the_projects_source(tmp_path):
+    import subprocess
+    import sys
+
+    f = tmp_path / "dup.csv"
+    f.write_text("Time [s];Velocity [km/h];Velocity [km/h];Battery Voltage [V];Battery Current [A]\n"
+                 + "".join(f"{i / 10};{i};{i};390;{i}\n" for i in range(30)))
+    r = subprocess.run([sys.executable, "-m", "regen_env.cli", "replay", "--preset", "bev-compact", "--log", str(f),
+                        "--format", "bmw-i3", "--json"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if "Velocity" in ln or "read_" in ln]
+    assert lines == [f"regen: warning: {f}: column 3 'Velocity [km/h]' repeats signal 'speed_mps' of column "
+                     "'Velocity [km/h]': ignored"], r.stderr
