@@ -289,3 +289,26 @@ def test_each_measured_drive_is_replayed_in_its_own_air():
     preds = run_envs(bev, drives, [EnvSpec.of(0), EnvSpec.of(1), EnvSpec.of(1, {"chassis.air_density_kg_m3": rho[0]})])
     assert preds[1].energy_j < preds[0].energy_j
     assert preds[2].energy_j == pytest.approx(preds[0].energy_j, rel=1e-9)
+
+
+def test_a_result_says_when_it_rests_on_few_drives_or_does_not_carry_to_the_held_out_ones():
+    """Cautions are reported, never used to change the selection (which never sees the held-out drives)."""
+    from vehicle.identify.pipeline import FEW_DRIVES, CalibrationResult, Finding
+    from vehicle.identify.report import text_summary
+
+    def result(n_train, final_error):
+        f = Finding("mass", ["battery_current_a"], [], 4.4, 0.5, 88.0, 0.0002, "")
+        return CalibrationResult(
+            target="battery_energy", metric="m", drives=[f"t{i}" for i in range(n_train)],
+            held_out_drives=["h0", "h1"], baseline_errors={"h0": 4.0, "h1": -5.0}, findings=[f], unexplained=[],
+            not_separable=[], final_effects=["mass"], final_errors={"h0": final_error, "h1": -final_error},
+            final_model=None, diagnosis_before={}, diagnosis_after={}, candidates=[], split="s")
+
+    assert result(FEW_DRIVES, 3.0).as_json()["warnings"] == []
+    few = result(FEW_DRIVES - 3, 3.0).as_json()["warnings"]
+    assert len(few) == 1 and f"only {FEW_DRIVES - 3} training drives" in few[0]
+    worse = result(FEW_DRIVES, 21.4)
+    (w,) = worse.as_json()["warnings"]
+    assert "worse than the nominal one on the 2 held-out drives (4.50 % -> 21.40 %)" in w
+    text = text_summary(worse)
+    assert f"warning: {w}" in text and "cross-validated on the training drives" in text

@@ -19,6 +19,7 @@ from .replay import DISC_TEMPERATURE, TORQUE_WHEEL, Drive, default_target, prepa
 MAX_EFFECTS = 3
 REFINE_TOP = 3  # candidates refined further after the first nonlinear (secant) iteration
 SCREEN_P = 0.2  # candidates with a screening p-value below this are tried in forward selection
+FEW_DRIVES = 6  # fewer training drives than this: findings are flagged tentative (the bootstrap over drives floors)
 COLLINEAR = 0.9  # |correlation| of prediction changes above which two candidates are not separable
 _TARGET_SIGNALS = {"battery_energy": ("battery_current_a", "battery_voltage_v", "soc_percent", "displayed_soc_percent",
                                       "min_soc_percent", "max_soc_percent"),
@@ -65,6 +66,22 @@ class CalibrationResult:
     report: str | None = None
     extra: dict = field(default_factory=dict)
 
+    def warnings(self) -> list[str]:
+        """Plain cautions about this result: a final model worse on the held-out drives than the nominal one
+        (reported, never used to change the selection), or too few training drives for the test over drives."""
+        out = []
+        if len(self.drives) < FEW_DRIVES:
+            out.append(f"only {len(self.drives)} training drives: the paired bootstrap over so few drives is "
+                       "optimistic (its p reaches its floor whenever every drive improves); treat any finding as "
+                       f"tentative and give at least {FEW_DRIVES}")
+        med = lambda d: float(np.median(np.abs(list(d.values())))) if d else math.nan  # noqa: E731
+        b, f = med(self.baseline_errors), med(self.final_errors)
+        if self.held_out_drives and self.findings and f > b + 0.01:
+            out.append(f"the extended model is worse than the nominal one on the {len(self.held_out_drives)} held-out "
+                       f"drives ({b:.2f} % -> {f:.2f} %): what the {len(self.drives)} training drives found does not "
+                       "carry over; do not use the extended preset")
+        return out
+
     def as_json(self) -> dict:
         med = lambda d: float(np.median(np.abs(list(d.values())))) if d else math.nan  # noqa: E731
         return {
@@ -76,6 +93,7 @@ class CalibrationResult:
             "final": {"effects": self.final_effects, "held_out_error": self.final_errors,
                       "median_held_out_error": med(self.final_errors)},
             "candidates": self.candidates, "extended_preset": self.extended_preset, "report": self.report,
+            "warnings": self.warnings(),
         }
 
 
@@ -235,6 +253,11 @@ def stages_json(results: Sequence[CalibrationResult]) -> dict:
     nominal = results[-1].extra["nominal_errors"]
     findings = [dict(f, target=r.target) for r in results for f in r.as_json()["findings"]]
     effects = [f["effect"] for f in findings]
+    whole = _whole_car(results[-1])
+    cautions = [f"stage {k} ({r.target}): {w}" for k, r in enumerate(results, 1) for w in r.warnings()]
+    if whole is not None and effects and whole["median_extended"] > whole["median_nominal"] + 0.01:
+        cautions.append(f"the extended preset predicts the whole car's battery energy worse than the nominal one "
+                        f"({whole['median_nominal']:.2f} % -> {whole['median_extended']:.2f} % held out)")
     return {"target": results[-1].target, "targets": [r.target for r in results], "split": last["split"],
             "baseline": {"metric": results[-1].metric, "per_drive": nominal,
                          "median_held_out_error": _median_abs(np.array(list(nominal.values())))},
@@ -242,7 +265,7 @@ def stages_json(results: Sequence[CalibrationResult]) -> dict:
             "not_separable": [p for r in results for p in r.not_separable],
             "final": dict(last["final"], effects=effects),
             "stages": [r.as_json() for r in results], "extended_preset": last["extended_preset"],
-            "report": last["report"], "battery_energy": _whole_car(results[-1])}
+            "report": last["report"], "battery_energy": whole, "warnings": cautions}
 
 
 def _whole_car(last: CalibrationResult) -> dict | None:

@@ -145,14 +145,17 @@ def markdown(res: CalibrationResult, plots: dict[str, str]) -> str:
     lines += [f"Baseline median held-out error: **{j['baseline']['median_held_out_error']:.2f} %**; "
               f"final ({', '.join(res.final_effects) or 'nominal'}): "
               f"**{j['final']['median_held_out_error']:.2f} %**.", ""]
+    for w in res.warnings():
+        lines += [f"**Warning:** {w}.", ""]
     lines += ["## Findings", ""]
     if not res.findings:
         lines += ["No candidate extension gives a significant held-out gain.", ""]
     for f in res.findings:
         ps = "; ".join(f"{p['name']} = {p['value']:.4g} (95 % CI {p['ci'][0]:.4g} .. {p['ci'][1]:.4g})"
                        for p in f.parameters)
-        lines += [f"- **{f.effect}**: {ps}; held-out error {f.held_out_error_before:.2f} % -> "
-                  f"{f.held_out_error_after:.2f} % (gain {f.gain_percent:.0f} %, p = {f.p_value:.4f}). "
+        lines += [f"- **{f.effect}**: {ps}; error {f.held_out_error_before:.2f} % -> "
+                  f"{f.held_out_error_after:.2f} %, cross-validated on the training drives (gain "
+                  f"{f.gain_percent:.0f} %, p = {f.p_value:.4f}). "
                   f"Evidence: {f.evidence}."]
     if res.not_separable:
         lines += ["", "Not separable on this data: " + "; ".join(" / ".join(p) for p in res.not_separable)]
@@ -248,6 +251,7 @@ def stages_summary(results: list[CalibrationResult]) -> str:
         b = j["battery_energy"]
         parts.append(f"whole car, speed-driven battery energy: median held-out error {b['median_nominal']:.2f} % "
                      f"(nominal preset) -> {b['median_extended']:.2f} % (extended preset)")
+    parts += [f"warning: {w}" for w in j["warnings"] if not w.startswith("stage ")]
     return "\n\n".join(parts)
 
 
@@ -260,12 +264,13 @@ def text_summary(res: CalibrationResult) -> str:
     for i, f in enumerate(res.findings, 1):
         ps = ", ".join(f"{p['name']} = {p['value']:.4g} [{p['ci'][0]:.4g}, {p['ci'][1]:.4g}]" for p in f.parameters)
         lines.append(f"{i}. {f.effect}: {ps}; {f.held_out_error_before:.2f} % -> {f.held_out_error_after:.2f} % "
-                     f"(p = {f.p_value:.4f})")
+                     f"cross-validated on the training drives (p = {f.p_value:.4f})")
     for p in res.not_separable:
         lines.append(f"not separable on this data: {p[0]} / {p[1]}")
     for u in res.unexplained:
         lines.append(f"unexplained: residual correlates with {u['signal']} (r = {u['peak_correlation']:+.2f})")
     med = j["final"]["median_held_out_error"]
     lines.append(f"final median held-out error: {med:.2f} %" if not math.isnan(med) else "final: -")
+    lines += [f"warning: {w}" for w in res.warnings()]
     lines.append(f"report: {res.report}\nextended preset: {res.extended_preset}")
     return "\n".join(lines)
