@@ -24,6 +24,8 @@ import cantools
 import numba as nb
 import numpy as np
 
+NEVER_RECEIVED_AGE = 1 << 30  # a FrameTable row's age before its first valid frame (it only grows)
+
 DBC_PATH = resources.files("hardware").joinpath("regen_car.dbc")
 
 CMD = "EHB_COMMAND"
@@ -361,7 +363,7 @@ class FrameTable:
         self.layout = layout
         n, width = layout.scale.shape
         self.values = np.zeros((n, width))
-        self.age = np.full(n, 1 << 30, np.int64)
+        self.age = np.full(n, NEVER_RECEIVED_AGE, np.int64)
         self.limit = np.full(n, -1, np.int64) if limits is None else np.asarray(limits, np.int64).copy()
         self.counter = np.full(n, -1, np.int64)
         self.updated = np.zeros(n, np.bool_)

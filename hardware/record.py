@@ -99,7 +99,7 @@ class Recorder:
                     if isinstance(item, can.Message):
                         self._frames.on_message_received(item)
                     else:
-                        self._table.writerow(item)
+                        self._table.writerow(["" if isinstance(v, float) and v != v else v for v in item])  # NaN: empty
                 self._flush()
                 if stop:
                     return

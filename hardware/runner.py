@@ -41,6 +41,7 @@ from .dbc import (
     EHB_FRONT,
     EHB_REAR,
     HEARTBEAT,
+    NEVER_RECEIVED_AGE,
     OPERATOR,
     REQUIRED_INPUTS,
     Codec,
@@ -257,9 +258,14 @@ class Runner:
         self._warm_up_codec()
         self.meas = np.zeros((1, K.N_MEAS))
         # each valid frame's measured signals land in the chain's measured row as the frame is decoded
-        self.inputs.table.scatter(self.meas[0], {n: np.array([MEASURED_INDEX.get(s, -1)
-                                                             for s in self.codec.spec(n).signals])
-                                                 for n in (*CAR_FRAMES, *EHB_FRAMES)})
+        dest = {n: np.array([MEASURED_INDEX.get(s, -1) for s in self.codec.spec(n).signals])
+                for n in (*CAR_FRAMES, *EHB_FRAMES)}
+        self.inputs.table.scatter(self.meas[0], dest)
+        # the signal table leaves empty what no frame has carried yet (not the zeros the row starts with); the
+        # EV frames stay 0: the runner's car (an engine car with the EHB) has no traction motor
+        self._meas_of_frame = [(self.inputs._row[n], d[d >= 0]) for n, d in dest.items()
+                               if n not in ("EV_MOTOR", "EV_BATTERY")]
+        self._disc_row = self.inputs._row["DISC_TEMPERATURES"] if "DISC_TEMPERATURES" in dest else None
         def pick(frame: str, *signals: str) -> itemgetter:  # the gate's signals out of a frame's payload
             return itemgetter(*(self.codec.spec(frame).signals.index(s) for s in signals))
 
@@ -485,8 +491,16 @@ class Runner:
 
     def _record_row(self, now: float, out: GateOutput, request: np.ndarray) -> None:
         m = self.meas[0]
-        g = lambda n: m[MEASURED_INDEX[n]]  # noqa: E731
         disc = self.inputs.values["DISC_TEMPERATURES"]
+        age = self.inputs.table.age
+        if np.any(age >= NEVER_RECEIVED_AGE):
+            m = m.copy()
+            for row, cols in self._meas_of_frame:
+                if age[row] >= NEVER_RECEIVED_AGE:
+                    m[cols] = np.nan
+            if self._disc_row is not None and age[self._disc_row] >= NEVER_RECEIVED_AGE:
+                disc = np.full(len(disc), np.nan)
+        g = lambda n: m[MEASURED_INDEX[n]]  # noqa: E731
         row = (0, now, g("vehicle_speed_mps"), g("brake_pedal_travel_m"), g("throttle"), g("oem_pressure_front_pa"),
                g("oem_pressure_rear_pa"), *self._cmd_values[:4],
                *(g(f"ehb_pressure_{c}_pa") for c in CORNERS), *(g(f"wheel_speed_{c}_rad_s") for c in CORNERS),

@@ -82,9 +82,13 @@ def test_signal_table_is_read_by_regen_replay(sil_run, capsys):
     log = read_log(res.files["signals"])
     assert log.n_samples > 1000 and "speed_mps" in log and "meas_wheel_speed_fl_rad_s" in log
     assert float(np.max(log["ehb_request_fl_pa"])) > 5e5 and float(np.max(log["gate_state"])) == 2.0
+    # the table starts at the first cycle with every input received: no row of zeros before the car spoke
+    assert log["speed_mps"][0] == pytest.approx(STOP.initial_speed_mps, abs=0.5)
+    assert float(np.min(log["meas_wheel_speed_fl_rad_s"][:10])) > 50.0
     rc = main(["replay", "--log", res.files["signals"], "--preset", "saab-93-ehb", "--json"])
     row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert rc == 0 and row["distance_km"] == pytest.approx(log.distance_m() / 1000, rel=0.02)
+    assert row["speed_rms_error_mps"] < 0.6
 
 
 def test_events_log_says_why(sil_run):
@@ -194,6 +198,12 @@ def test_deploy_dry_run_sends_nothing(tmp_path, capsys):
         stats = json.loads(capsys.readouterr().out)
         assert rc == 0 and stats["dry_run"] and stats["cycles"] >= 10
         assert mon.recv(0.0) is None  # not one frame on the bus
+        # no car on this bus: what no frame carried is an empty cell in the signal table, not a car at rest
+        import csv
+
+        rows = list(csv.DictReader(open(stats["files"]["signals"])))
+        assert len(rows) >= 10 and all(r["speed_mps"] == "" for r in rows)
+        assert all(r["meas_wheel_speed_fl_rad_s"] == "" for r in rows) and rows[0]["gate_state"] != ""
         assert Path(stats["files"]["signals"]).read_text().count("\n") >= 10
     finally:
         mon.shutdown()

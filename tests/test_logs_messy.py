@@ -175,3 +175,24 @@ def test_pareto_folder_with_the_tsdc_trip_reads_it_as_a_cycle(tmp_path):
     assert len(drives) == 1
     np.testing.assert_array_equal(drives[0].scenario.target_speed_mps, ref.target_speed_mps)
     np.testing.assert_array_equal(drives[0].scenario.grade, ref.grade)
+
+
+def test_signal_table_with_empty_cells_is_filled_with_one_warning_and_an_empty_time_refused(tmp_path):
+    """The runner leaves a cell empty until a frame carries its signal (hardware.runner); the table reader
+    fills such cells by interpolation (edges: the nearest value) and says so once."""
+    from vehicle.logs import read_signal_table
+
+    rows = ["time_s,speed_mps,brake_pedal_travel_m"] + [
+        f"{i * 0.01:.2f},{'' if i < 3 or i == 7 else 20.0 - 0.1 * i},0.01" for i in range(20)]
+    f = tmp_path / "deploy_signals.csv"
+    f.write_text("\n".join(rows) + "\n")
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        log = read_signal_table(f)
+    assert len([x for x in w if issubclass(x.category, LogReadWarning)]) == 1
+    assert "4 empty cell(s) of 'speed_mps' filled" in str(w[0].message)
+    np.testing.assert_allclose(log["speed_mps"][:3], 19.7)  # before the first frame: its value
+    assert log["speed_mps"][7] == pytest.approx(19.3)  # a gap: interpolated
+    f.write_text(rows[0] + "\n,1,0\n0.01,1,0\n0.02,1,0\n")
+    with pytest.raises(ValueError, match="row 1 .*column 'time_s'.* is empty"):
+        read_signal_table(f)

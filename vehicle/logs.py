@@ -818,7 +818,21 @@ def read_signal_table(path: str | os.PathLike) -> MeasuredLog | list[MeasuredLog
         raise ValueError(f"{p}: column {dup[0]!r} appears more than once")
     if len(rows) < 2:
         raise ValueError(f"{p}: {len(rows)} data row(s), expected at least 2")
-    arr = _parse_block(p, header, rows, list(range(len(header))), decimal_comma=False)
+    notes: list[str] = []
+    arr, _ = _parse_block_lenient(p, header, rows, list(range(len(header))), [True] * len(header), False, notes)
+    for key in ("time_s", "env"):  # these must be in every row
+        if key in header and not np.all(np.isfinite(arr[:, header.index(key)])):
+            r = int(np.argmax(~np.isfinite(arr[:, header.index(key)])))
+            raise ValueError(f"{p}: row {r + 1} (line {rows[r][0]}), column {key!r}: {rows[r][1][header.index(key)]!r} "
+                             "is empty")
+    if not np.all(np.isfinite(arr)):  # empty cells (a signal not yet received, a gap): filled per env
+        env = arr[:, header.index("env")] if "env" in header else np.zeros(len(arr))
+        for e in dict.fromkeys(env.tolist()):
+            idx = np.flatnonzero(env == e)
+            part = arr[idx]
+            _fill_gaps(part, header, header.index("time_s"), notes)
+            arr[idx] = part
+        warnings.warn(f"{p}: " + "; ".join(dict.fromkeys(notes)), LogReadWarning, stacklevel=2)
     cols = {h: arr[:, j] for j, h in enumerate(header)}
     units = {s.name: s.unit for s in LOG_SIGNALS}
     return _split_envs(p, cols, units, np.array([ln for ln, _ in rows]))
