@@ -8,6 +8,7 @@ import math
 import os
 import signal
 import sys
+import time
 from pathlib import Path
 
 # classical CAN (ISO 11898-1): at most 1 Mbit/s on the bus; the usual rates are 10k to 1M
@@ -61,7 +62,13 @@ def _check_deploy_args(a: argparse.Namespace) -> None:
             raise ValueError(f"--cpu {a.cpu}: not a CPU this process may run on; expected one of {cpus}")
     from vehicle.identify.cli import check_out_dir
 
+    if a.out is None:  # every drive in a folder of its own
+        a.out = str(Path("out/deploy") / time.strftime("%Y%m%d-%H%M%S", time.gmtime()))
     check_out_dir(a.out)
+    held = [f"deploy{s}" for s in (".log", "_signals.csv", "_events.txt") if (Path(a.out) / f"deploy{s}").exists()]
+    if held and not a.overwrite:
+        raise ValueError(f"--out {a.out}: already holds a drive's logs ({', '.join(held)}); expected a new folder "
+                         "(without --out each drive gets a new time-stamped one under out/deploy) or --overwrite")
 
 
 def _cmd_sil(a: argparse.Namespace) -> int:
@@ -167,6 +174,9 @@ def _cmd_deploy(a: argparse.Namespace) -> int:
     else:
         for k, v in stats.items():
             print(f"  {k:24s} {v}")
+    if stats["final_state"] == "fault":  # the drive ended latched in the safe state: say so in the exit status
+        print(f"regen deploy: ended in FAULT {stats['fault']}: {stats['reason']}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -204,6 +214,8 @@ def add_subparsers(sub) -> None:
     d.add_argument("--cpu", type=int, default=None,
                    help="core to pin the loop to, one this process may run on (default: the last)")
     d.add_argument("--no-realtime", action="store_true", help="skip SCHED_FIFO, mlockall and pinning")
-    d.add_argument("--out", default="out/deploy", help="folder for the frame log, signal table and events")
+    d.add_argument("--out", default=None, help="folder for the frame log, signal table and events (default: a new "
+                                                "out/deploy/<UTC date-time> per drive)")
+    d.add_argument("--overwrite", action="store_true", help="replace the logs of a drive already in --out")
     d.add_argument("--json", action="store_true", help="print the run's statistics as JSON")
     d.set_defaults(func=_cmd_deploy)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -407,3 +408,35 @@ def test_a_policy_slow_on_its_first_call_does_not_fault_the_first_period():
     res = run_sil(slow_first, cycle=cycles.stop(v0_mps=12.0, decel_mps2=3.0, hold_s=0.3), with_env=False)
     assert res.final_state == "active" and res.unsafe_commands == 0
     assert not [e for e in res.events if e[1] == "fault"]
+
+
+def test_deploy_keeps_a_drives_logs_and_says_when_a_drive_ended_in_fault(tmp_path, capsys, monkeypatch):
+    ch = f"deploy-keep-{os.getpid()}"
+    args = ["deploy", "--policy", "proportional-0.4", "--interface", "virtual", "--channel", ch, "--dry-run",
+            "--duration", "0.2", "--no-realtime", "--json"]
+    assert main(args + ["--out", str(tmp_path)]) == 0
+    first = (tmp_path / "deploy.log").read_bytes()
+    capsys.readouterr()
+    assert main(args + ["--out", str(tmp_path)]) == 2  # refused before the bus is opened
+    assert "already holds a drive's logs (deploy.log, deploy_signals.csv, deploy_events.txt)" in capsys.readouterr().err
+    assert (tmp_path / "deploy.log").read_bytes() == first
+    assert main(args + ["--out", str(tmp_path), "--overwrite"]) == 0
+    monkeypatch.chdir(tmp_path)  # without --out: a new time-stamped folder per drive
+    assert main(args) == 0
+    (made,) = (tmp_path / "out" / "deploy").iterdir()
+    assert re.fullmatch(r"\d{8}-\d{6}", made.name) and (made / "deploy_signals.csv").is_file()
+    capsys.readouterr()
+
+    from hardware.gate import GateState
+    from hardware.runner import Runner
+
+    real_run = Runner.run
+
+    def ends_in_fault(self, *a, **k):  # the drive's last period latched the gate in FAULT
+        stats = real_run(self, *a, **k)
+        self.gate.state, self.gate.fault_name, self.gate.fault_reason = GateState.FAULT, "estop", "operator e-stop"
+        return stats
+
+    monkeypatch.setattr(Runner, "run", ends_in_fault)
+    assert main(args + ["--out", str(tmp_path / "f")]) == 1
+    assert "ended in FAULT estop: operator e-stop" in capsys.readouterr().err
