@@ -71,6 +71,20 @@ def _check_deploy_args(a: argparse.Namespace) -> None:
                          "(without --out each drive gets a new time-stamped one under out/deploy) or --overwrite")
 
 
+def _check_policies(policies: list[str]) -> None:
+    """Each --policy name resolves to a strategy (a model loads), or one line naming it."""
+    from agents.registry import make_policy
+
+    from .runner import policy_name
+
+    for pol in policies:
+        try:
+            make_policy(policy_name(pol))
+        except ValueError as e:
+            msg = str(e).removeprefix(f"name = {pol!r}: ")
+            raise ValueError(f"--policy {pol!r}: {msg}") from None
+
+
 def _cmd_sil(a: argparse.Namespace) -> int:
     from .faults import FAULTS, list_faults, run_fault
 
@@ -85,7 +99,19 @@ def _cmd_sil(a: argparse.Namespace) -> int:
             for r in rows:
                 print(f"{r['fault']:24s} {r['description']} (gate: {r['expect']})")
         return 0
+    policies = [p.strip() for p in a.policy.split(",") if p.strip()]
+    if not policies:
+        raise ValueError("--policy: expected at least one strategy name")
+    _check_policies(policies)  # every name before the first run: a bad second name would lose the first's work
     if a.inject:
+        ignored = [f for f, v, d in (("--preset", a.preset, "saab-93-ehb"), ("--cycle", a.cycle, "wltc3b"),
+                                     ("--duration", a.duration, None), ("--realtime", a.realtime, False),
+                                     ("--interface", a.interface, "virtual"), ("--out", a.out, "out/sil"))
+                   if v != d]
+        if ignored or len(policies) > 1:
+            raise ValueError(f"--inject {a.inject}: runs its own stop from 25 m/s in lock step with one --policy; "
+                             f"{'one strategy, not ' + str(len(policies)) if len(policies) > 1 else ''}"
+                             f"{', '.join(ignored) + ' would be ignored' if ignored else ''}: leave them out")
         names = sorted(FAULTS) if a.inject == "all" else [a.inject]
         for n in names:
             if n not in FAULTS:
@@ -104,9 +130,6 @@ def _cmd_sil(a: argparse.Namespace) -> int:
 
     from .sil import PARITY_KEYS, PARITY_TOLERANCE_PERCENT, run_sil
 
-    policies = [p.strip() for p in a.policy.split(",") if p.strip()]
-    if not policies:
-        raise ValueError("--policy: expected at least one strategy name")
     check_out_dir(a.out)
     out_dirs = {pol: Path(a.out) / pol.replace("/", "_").replace(":", "_") for pol in policies}
     for d in out_dirs.values():  # one folder per policy below --out: none of them may be a file
@@ -138,6 +161,7 @@ def _cmd_sil(a: argparse.Namespace) -> int:
 
 def _cmd_deploy(a: argparse.Namespace) -> int:
     _check_deploy_args(a)
+    _check_policies([a.policy])
     import can
 
     from . import rt

@@ -440,3 +440,15 @@ def test_deploy_keeps_a_drives_logs_and_says_when_a_drive_ended_in_fault(tmp_pat
     monkeypatch.setattr(Runner, "run", ends_in_fault)
     assert main(args + ["--out", str(tmp_path / "f")]) == 1
     assert "ended in FAULT estop: operator e-stop" in capsys.readouterr().err
+
+
+def test_sil_checks_every_policy_name_and_the_inject_flags_before_any_run(capsys):
+    t0 = time.monotonic()
+    assert main(["sil", "--policy", "proportional-0.4,bogus", "--json"]) == 2
+    out = capsys.readouterr()
+    assert out.out == "" and "--policy 'bogus': unknown strategy 'bogus'" in out.err
+    assert time.monotonic() - t0 < 20  # refused before proportional-0.4's run, not after it
+    assert main(["sil", "--inject", "estop", "--cycle", "udds", "--realtime"]) == 2
+    assert "--cycle, --realtime would be ignored" in capsys.readouterr().err
+    assert main(["sil", "--inject", "estop", "--policy", "proportional-0.4,coast"]) == 2
+    assert "one strategy, not 2" in capsys.readouterr().err
