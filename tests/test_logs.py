@@ -13,6 +13,7 @@ import pytest
 from vehicle import cycles
 from vehicle.logs import (
     BMW_I3_CITATION,
+    LogReadWarning,
     MeasuredLog,
     detect_format,
     read_bmw_i3,
@@ -204,6 +205,13 @@ def test_bad_files_refused(tmp_path):
     with pytest.raises(ValueError, match=r"truncated\.csv: row 10 \(line 11\): has 8 fields, expected 28; "
                                          r"column 'Battery Current \[A\]'"):
         read_bmw_i3(p)
+    # ... but the last row cut short (a logger stopped mid-write) is dropped with a note, and the rest read
+    tail = list(lines)
+    tail[-1] = ";".join(tail[-1].split(";")[:8])
+    with pytest.warns(LogReadWarning, match=rf"the last row \(line {len(lines)}\) is truncated \(8 of 2[0-9] fields\): "
+                                            "dropped"):
+        lg = read_bmw_i3(_write(tmp_path, tail, "cut_at_the_end.csv"))
+    assert lg.n_samples == len(lines) - 2
     # non-numeric cell: row 20, velocity
     bad = list(lines)
     f = bad[20].split(";")
@@ -315,9 +323,13 @@ def test_signal_table_bad_files(sim, tmp_path):
     (tmp_path / "rev.csv").write_text("".join(rev))
     with pytest.raises(ValueError, match=r"row 9 \(line 10\), column 'time_s' \(env 0\): time .* does not increase"):
         read_signal_table(tmp_path / "rev.csv")
-    (tmp_path / "cut.csv").write_text("".join(lines[:3] + [",".join(lines[3].split(",")[:5]) + "\n"]))
+    (tmp_path / "cut.csv").write_text("".join(lines[:3] + [",".join(lines[3].split(",")[:5]) + "\n"] + lines[4:6]))
     with pytest.raises(ValueError, match=r"row 3 \(line 4\): has 5 fields"):
         read_signal_table(tmp_path / "cut.csv")
+    # the last row cut short (the runner killed mid-write) is dropped with a note
+    (tmp_path / "end.csv").write_text("".join(lines[:5] + [",".join(lines[5].split(",")[:5])]))
+    with pytest.warns(LogReadWarning, match=r"the last row \(line 6\) is truncated \(5 of \d+ fields\): dropped"):
+        assert read_signal_table(tmp_path / "end.csv").n_samples == 4
     (tmp_path / "notime.csv").write_text("a,b\n1,2\n3,4\n")
     with pytest.raises(ValueError, match="no 'time_s' column"):
         read_signal_table(tmp_path / "notime.csv")

@@ -463,6 +463,15 @@ def _read_text_rows(p: Path, encoding: str, delimiter: str) -> tuple[list[str], 
     return header, rows
 
 
+def _drop_truncated_tail(rows: list[tuple[int, list[str]]], width: int,
+                         notes: list[str]) -> list[tuple[int, list[str]]]:
+    """The rows without a last row cut short (fewer than `width` fields: a logger stopped mid-write), noted."""
+    if len(rows) > 1 and len(rows[-1][1]) < width:
+        notes.append(f"the last row (line {rows[-1][0]}) is truncated ({len(rows[-1][1])} of {width} fields): dropped")
+        return rows[:-1]
+    return rows
+
+
 def _check_row_widths(p: Path, header: list[str], rows: list[tuple[int, list[str]]], cols: list[int]) -> None:
     """ValueError naming file, row and line for a row missing a chosen column or carrying extra filled fields."""
     n_named = max(cols) + 1 if cols else 0
@@ -659,9 +668,10 @@ def read_bmw_i3(path: str | os.PathLike) -> MeasuredLog:
     unknown columns are kept under a slug of their header, unnamed (empty-header) columns are ignored.
     Values are converted to SI (km/h -> m/s, kW -> W, % throttle -> 0..1) and the battery current is
     negated to positive = discharge. Rows that repeat the previous row's time are dropped (counted in
-    meta["dropped_duplicate_rows"]); time running backwards, truncated rows, non-numeric or non-finite cells
-    and speeds below -0.5 km/h or above MAX_SPEED_MPS (as the cycle reader) raise ValueError naming the file,
-    the data row (1-based), the line and the column; smaller negative speeds (sensor noise) are set to 0.
+    meta["dropped_duplicate_rows"]), and a last row cut short is dropped with a note; time running backwards,
+    truncated rows within the file, non-numeric or non-finite cells and speeds below -0.5 km/h or above
+    MAX_SPEED_MPS (as the cycle reader) raise ValueError naming the file, the data row (1-based), the line and
+    the column; smaller negative speeds (sensor noise) are set to 0.
     """
     p = Path(path)
     header, rows = _read_text_rows(p, "latin-1", ";")
@@ -697,6 +707,7 @@ def read_bmw_i3(path: str | os.PathLike) -> MeasuredLog:
                          f"columns {[h.strip() for h in header]}; is this a BMW i3 log (';'-separated)?")
     if len(rows) < 2:
         raise ValueError(f"{p}: {len(rows)} data row(s), expected at least 2")
+    rows = _drop_truncated_tail(rows, max(cols) + 1, notes)
     decimal_comma = not any("." in c for _, cells in rows[:50] for c in cells) and any(
         "," in c for _, cells in rows[:50] for c in cells)
     arr, keep_cols = _parse_block_lenient(p, header, rows, cols, known, decimal_comma, notes)
@@ -816,9 +827,10 @@ def read_signal_table(path: str | os.PathLike) -> MeasuredLog | list[MeasuredLog
     dup = [h for h in header if header.count(h) > 1]
     if dup:
         raise ValueError(f"{p}: column {dup[0]!r} appears more than once")
+    notes: list[str] = []
+    rows = _drop_truncated_tail(rows, len(header), notes)
     if len(rows) < 2:
         raise ValueError(f"{p}: {len(rows)} data row(s), expected at least 2")
-    notes: list[str] = []
     arr, _ = _parse_block_lenient(p, header, rows, list(range(len(header))), [True] * len(header), False, notes)
     for key in ("time_s", "env"):  # these must be in every row
         if key in header and not np.all(np.isfinite(arr[:, header.index(key)])):
@@ -832,6 +844,7 @@ def read_signal_table(path: str | os.PathLike) -> MeasuredLog | list[MeasuredLog
             part = arr[idx]
             _fill_gaps(part, header, header.index("time_s"), notes)
             arr[idx] = part
+    if notes:
         warnings.warn(f"{p}: " + "; ".join(dict.fromkeys(notes)), LogReadWarning, stacklevel=2)
     cols = {h: arr[:, j] for j, h in enumerate(header)}
     units = {s.name: s.unit for s in LOG_SIGNALS}
