@@ -445,6 +445,11 @@ def select_by_targets(run_dirs: list[str | Path], suite: str | list = "train-fla
 
     if not run_dirs:
         raise ValueError("run_dirs: empty; expected the directories of `regen train` runs of one car")
+    bare = [str(d) for d in run_dirs if not (Path(d) / "meta.json").is_file()]
+    if bare:
+        raise ValueError(f"--select: {bare} {'is not a run' if len(bare) == 1 else 'are not runs'} (no meta.json"
+                         f"{'' if all(Path(d).is_dir() for d in bare) else '; no such directory'}); expected the "
+                         "directories of `regen train` runs")
     drives, _ = load_drives(suite)
     refuse_held_out(drives, f"--suite {suite if isinstance(suite, str) else 'drives'}")
     metas = [json.loads((Path(d) / "meta.json").read_text()) if (Path(d) / "meta.json").is_file() else {}

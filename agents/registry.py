@@ -29,3 +29,11 @@ def make_policy(name: str) -> Policy:
     from agents.trained import load_trained  # needs the rl extra
 
     return wrap(load_trained(base), suffixes, name)
+
+
+def make_policy_of_flag(name: str, flag: str) -> Policy:
+    """make_policy(name), its error naming the command-line flag that gave the name (e.g. "--policies")."""
+    try:
+        return make_policy(name)
+    except ValueError as e:
+        raise ValueError(f"{flag} {name!r}: {str(e).removeprefix(f'name = {name!r}: ')}") from None

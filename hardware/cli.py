@@ -73,16 +73,12 @@ def _check_deploy_args(a: argparse.Namespace) -> None:
 
 def _check_policies(policies: list[str]) -> None:
     """Each --policy name resolves to a strategy (a model loads), or one line naming it."""
-    from agents.registry import make_policy
+    from agents.registry import make_policy_of_flag
 
     from .runner import policy_name
 
     for pol in policies:
-        try:
-            make_policy(policy_name(pol))
-        except ValueError as e:
-            msg = str(e).removeprefix(f"name = {pol!r}: ")
-            raise ValueError(f"--policy {pol!r}: {msg}") from None
+        make_policy_of_flag(policy_name(pol), "--policy")
 
 
 def _cmd_sil(a: argparse.Namespace) -> int:

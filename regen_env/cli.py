@@ -183,7 +183,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
 
 def _evaluate(policies: list[str], suite: str, car, control_period: float, progress: bool, out: str):
     """The arguments checked (strategy names, then --out) before the rollout, then the evaluation."""
-    from agents.registry import make_policy
+    from agents.registry import make_policy_of_flag
 
     from .evaluate import evaluate
 
@@ -191,7 +191,7 @@ def _evaluate(policies: list[str], suite: str, car, control_period: float, progr
     if not names:
         raise ValueError(f"--policies {','.join(policies)!r}: no strategy named; expected comma-separated names "
                          "such as no-regen,proportional-0.4")
-    pols = [make_policy(n) for n in names]
+    pols = [make_policy_of_flag(n, "--policies") for n in names]
     _out_dir(out)
     return evaluate(pols, suite, car, control_period, progress=progress)
 

@@ -290,6 +290,12 @@ class RegenCore:
         idx = self._all if env_ids is None else np.asarray(env_ids, dtype=np.int64).reshape(-1)
         if idx.size == 0:
             return
+        if rows is not None:
+            r = np.asarray(rows).reshape(-1)
+            n_pool = len(self.sampler.pool)
+            if r.size and (not np.issubdtype(r.dtype, np.integer) or r.min() < 0 or r.max() >= n_pool):
+                raise ValueError(f"drive = {np.asarray(rows).tolist()}: expected pool rows (drive indices) in "
+                                 f"[0, {n_pool})")
         d = self.sampler.draw(rng or self.rng, idx.size, rows)
         p = self.plant
         overrides = {}

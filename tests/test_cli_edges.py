@@ -148,3 +148,8 @@ def test_a_data_warning_reads_as_one_line_without_the_projects_source(tmp_path):
     lines = [ln for ln in r.stderr.splitlines() if "Velocity" in ln or "read_" in ln]
     assert lines == [f"regen: warning: {f}: column 3 'Velocity [km/h]' repeats signal 'speed_mps' of column "
                      "'Velocity [km/h]': ignored"], r.stderr
+
+
+def test_an_unknown_strategy_names_the_flag_that_gave_it(capsys):
+    assert main(["evaluate", "--policies", "no-regen,bogus"]) == 2
+    assert "regen: error: --policies 'bogus': unknown strategy 'bogus'; known:" in capsys.readouterr().err

@@ -376,3 +376,14 @@ def test_parallel_and_serial_kernels_give_the_same_steps(monkeypatch):
     serial, parallel = run(1 << 30), run(1)
     assert all(np.array_equal(a, b) for a, b in zip(serial, parallel, strict=True))
     assert np.ptp(np.concatenate([o.ravel() for o in serial[::4]])) > 0  # the drive moved
+
+
+def test_a_drive_index_outside_the_pool_is_refused_naming_the_range():
+    env = gym.make("RegenBraking-v0", control_period_s=0.1)
+    obs, _ = env.reset(seed=1, options={"drive": 2})
+    n = len(env.unwrapped.core.sampler.pool)
+    for bad in (n, -1):
+        with pytest.raises(ValueError, match=rf"drive = \[{bad}\]: expected pool rows \(drive indices\) in \[0, {n}\)"):
+            env.reset(options={"drive": bad})
+    again, _ = env.reset(seed=1, options={"drive": 2})  # nothing was changed by the refused resets
+    np.testing.assert_array_equal(obs, again)

@@ -424,6 +424,8 @@ def test_selection_by_targets_ranks_runs_of_any_command_against_the_baseline_swe
                     checkpoint_freq=0, progress=False, tensorboard=False).out_dir
     with pytest.raises(ValueError, match="expected runs of one car"):
         select_by_targets([runs[0], bev], suite, out=tmp_path / "sel")
+    with pytest.raises(ValueError, match=r"--select: \['.*nope'\] is not a run \(no meta.json; no such directory\)"):
+        select_by_targets([runs[0], tmp_path / "nope"], suite, out=tmp_path / "sel")
     other = shutil.copytree(runs[0], tmp_path / "other")
     meta = json.loads((other / "meta.json").read_text())
     (other / "meta.json").write_text(json.dumps({**meta, "control_period_s": 0.1}))
