@@ -345,6 +345,9 @@ class Runner:
             if msg is None:
                 faults.extend(self.inputs.accept_all(frames))
                 return
+            if (msg.arbitration_id in self._tx_ids and not msg.is_extended_id
+                    and (msg.arbitration_id, bytes(msg.data)) in self._sent_recent):
+                continue  # our own frame looped back (udp_multicast, socketcan loopback): logged when sent
             if self.recorder is not None:
                 msg.timestamp = now
                 msg.is_rx = True
@@ -356,8 +359,6 @@ class Runner:
                     faults.append(("bus_off", "error frame: controller bus-off"))
                 continue
             if msg.arbitration_id in self._tx_ids and not msg.is_extended_id:
-                if (msg.arbitration_id, bytes(msg.data)) in self._sent_recent:
-                    continue  # our own frame looped back (udp_multicast, socketcan loopback)
                 faults.extend(self.inputs.accept_all(frames))
                 frames.clear()
                 faults.append(("foreign_sender", f"frame 0x{msg.arbitration_id:X} "

@@ -141,16 +141,19 @@ def test_cli_sil_json(tmp_path, capsys):
     assert r["final_state"] == "active" and r["unsafe_commands"] == 0
 
 
-def test_realtime_sil_arms_and_brakes_over_udp_multicast():
+def test_realtime_sil_arms_and_brakes_over_udp_multicast(tmp_path):
     from hardware.runner import RunnerConfig
 
     # a shared test machine can stall either thread for tens of ms: wide stale and clock limits, so that this
     # test checks the real-time path end to end (the limits themselves are tested in lock step)
     cfg = RunnerConfig(stale_cycles=30, max_clock_gap_periods=30.0)
     res = run_sil("proportional-0.4", cycle=STOP, realtime=True, with_env=False, duration_s=4.0,
-                  interface="udp_multicast", config=cfg)
+                  interface="udp_multicast", config=cfg, out_dir=tmp_path)
     assert res.unsafe_commands == 0 and res.final_state == "active", res.events
     assert res.stats["cycles"] > 300 and res.sil["regen_energy_kwh"] > 0.0
+    # the runner's own frames looped back by the multicast bus are not logged as received: the log replays
+    rep = replay_log(res.files["frames"], "proportional-0.4", config=cfg)
+    assert rep["commands_compared"] > 300 and rep["identical"] == rep["commands_compared"], rep["first_difference"]
 
 
 _KILL_CHILD = textwrap.dedent("""
