@@ -217,7 +217,8 @@ class Runner:
         One `cycle(now)` per period decodes the latest frames, builds the observation (regen_env.observation),
         calls the policy, runs the chain (vehicle.chain.EmulationChain.step_measured) and sends the gated
         command. Without an ACTIVE gate the chain gets no regen request, so its energy books match what the
-        car did.
+        car did. A dry run gives the chain the policy's request as if the gate were ACTIVE and logs the
+        pressures it would command (ehb_request_*), while the gate sees no request and nothing is sent.
 
     Arguments:
         bus: a python-can bus (socketcan in the car; virtual or udp_multicast for the simulated car).
@@ -283,6 +284,7 @@ class Runner:
         self._tx_ids = {self.codec.spec(CMD).frame_id, self.codec.spec(HEARTBEAT).frame_id}
         self._cmd_counter = 0
         self._cmd_values = np.zeros(len(self.codec.spec(CMD).signals))  # the command frame's payload, reused
+        self._no_request = np.zeros(4)  # what a dry run's gate sees
         self._active_periods = 0  # periods the policy's request has been passed since the gate turned ACTIVE
         self._sent_recent: collections.deque = collections.deque(maxlen=8)
         self._hb_counter = 0
@@ -427,7 +429,7 @@ class Runner:
             faults.append(("policy_overrun", f"policy took {took * 1e3:.2f} ms, budget "
                            f"{self.policy_budget_s * 1e3:.2f} ms"))
         self.last_action = action
-        allowed = self.gate.state == GateState.ACTIVE and not faults
+        allowed = (self.gate.state == GateState.ACTIVE or self.dry_run) and not faults
         regen = self._regen_wheel_nm[0]  # the chain kernel's regen input (all motor slots; unused ones stay 0)
         if allowed:  # (clipped in floats: a ufunc costs ~2 us on a 1-element array; the action is finite here)
             self._active_periods += 1
@@ -439,7 +441,7 @@ class Runner:
             self._active_periods = 0
             regen[:self.chain.n_motors] = 0.0
         request = self._chain_request()
-        out = self.gate.step(inp, request)
+        out = self.gate.step(inp, self._no_request if self.dry_run else request)
         self._send_command(now, out)
         self.cycles += 1
         if self.cycles % cfg.heartbeat_every == 0:
@@ -503,7 +505,7 @@ class Runner:
                 disc = np.full(len(disc), np.nan)
         g = lambda n: m[MEASURED_INDEX[n]]  # noqa: E731
         row = (0, now, g("vehicle_speed_mps"), g("brake_pedal_travel_m"), g("throttle"), g("oem_pressure_front_pa"),
-               g("oem_pressure_rear_pa"), *self._cmd_values[:4],
+               g("oem_pressure_rear_pa"), *(request if self.dry_run else self._cmd_values[:4]),
                *(g(f"ehb_pressure_{c}_pa") for c in CORNERS), *(g(f"wheel_speed_{c}_rad_s") for c in CORNERS),
                *disc, g("engine_torque_nm"), g("engine_speed_rad_s"), float(self.regen_nm.sum()),
                float(self.chain.battery_state["soc_percent"][0]), int(out.enable), int(out.state),

@@ -455,3 +455,19 @@ def test_sil_checks_every_policy_name_and_the_inject_flags_before_any_run(capsys
     assert "--cycle, --realtime would be ignored" in capsys.readouterr().err
     assert main(["sil", "--inject", "estop", "--policy", "proportional-0.4,coast"]) == 2
     assert "one strategy, not 2" in capsys.readouterr().err
+
+
+def test_a_dry_run_logs_the_pressures_it_would_command_and_sends_none(tmp_path):
+    from hardware.runner import Runner
+    from vehicle.logs import read_log
+
+    class Dry(Runner):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k, dry_run=True)
+
+    res = run_sil("proportional-0.4", cycle=STOP, with_env=False, out_dir=tmp_path, runner_factory=Dry)
+    log = read_log(res.files["signals"])
+    assert float(np.max(log["ehb_request_fl_pa"])) > 5e5  # what proportional-0.4 would ask of the EHB
+    assert float(np.max(log["gate_state"])) < 2.0  # armed by the simulated operator, never active: nothing sent
+    assert float(np.max(np.abs(log["meas_ehb_pressure_fl_pa"]))) < 1e4  # and the car's EHB never built it up
+    assert res.unsafe_commands == 0 and res.final_state != "active"
