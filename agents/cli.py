@@ -175,6 +175,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     )
     from agents.runfiles import ALGOS
     from agents.train import add_train_arguments
+    from vehicle.logs import FORMATS
 
     t = sub.add_parser("train", help="train a strategy with stable-baselines3 (rl-zoo3 conventions)")
     add_train_arguments(t)
@@ -201,7 +202,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--car", default="saab-93-ehb")
     p.add_argument("--suite", default="held-out",
                    help="a suite name (held-out, standard, ...) or a folder of speed traces / measured logs")
-    p.add_argument("--format", default="auto", choices=("auto", "bmw-i3", "table", "cycle"),
+    p.add_argument("--format", default="auto", choices=(*FORMATS, "cycle"),
                    help="format of the files in a --suite folder (as regen replay; cycle: speed-trace CSVs)")
     p.add_argument("--weights", default="0.25,1,4",
                    help="pedal-feel weight factors to train one policy each ('' for none)")

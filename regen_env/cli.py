@@ -210,6 +210,8 @@ def _cmd_demo(a: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from vehicle.logs import FORMATS
+
     ap = argparse.ArgumentParser(prog="regen", description="regen-env: additive regenerative braking research")
     sub = ap.add_subparsers(dest="command", required=True)
     from vehicle.identify.cli import add_calibrate_parser, add_preset_args
@@ -236,7 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("replay", help="drive the plant with measured logs and compare predicted with measured")
     add_preset_args(r, "bev-compact")
     r.add_argument("--log", required=True, help="a log file or a folder of logs")
-    r.add_argument("--format", default="auto", choices=("auto", "bmw-i3", "table"))
+    r.add_argument("--format", default="auto", choices=FORMATS,
+                   help="log format: bmw-i3, signals (the project's own signal tables; 'table' is the same)")
     r.add_argument("--heating", default="can", choices=("can", "lin", "auto", "none"),
                    help="which heating signal counts as auxiliary load (BMW i3 logs)")
     r.add_argument("--strict", action="store_true", help="fail on any unreadable log instead of skipping it")

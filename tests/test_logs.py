@@ -353,6 +353,8 @@ def test_detect_format_and_read_logs(sim, tmp_path):
     assert [lg.meta["format"] for lg in logs] == ["table", "table", "bmw-i3", "table"]
     assert read_logs(folder / "b_trip.csv", format="bmw-i3")[0].n_samples == 4000
     assert isinstance(read_log(folder / "b_trip.csv"), MeasuredLog)
+    # "signals" (calibrate's and replay's name for the project's own tables) is "table"
+    assert read_log(folder / "c_run.parquet", format="signals").n_samples == logs[3].n_samples
     with pytest.raises(ValueError, match="format"):
         read_log(folder / "b_trip.csv", format="excel")
     with pytest.raises(ValueError, match="cannot tell the log format"):

@@ -57,7 +57,7 @@ from vehicle.cycles import MAX_SPEED_MPS, resample
 from vehicle.road import air_density_kg_m3
 from vehicle.scenario import Scenario
 
-FORMATS = ("auto", "bmw-i3", "table")
+FORMATS = ("auto", "bmw-i3", "signals", "table")  # "signals": the project's own signal table, as "table"
 
 BMW_I3_CITATION = ('M. Steinstraeter, T. Buberger, D. Trifonov, "Battery and Heating Data in Real Driving Cycles", '
                    "IEEE DataPort, 2020, doi:10.21227/6jr9-5235")
@@ -888,8 +888,8 @@ def detect_format(path: str | os.PathLike) -> str:
 
 
 def read_log(path: str | os.PathLike, format: str = "auto") -> MeasuredLog | list[MeasuredLog]:
-    """Read one log file. format: "bmw-i3" (read_bmw_i3), "table" (read_signal_table) or "auto" (from the
-    suffix and header, see detect_format). A table with several envs gives a list."""
+    """Read one log file. format: "bmw-i3" (read_bmw_i3), "table" or "signals" (read_signal_table) or "auto"
+    (from the suffix and header, see detect_format). A table with several envs gives a list."""
     if format not in FORMATS:
         raise ValueError(f"read_log: format = {format!r}, expected one of {list(FORMATS)}")
     p = Path(path)

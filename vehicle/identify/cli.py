@@ -66,11 +66,13 @@ def preset_from_args(a: argparse.Namespace):
 
 def add_calibrate_parser(sub) -> None:
     """Register `regen calibrate` on the command line's subparsers."""
+    from vehicle.logs import FORMATS
+
     c = sub.add_parser("calibrate", help="find what the simulation gets wrong against measured logs, name the "
                                          "cause, extend the model and measure the held-out gain")
     add_preset_args(c, "bev-compact")
     c.add_argument("--log", required=True, help="a log file or a folder of logs")
-    c.add_argument("--format", default="auto", choices=("auto", "bmw-i3", "signals", "table"),
+    c.add_argument("--format", default="auto", choices=FORMATS,
                    help="log format: bmw-i3, signals (the project's own signal tables; 'table' is the same)")
     c.add_argument("--target", default=None,
                    help="signal to score: battery_energy, motor_power (a BEV log with the inverter's torque), "
@@ -84,7 +86,8 @@ def add_calibrate_parser(sub) -> None:
                                                            "leave-one-drive-out)")
     c.add_argument("--train", default=None, help="comma-separated training drive names, or 'odd'/'even' (trip "
                                                  "order); the rest is held out")
-    c.add_argument("--heating", default="can", choices=("can", "lin", "auto", "none"))
+    c.add_argument("--heating", default="can", choices=("can", "lin", "auto", "none"),
+                   help="which heating signal counts as auxiliary load (BMW i3 logs; as regen replay --heating)")
     c.add_argument("--strict", action="store_true", help="fail on any unreadable log instead of skipping it")
     c.add_argument("--out", default="out/calibrate")
     c.add_argument("--json", action="store_true", help="print one JSON object")
@@ -120,7 +123,7 @@ def cmd_calibrate(a: argparse.Namespace) -> int:
     if a.folds is not None and a.folds < 2:
         raise ValueError(f"--folds {a.folds}: expected at least 2 folds (or leave it out for the default)")
     params = preset_from_args(a)
-    fmt = "table" if a.format == "signals" else a.format
+    fmt = a.format
     logs, skipped = read_logs_report(a.log, fmt, strict=a.strict)
     for f, why in skipped:
         print(f"regen calibrate: skipped {f}: {why}", file=sys.stderr)
