@@ -319,7 +319,9 @@ def run_sil(policy, preset: str | CarSetup = "saab-93-ehb", cycle="wltc3b", road
 def _clean(m: dict) -> dict:
     out = {}
     for k, v in m.items():
-        if isinstance(v, bool | int | str):
+        if k == "valid":  # a flag, as `regen evaluate --json` gives it
+            out[k] = bool(v)
+        elif isinstance(v, bool | int | str):
             out[k] = v
         elif isinstance(v, float | np.floating):
             out[k] = float(v) if math.isfinite(v) else None

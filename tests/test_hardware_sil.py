@@ -42,6 +42,7 @@ def test_sil_matches_the_env_within_two_percent(sil_run):
     res, _ = sil_run
     assert res.final_state == "active" and res.unsafe_commands == 0, [e for e in res.events if e[1] == "fault"]
     assert res.sil["regen_energy_kwh"] > 0.01  # the EHB really emulated regen over CAN
+    assert res.sil["valid"] is True and res.env["valid"] is True  # a flag, as regen evaluate --json has it
     for k in PARITY_KEYS:
         assert res.difference_percent[k] is not None and abs(res.difference_percent[k]) <= 2.0, (k, res.sil[k],
                                                                                                  res.env[k])
