@@ -93,7 +93,9 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         shown = f"{vals[0]:.4g}" if len(vals) == 1 else f"mean {sum(vals) / len(vals):.4g} " \
             f"(min {min(vals):.4g}, max {max(vals):.4g})"
         print(f"  {k:28s} {shown}")
-    print(f"signals: {csv_path}\n         {pq_path}\nplot:    {png_path}")
+    mb = lambda f: f"{Path(f).stat().st_size / 1e6:.1f} MB"  # noqa: E731
+    print(f"signals: {csv_path} ({mb(csv_path)})\n         {pq_path} ({mb(pq_path)}, the same signals)\n"
+          f"plot:    {png_path}")
     return 0
 
 
