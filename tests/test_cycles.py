@@ -240,6 +240,9 @@ def test_stop() -> None:
     assert np.all(v[t >= t_stop] == 0.0)
     assert s.duration_s == pytest.approx(t_stop + 3.0, abs=0.011)
     assert s.distance_m == pytest.approx(s.meta["distance_m"], rel=1e-4)
+    assert cycles.stop(20.0, 15.0).meta["decel_mps2"] == 15.0
+    with pytest.raises(ValueError, match=r"stop: decel_mps2 = 40.0, expected at most 15.0 m/s\^2"):
+        cycles.stop(20.0, 40.0)  # 4 g: no car on tyres follows it
 
 
 @pytest.mark.parametrize("fn", ["panic_stop", "constant_pedal_stop"])

@@ -53,6 +53,7 @@ GRADE_COLUMNS = ("cycGrade", "grade")
 
 MAX_SPEED_MPS = 120.0
 MAX_ABS_GRADE = 0.5
+MAX_STOP_DECEL_MPS2 = 15.0  # 1.5 g: beyond any road tyre's grip (dry asphalt peaks near 1.2)
 
 
 # --------------------------------------------------------------------------------------------- helpers
@@ -426,6 +427,9 @@ def _corners(fn: str, corners: Sequence[int]) -> tuple[int, ...]:
 def stop(v0_mps: float, decel_mps2: float, hold_s: float = 2.0, dt_s: float = 0.01) -> Scenario:
     """Follow mode: cruise at v0_mps for hold_s, decelerate linearly at decel_mps2 to rest, 3 s at rest."""
     _check_positive("stop", v0_mps=v0_mps, decel_mps2=decel_mps2)
+    if decel_mps2 > MAX_STOP_DECEL_MPS2:
+        raise ValueError(f"stop: decel_mps2 = {decel_mps2!r}, expected at most {MAX_STOP_DECEL_MPS2} m/s^2 (1.5 g; "
+                         "no car on road tyres can follow a steeper stop)")
     _check_speed("stop", v0_mps=v0_mps)
     t_stop = v0_mps / decel_mps2
     t = uniform_time_s(hold_s + t_stop + 3.0, dt_s)
