@@ -15,6 +15,7 @@ import functools
 import json
 import math
 import shlex
+import shutil
 import sys
 import time
 from collections.abc import Sequence
@@ -421,6 +422,10 @@ def _json_safe(hp: dict[str, Any]) -> dict[str, Any]:
     return {k: (v if isinstance(v, (int, float, str, bool, type(None), list)) else repr(v)) for k, v in hp.items()}
 
 
+RUN_FILES = ("model.zip", "vecnormalize.pkl", "meta.json", "evaluations.npz", "curve.png", "checkpoints", "tb",
+             "progress.csv", "log.txt")  # what a run writes into its directory
+
+
 def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int | None = None, seed: int = 0,
           n_envs: int | None = None, hyperparams: dict[str, Any] | None = None, out: str | Path = "out/train",
           env_kwargs: dict[str, Any] | None = None, eval_freq: int = 20_000, n_eval_episodes: int | None = None,
@@ -473,9 +478,14 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"out = {str(out)!r} is a file: expected a directory to write the run into")
-    if (out / "model.zip").exists() and resume is None and not overwrite:
+    continues = resume is not None and out.resolve() in (Path(resume).resolve(), *Path(resume).resolve().parents)
+    if (out / "model.zip").exists() and not continues and not overwrite:
         raise ValueError(f"out = {str(out)!r} already holds a trained model (model.zip): expected a new "
-                         "directory, --overwrite to replace it, or -i/--trained-agent to continue it")
+                         "directory, --overwrite to replace it, or -i/--trained-agent from it to continue it")
+    if overwrite and not continues:  # nothing of the replaced run may pass for the new one's (a normaliser, a curve)
+        for name in RUN_FILES:
+            f = out / name
+            shutil.rmtree(f) if f.is_dir() else f.unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(torch_threads)
 

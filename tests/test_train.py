@@ -150,8 +150,14 @@ def test_train_refuses_to_overwrite_a_trained_run_and_leaves_nothing_in_the_temp
     for overwrite in (False, True):  # the second run replaces the first only when asked
         train_run("RegenBraking-v0", "ppo", n_timesteps=64, seed=1, n_envs=4, hyperparams=TINY_PPO, out=out,
                   eval_freq=0, checkpoint_freq=0, progress=False, tensorboard=False, overwrite=overwrite)
+        if not overwrite:  # what the replaced run left must not pass for the new run's
+            (out / "curve.png").write_text("old")
+            (out / "checkpoints").mkdir()
     assert (out / "model.zip").is_file() and not (out / "tb").exists()
+    assert not (out / "curve.png").exists() and not (out / "checkpoints").exists()
     assert list(tmp.iterdir()) == []  # SB3's default logger made an SB3-<date> folder there per run
+    with pytest.raises(ValueError, match="already holds a trained model"):  # continuing another run into it
+        train_run("RegenBraking-v0", "ppo", n_timesteps=8, out=out, resume=ppo_run.out_dir, progress=False)
 
 
 def test_trained_model_is_a_policy_with_its_normalisation_inside(ppo_run):
