@@ -115,7 +115,7 @@ def _cmd_validate(a: argparse.Namespace) -> int:
 
 
 def _cmd_replay(a: argparse.Namespace) -> int:
-    from vehicle.identify.cli import preset_from_args
+    from vehicle.identify.cli import air_from_log, preset_from_args
     from vehicle.logs import read_logs_report
     from vehicle.replay import median_abs_error_percent, replay
 
@@ -137,7 +137,7 @@ def _cmd_replay(a: argparse.Namespace) -> int:
         print(f"regen replay: skipped {f}: {why.removeprefix(f'{f}: ')}", file=sys.stderr)
     if not usable:
         raise ValueError(f"{a.log}: no usable log ({len(skipped)} skipped)")
-    results = replay(params, usable, progress=not a.json, heating=a.heating)
+    results = replay(params, usable, progress=not a.json, heating=a.heating, air_from_log=air_from_log(a))
     rows = [r.as_dict() for r in results]
     if a.json:
         if Path(a.log).is_dir():
@@ -216,7 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ap = argparse.ArgumentParser(prog="regen", description="regen-env: additive regenerative braking research")
     sub = ap.add_subparsers(dest="command", required=True)
-    from vehicle.identify.cli import add_calibrate_parser, add_preset_args
+    from vehicle.identify.cli import add_air_arg, add_calibrate_parser, add_preset_args
 
     s = sub.add_parser("simulate", help="run a preset over a cycle or manoeuvre; write signals and a plot")
     add_preset_args(s, "saab-93-ehb")
@@ -244,6 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="log format: bmw-i3, signals (the project's own signal tables; 'table' is the same)")
     r.add_argument("--heating", default="can", choices=("can", "lin", "auto", "none"),
                    help="which heating signal counts as auxiliary load (BMW i3 logs)")
+    add_air_arg(r)
     r.add_argument("--strict", action="store_true", help="fail on any unreadable log instead of skipping it")
     r.add_argument("--json", action="store_true",
                    help='last line: one JSON object; for a folder {"logs": [...], "skipped": [{"file", "reason"}]}')

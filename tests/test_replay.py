@@ -65,8 +65,13 @@ def test_air_density_follows_the_standard_atmosphere():
     assert air_density_kg_m3(3000.0, -4.5) == pytest.approx(0.9091, abs=2e-4)
     # ideal gas at one pressure: density inversely proportional to the absolute temperature
     assert air_density_kg_m3(574.0, 35.0) / air_density_kg_m3(574.0, 5.0) == pytest.approx(278.15 / 308.15)
-    with pytest.raises(ValueError, match="altitude_m .* -500 .. 9000"):
+    with pytest.raises(ValueError, match=r"altitude_m = 12000.0: expected finite metres within -500 .. 6000"):
         air_density_kg_m3(12_000.0, 15.0)
+    # every accepted condition gives a density the preset parameter takes
+    from vehicle.params import load_preset
+
+    for h, t in ((-500.0, -60.0), (6000.0, 60.0), (0.0, -40.0)):
+        load_preset("bev-compact").replace(**{"chassis.air_density_kg_m3": float(air_density_kg_m3(h, t))})
     with pytest.raises(ValueError, match="temperature_c .* -60 .. 60"):
         air_density_kg_m3(0.0, float("nan"))
 
@@ -88,3 +93,14 @@ def test_replay_takes_the_air_density_from_the_logs_elevation_and_ambient_temper
     assert up.air_density_kg_m3 == pytest.approx(air_density_kg_m3(log.signal("elevation_m").mean() + 2000.0,
                                                                    log.signal("ambient_temperature_c").mean()))
     assert up.predicted_battery_energy_kwh < result.predicted_battery_energy_kwh
+
+
+def test_a_density_the_user_sets_wins_over_the_logs_air(capsys):
+    def rho(*extra):
+        assert main(["replay", "--log", str(EXCERPT), "--format", "bmw-i3", "--json", *extra]) == 0
+        return json.loads(capsys.readouterr().out.strip().splitlines()[-1])["air_density_kg_m3"]
+
+    assert 1.05 < rho() < 1.15  # the log's air
+    assert rho("--set", "chassis.air_density_kg_m3=1.0") == pytest.approx(1.0)
+    assert rho("--air", "preset") == pytest.approx(1.2)
+    assert 1.05 < rho("--set", "chassis.air_density_kg_m3=1.0", "--air", "log") < 1.15

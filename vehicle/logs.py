@@ -195,8 +195,12 @@ class MeasuredLog:
         ambient temperature (vehicle.road.air_density_kg_m3) where the log has both; {} otherwise."""
         if "elevation_m" not in self.signals or "ambient_temperature_c" not in self.signals:
             return {}
-        return {"chassis.air_density_kg_m3": float(air_density_kg_m3(
-            float(np.mean(self.signals["elevation_m"])), float(np.mean(self.signals["ambient_temperature_c"]))))}
+        h, t = float(np.mean(self.signals["elevation_m"])), float(np.mean(self.signals["ambient_temperature_c"]))
+        try:
+            return {"chassis.air_density_kg_m3": float(air_density_kg_m3(h, t))}
+        except ValueError as e:
+            raise ValueError(f"log {self.name!r} ({self.meta.get('file', '')}): mean elevation {h:.0f} m, ambient "
+                             f"{t:.1f} degC: {e}") from None
 
     # ------------------------------------------------------------------ energy
 

@@ -101,7 +101,7 @@ class ChassisParams(_Validated):
     cg_height_m: Scalar = _f(0.2, 1.5, "centre of gravity above ground")
     front_static_load_fraction: Scalar = _f(0.2, 0.8, "share of the weight on the front axle at rest")
     drag_area_m2: Scalar = _f(0.1, 3.0, "drag coefficient times frontal area, Cd*A")
-    air_density_kg_m3: Scalar = _f(0.6, 1.5)  # 0.6: ~5000 m (ISO 2533)
+    air_density_kg_m3: Scalar = _f(0.45, 1.8)  # every road's air (vehicle.road.air_density_kg_m3: 0.49 .. 1.68)
     rolling_resistance_coefficient: Scalar = _f(0.0, 0.05)
     gravity_mps2: Scalar = _f(9.7, 9.9, default=9.81)
 

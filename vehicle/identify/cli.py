@@ -17,6 +17,21 @@ def add_preset_args(p: argparse.ArgumentParser, default: str) -> None:
                    help="override one dotted preset parameter, e.g. --set chassis.mass_kg=1450 (repeatable)")
 
 
+def add_air_arg(p: argparse.ArgumentParser) -> None:
+    """--air: each log in the air its elevation and ambient temperature give, or the preset's for every log."""
+    p.add_argument("--air", choices=("log", "preset"), default=None,
+                   help="air density: 'log' (from each log's mean elevation and ambient temperature, ISO 2533) or "
+                        "'preset' (chassis.air_density_kg_m3 for every log); default log, preset where --set "
+                        "gives chassis.air_density_kg_m3")
+
+
+def air_from_log(a: argparse.Namespace) -> bool:
+    """--air as a flag: log unless asked for the preset's, or --set gives the density."""
+    if a.air is not None:
+        return a.air == "log"
+    return not any(s.partition("=")[0].strip() == "chassis.air_density_kg_m3" for s in a.set_values)
+
+
 def parse_sets(items: list[str]) -> dict:
     """["chassis.mass_kg=1450", ...] -> {"chassis.mass_kg": 1450.0}; values are JSON (numbers, lists, strings)
     or a bare string. ValueError naming the item on a malformed one."""
@@ -86,6 +101,7 @@ def add_calibrate_parser(sub) -> None:
                                                            "leave-one-drive-out)")
     c.add_argument("--train", default=None, help="comma-separated training drive names, or 'odd'/'even' (trip "
                                                  "order); the rest is held out")
+    add_air_arg(c)
     c.add_argument("--heating", default="can", choices=("can", "lin", "auto", "none"),
                    help="which heating signal counts as auxiliary load (BMW i3 logs; as regen replay --heating)")
     c.add_argument("--strict", action="store_true", help="fail on any unreadable log instead of skipping it")
@@ -136,7 +152,7 @@ def cmd_calibrate(a: argparse.Namespace) -> int:
         raise ValueError(f"--target {a.target!r}: expected one or more of {list(TARGETS)}, comma-separated")
     results = calibrate_stages(params, logs, targets, candidates=cands, folds=a.folds,
                                train=_train_names(a.train, [lg.name for lg in logs]), heating=a.heating,
-                               progress=not a.json)
+                               air_from_log=air_from_log(a), progress=not a.json)
     write_stage_outputs(results, params, a.preset, Path(a.out))
     out = stages_json(results)
     out["skipped"] = [{"file": f, "reason": why} for f, why in skipped]
