@@ -311,6 +311,15 @@ class Runner:
         # that other processes preempting this one on a shared machine do not read as an overrun
         self.policy_clock: Callable[[], float] = time.perf_counter
         self.policy_budget_s = cfg.policy_budget_fraction * cfg.period_s  # the lock-step SIL widens it to a period
+        self._warm_up_chain()
+
+    def _warm_up_chain(self) -> None:
+        """Load the observation builder's and the chain's compiled kernels here (numba's cache: ~45 ms), not in
+        the first period, which read that as a clock jump and faulted the gate; then start both afresh."""
+        self.obs.build(self.meas)
+        self.chain.advance_measured(self.meas, self._regen_wheel_nm)
+        self.chain.reset()
+        self.obs.reset(self.meas)
 
     def _warm_up_policy(self, calls: int = 3) -> None:
         """Make the policy's first calls here, not in the first period: a torch model's first call takes
@@ -429,7 +438,8 @@ class Runner:
             faults.append(("policy_overrun", f"policy took {took * 1e3:.2f} ms, budget "
                            f"{self.policy_budget_s * 1e3:.2f} ms"))
         self.last_action = action
-        allowed = (self.gate.state == GateState.ACTIVE or self.dry_run) and not faults
+        # (a dry run computes as if active, but only from fresh inputs, as an active gate would insist)
+        allowed = (self.gate.state == GateState.ACTIVE or (self.dry_run and not stale)) and not faults
         regen = self._regen_wheel_nm[0]  # the chain kernel's regen input (all motor slots; unused ones stay 0)
         if allowed:  # (clipped in floats: a ufunc costs ~2 us on a 1-element array; the action is finite here)
             self._active_periods += 1
