@@ -283,9 +283,14 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+_PROJECT_DIRS = tuple(str(Path(__file__).resolve().parents[1] / d) + os.sep
+                      for d in ("vehicle", "regen_env", "agents", "hardware"))
+
+
 def _plain_warning(message, category, filename, lineno, line=None) -> str:
-    """A UserWarning (what a user's input or data caused) as one line, without the project's source line."""
-    if issubclass(category, UserWarning):
+    """A UserWarning the project raises (what a user's input or data caused) as one line, without the
+    project's source line; other libraries' warnings keep Python's format, which names their origin."""
+    if issubclass(category, UserWarning) and str(Path(filename).resolve()).startswith(_PROJECT_DIRS):
         return f"regen: warning: {message}\n"
     return _default_formatwarning(message, category, filename, lineno, line)
 

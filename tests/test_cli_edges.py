@@ -153,3 +153,15 @@ def test_a_data_warning_reads_as_one_line_without_the_projects_source(tmp_path):
 def test_an_unknown_strategy_names_the_flag_that_gave_it(capsys):
     assert main(["evaluate", "--policies", "no-regen,bogus"]) == 2
     assert "regen: error: --policies 'bogus': unknown strategy 'bogus'; known:" in capsys.readouterr().err
+
+
+def test_only_the_projects_own_warnings_are_reworded():
+    from pathlib import Path
+
+    import vehicle.logs
+    from regen_env.cli import _plain_warning
+
+    ours = _plain_warning("bad cell", UserWarning, vehicle.logs.__file__, 10)
+    theirs = _plain_warning("deprecated", UserWarning, str(Path("/opt/site-packages/gymnasium/core.py")), 10)
+    assert ours == "regen: warning: bad cell\n"
+    assert "UserWarning: deprecated" in theirs and "gymnasium/core.py:10" in theirs
