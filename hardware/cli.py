@@ -62,8 +62,10 @@ def _check_deploy_args(a: argparse.Namespace) -> None:
             raise ValueError(f"--cpu {a.cpu}: not a CPU this process may run on; expected one of {cpus}")
     from vehicle.identify.cli import check_out_dir
 
-    if a.out is None:  # every drive in a folder of its own
-        a.out = str(Path("out/deploy") / time.strftime("%Y%m%d-%H%M%S", time.gmtime()))
+    if a.out is None:  # every drive in a folder of its own (a suffix for a second drive in the same second)
+        stamp = Path("out/deploy") / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+        a.out = str(next(p for k in range(1, 1000) if not (p := stamp.with_name(
+            stamp.name + (f"-{k}" if k > 1 else ""))).exists()))
     check_out_dir(a.out)
     held = [f"deploy{s}" for s in (".log", "_signals.csv", "_events.txt") if (Path(a.out) / f"deploy{s}").exists()]
     if held and not a.overwrite:
@@ -102,12 +104,14 @@ def _cmd_sil(a: argparse.Namespace) -> int:
     if a.inject:
         ignored = [f for f, v, d in (("--preset", a.preset, "saab-93-ehb"), ("--cycle", a.cycle, "wltc3b"),
                                      ("--duration", a.duration, None), ("--realtime", a.realtime, False),
-                                     ("--interface", a.interface, "virtual"), ("--out", a.out, "out/sil"))
+                                     ("--interface", a.interface, "virtual"), ("--out", a.out, "out/sil"),
+                                     ("--seed", a.seed, 0))
                    if v != d]
-        if ignored or len(policies) > 1:
+        why = ([f"one strategy, not {len(policies)}"] if len(policies) > 1 else []) + \
+            ([f"{', '.join(ignored)} would be ignored: leave them out"] if ignored else [])
+        if why:
             raise ValueError(f"--inject {a.inject}: runs its own stop from 25 m/s in lock step with one --policy; "
-                             f"{'one strategy, not ' + str(len(policies)) if len(policies) > 1 else ''}"
-                             f"{', '.join(ignored) + ' would be ignored' if ignored else ''}: leave them out")
+                             + "; ".join(why))
         names = sorted(FAULTS) if a.inject == "all" else [a.inject]
         for n in names:
             if n not in FAULTS:

@@ -428,9 +428,10 @@ def test_deploy_keeps_a_drives_logs_and_says_when_a_drive_ended_in_fault(tmp_pat
     assert (tmp_path / "deploy.log").read_bytes() == first
     assert main(args + ["--out", str(tmp_path), "--overwrite"]) in ran
     monkeypatch.chdir(tmp_path)  # without --out: a new time-stamped folder per drive
-    assert main(args) in ran
-    (made,) = (tmp_path / "out" / "deploy").iterdir()
-    assert re.fullmatch(r"\d{8}-\d{6}", made.name) and (made / "deploy_signals.csv").is_file()
+    assert main(args) in ran and main(args) in ran  # two drives, two folders (a suffix within one second)
+    made = sorted((tmp_path / "out" / "deploy").iterdir())
+    assert len(made) == 2 and all(re.fullmatch(r"\d{8}-\d{6}(-2)?", m.name) for m in made)
+    assert all((m / "deploy_signals.csv").is_file() for m in made)
     capsys.readouterr()
 
     from hardware.gate import GateState
@@ -448,16 +449,21 @@ def test_deploy_keeps_a_drives_logs_and_says_when_a_drive_ended_in_fault(tmp_pat
     assert "ended in FAULT estop: operator e-stop" in capsys.readouterr().err
 
 
-def test_sil_checks_every_policy_name_and_the_inject_flags_before_any_run(capsys):
-    t0 = time.monotonic()
+def test_sil_checks_every_policy_name_and_the_inject_flags_before_any_run(capsys, monkeypatch):
+    import hardware.faults
+    import hardware.sil
+
+    runs = []
+    monkeypatch.setattr(hardware.sil, "run_sil", lambda *a, **k: runs.append(a))
+    monkeypatch.setattr(hardware.faults, "run_fault", lambda *a, **k: runs.append(a))
     assert main(["sil", "--policy", "proportional-0.4,bogus", "--json"]) == 2
     out = capsys.readouterr()
     assert out.out == "" and "--policy 'bogus': unknown strategy 'bogus'" in out.err
-    assert time.monotonic() - t0 < 20  # refused before proportional-0.4's run, not after it
-    assert main(["sil", "--inject", "estop", "--cycle", "udds", "--realtime"]) == 2
-    assert "--cycle, --realtime would be ignored" in capsys.readouterr().err
-    assert main(["sil", "--inject", "estop", "--policy", "proportional-0.4,coast"]) == 2
-    assert "one strategy, not 2" in capsys.readouterr().err
+    assert main(["sil", "--inject", "estop", "--cycle", "udds", "--realtime", "--seed", "3"]) == 2
+    assert "--cycle, --realtime, --seed would be ignored: leave them out" in capsys.readouterr().err
+    assert main(["sil", "--inject", "estop", "--policy", "proportional-0.4,coast", "--cycle", "udds"]) == 2
+    assert "one strategy, not 2; --cycle would be ignored" in capsys.readouterr().err
+    assert runs == []  # every refusal came before the first run
 
 
 def test_a_dry_run_logs_the_pressures_it_would_command_and_sends_none(tmp_path):

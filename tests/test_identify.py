@@ -312,3 +312,12 @@ def test_a_result_says_when_it_rests_on_few_drives_or_does_not_carry_to_the_held
     assert "worse than the nominal one on the 2 held-out drives (4.50 % -> 21.40 %)" in w
     text = text_summary(worse)
     assert f"warning: {w}" in text and "cross-validated on the training drives" in text
+    # staged: each stage's cautions, and an extended preset worse for the whole car
+    from vehicle.identify.pipeline import stages_json
+
+    first, last = result(FEW_DRIVES, 3.0), result(FEW_DRIVES, 3.0)
+    last.extra = {"nominal_errors": {"h0": 4.0, "h1": -5.0},
+                  "battery_energy": {"nominal": {"h0": 2.0, "h1": 3.0}, "extended": {"h0": 4.0, "h1": 6.0}}}
+    (c,) = stages_json([first, last])["warnings"]
+    assert c == "the extended preset predicts the whole car's battery energy worse than the nominal one " \
+                "(2.50 % -> 5.00 % held out)"

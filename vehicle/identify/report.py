@@ -231,6 +231,7 @@ def write_stage_outputs(results: list[CalibrationResult], params: PlantParams, p
         lines += ["", f"Whole car (speed-driven replay, battery energy, the extended preset's plant parameters): "
                   f"median held-out error **{b['median_nominal']:.2f} %** (nominal) "
                   f"-> **{b['median_extended']:.2f} %**."]
+    lines += [x for w in j["warnings"] for x in ("", f"**Warning:** {w}.")]
     lines += ["", f"Extended preset (every stage): `{prev}`", ""]
     (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
     (out / "result.json").write_text(json.dumps(j, default=lambda o: None), encoding="utf-8")
