@@ -145,6 +145,8 @@ def _cmd_sil(a: argparse.Namespace) -> int:
                   f"({'real time' if a.realtime else 'lock step'}; gate {res.final_state}, "
                   f"unsafe commands {res.unsafe_commands})")
             print(f"  {'metric':28s} {'sil':>12s} {'env':>12s} {'diff %':>9s}")
+            print(f"  {'valid (on the trace)':28s} {'yes' if res.sil.get('valid') else 'NO':>12s} "
+                  f"{('yes' if res.env['valid'] else 'NO') if res.env else '-':>12s}")
             for k, v in res.sil.items():
                 if isinstance(v, bool) or not isinstance(v, int | float):
                     continue

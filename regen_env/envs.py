@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Sequence
 from typing import Any
 
@@ -151,7 +152,10 @@ class RegenBrakingEnv(_Common, gym.Env):
         super().reset(seed=seed)
         rows = None
         if options and "drive" in options:
-            rows = [int(options["drive"])]
+            d = options["drive"]
+            if isinstance(d, bool) or not isinstance(d, numbers.Integral):
+                raise ValueError(f"options['drive'] = {d!r}: expected an integer pool row (drive index)")
+            rows = [int(d)]
         self.core.reset_envs(None, rows=rows, rng=self.np_random)
         self._started = True
         if self.history is not None:

@@ -385,5 +385,8 @@ def test_a_drive_index_outside_the_pool_is_refused_naming_the_range():
     for bad in (n, -1):
         with pytest.raises(ValueError, match=rf"drive = \[{bad}\]: expected pool rows \(drive indices\) in \[0, {n}\)"):
             env.reset(options={"drive": bad})
-    again, _ = env.reset(seed=1, options={"drive": 2})  # nothing was changed by the refused resets
+    for bad in (2.7, True, "2"):
+        with pytest.raises(ValueError, match=r"options\['drive'\] = .*: expected an integer pool row"):
+            env.reset(options={"drive": bad})
+    again, _ = env.reset(seed=1, options={"drive": np.int64(2)})  # nothing was changed by the refused resets
     np.testing.assert_array_equal(obs, again)

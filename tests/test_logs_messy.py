@@ -196,3 +196,14 @@ def test_signal_table_with_empty_cells_is_filled_with_one_warning_and_an_empty_t
     f.write_text(rows[0] + "\n,1,0\n0.01,1,0\n0.02,1,0\n")
     with pytest.raises(ValueError, match="row 1 .*column 'time_s'.* is empty"):
         read_signal_table(f)
+    # two envs interleaved: each filled from its own samples, the notes per env
+    two = ["env,time_s,speed_mps"] + [f"{e},{i * 0.1:.1f},{'' if (e, i) in ((0, 1), (1, 0), (1, 2)) else 10 * e + i}"
+                                      for i in range(4) for e in (0, 1)]
+    f.write_text("\n".join(two) + "\n")
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        a, b = read_signal_table(f)
+    np.testing.assert_allclose(a["speed_mps"], [0, 1, 2, 3])
+    np.testing.assert_allclose(b["speed_mps"], [11, 11, 12, 13])
+    (msg,) = [str(x.message) for x in w if issubclass(x.category, LogReadWarning)]
+    assert "env 0: 1 empty cell(s) of 'speed_mps'" in msg and "env 1: 2 empty cell(s) of 'speed_mps'" in msg

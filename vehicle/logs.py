@@ -795,8 +795,10 @@ def read_signal_table(path: str | os.PathLike) -> MeasuredLog | list[MeasuredLog
     Every column except env and time_s is kept as a signal under its own name. The env column splits the
     table into one log per env (in order of appearance, named "<stem>_env<i>"); a table with a single env
     (or no env column) gives one MeasuredLog, several give a list. Units come from vehicle.signals (CSV) or
-    the parquet field metadata and land in meta["units"]. Bad cells and non-increasing time per env raise
-    ValueError naming the file, row and column.
+    the parquet field metadata and land in meta["units"]. Empty cells of a signal (the hardware runner's table
+    before a frame carried it, a gap) are filled by interpolation over time per env, and a last row cut short
+    is dropped, with one LogReadWarning; text, a literal non-finite number, an empty time or env, and time not
+    increasing per env raise ValueError naming the file, row and column.
     """
     p = Path(path)
     from vehicle.signals import LOG_SIGNALS
@@ -843,16 +845,19 @@ def read_signal_table(path: str | os.PathLike) -> MeasuredLog | list[MeasuredLog
                              "is empty")
     if not np.all(np.isfinite(arr)):  # empty cells (a signal not yet received, a gap): filled per env
         env = arr[:, header.index("env")] if "env" in header else np.zeros(len(arr))
-        for e in dict.fromkeys(env.tolist()):
+        envs = list(dict.fromkeys(env.tolist()))
+        for e in envs:
             idx = np.flatnonzero(env == e)
-            part = arr[idx]
-            _fill_gaps(part, header, header.index("time_s"), notes)
+            part, got = arr[idx], []
+            _fill_gaps(part, header, header.index("time_s"), got)
             arr[idx] = part
-    if notes:
-        warnings.warn(f"{p}: " + "; ".join(dict.fromkeys(notes)), LogReadWarning, stacklevel=2)
+            notes += [f"env {e:g}: {n}" if len(envs) > 1 else n for n in got]
     cols = {h: arr[:, j] for j, h in enumerate(header)}
     units = {s.name: s.unit for s in LOG_SIGNALS}
-    return _split_envs(p, cols, units, np.array([ln for ln, _ in rows]))
+    logs = _split_envs(p, cols, units, np.array([ln for ln, _ in rows]))
+    if notes:  # (once the file has passed every check)
+        warnings.warn(f"{p}: " + "; ".join(notes), LogReadWarning, stacklevel=2)
+    return logs
 
 
 # --------------------------------------------------------------------------------------------- dispatch
