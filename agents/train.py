@@ -422,8 +422,8 @@ def _json_safe(hp: dict[str, Any]) -> dict[str, Any]:
     return {k: (v if isinstance(v, (int, float, str, bool, type(None), list)) else repr(v)) for k, v in hp.items()}
 
 
-RUN_FILES = ("model.zip", "vecnormalize.pkl", "meta.json", "evaluations.npz", "curve.png", "checkpoints", "tb",
-             "progress.csv", "log.txt")  # what a run writes into its directory
+RUN_FILES = ("model.zip", "vecnormalize.pkl", "meta.json", "evaluations.npz", "curve.png", "checkpoints",
+             "tb")  # what a run writes into its directory
 
 
 def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int | None = None, seed: int = 0,

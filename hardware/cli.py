@@ -64,8 +64,11 @@ def _check_deploy_args(a: argparse.Namespace) -> None:
 
     if a.out is None:  # every drive in a folder of its own (a suffix for a second drive in the same second)
         stamp = Path("out/deploy") / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-        a.out = str(next(p for k in range(1, 1000) if not (p := stamp.with_name(
-            stamp.name + (f"-{k}" if k > 1 else ""))).exists()))
+        out, k = stamp, 1
+        while out.exists():
+            k += 1
+            out = stamp.with_name(f"{stamp.name}-{k}")
+        a.out = str(out)
     check_out_dir(a.out)
     held = [f"deploy{s}" for s in (".log", "_signals.csv", "_events.txt") if (Path(a.out) / f"deploy{s}").exists()]
     if held and not a.overwrite:

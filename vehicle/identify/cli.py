@@ -29,7 +29,7 @@ def air_from_log(a: argparse.Namespace) -> bool:
     """--air as a flag: log unless asked for the preset's, or --set gives the density."""
     if a.air is not None:
         return a.air == "log"
-    return not any(s.partition("=")[0].strip() == "chassis.air_density_kg_m3" for s in a.set_values)
+    return "chassis.air_density_kg_m3" not in parse_sets(a.set_values)
 
 
 def parse_sets(items: list[str]) -> dict:

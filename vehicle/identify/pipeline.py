@@ -74,8 +74,7 @@ class CalibrationResult:
             out.append(f"only {len(self.drives)} training drives: the paired bootstrap over so few drives is "
                        "optimistic (its p reaches its floor whenever every drive improves); treat any finding as "
                        f"tentative and give at least {FEW_DRIVES}")
-        med = lambda d: float(np.median(np.abs(list(d.values())))) if d else math.nan  # noqa: E731
-        b, f = med(self.baseline_errors), med(self.final_errors)
+        b, f = _median_of(self.baseline_errors), _median_of(self.final_errors)
         if self.held_out_drives and self.findings and f > b + 0.01:
             out.append(f"the extended model is worse than the nominal one on the {len(self.held_out_drives)} held-out "
                        f"drives ({b:.2f} % -> {f:.2f} %): what the {len(self.drives)} training drives found does not "
@@ -83,15 +82,14 @@ class CalibrationResult:
         return out
 
     def as_json(self) -> dict:
-        med = lambda d: float(np.median(np.abs(list(d.values())))) if d else math.nan  # noqa: E731
         return {
             "target": self.target, "split": self.split,
             "baseline": {"metric": self.metric, "per_drive": self.baseline_errors,
-                         "median_held_out_error": med(self.baseline_errors)},
+                         "median_held_out_error": _median_of(self.baseline_errors)},
             "findings": [f.as_dict() for f in self.findings],
             "unexplained": self.unexplained, "not_separable": self.not_separable,
             "final": {"effects": self.final_effects, "held_out_error": self.final_errors,
-                      "median_held_out_error": med(self.final_errors)},
+                      "median_held_out_error": _median_of(self.final_errors)},
             "candidates": self.candidates, "extended_preset": self.extended_preset, "report": self.report,
             "warnings": self.warnings(),
         }
@@ -99,6 +97,11 @@ class CalibrationResult:
 
 def _median_abs(e: np.ndarray) -> float:
     return float(np.median(np.abs(e)))
+
+
+def _median_of(errors: dict[str, float]) -> float:
+    """Median |error| of per-drive errors (NaN for none)."""
+    return _median_abs(np.array(list(errors.values()))) if errors else math.nan
 
 
 def _params_out(cv: F.CVResult, n_drives: int, start: int = 0) -> list[dict]:
@@ -282,10 +285,9 @@ def _whole_car(last: CalibrationResult) -> dict | None:
     be = last.extra.get("battery_energy")
     if be is None:
         return None
-    med = lambda d: _median_abs(np.array(list(d.values())))  # noqa: E731
     return {"metric": _metric("battery_energy") + "; the extended preset's plant parameters only",
             "per_drive_nominal": be["nominal"], "per_drive_extended": be["extended"],
-            "median_nominal": med(be["nominal"]), "median_extended": med(be["extended"])}
+            "median_nominal": _median_of(be["nominal"]), "median_extended": _median_of(be["extended"])}
 
 
 def _split(all_drives: list[Drive], train: Sequence[str] | None) -> tuple[list[Drive], list[Drive]]:
