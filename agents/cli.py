@@ -155,7 +155,8 @@ def _cmd_pareto(a: argparse.Namespace) -> int:
                      coast_decels=_floats("--coast-decels", a.coast_decels),
                      retarders=_floats("--retarders", a.retarders),
                      speed_gains=_floats("--speed-gains", a.speed_gains),
-                     runs=[r for r in (a.runs or "").split(",") if r.strip()])
+                     runs=[r for r in (a.runs or "").split(",") if r.strip()],
+                     conditions=a.conditions == "measured")
     if a.json:
         print(json.dumps(res.as_dict()))
         return 0
@@ -204,6 +205,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="a suite name (held-out, standard, ...) or a folder of speed traces / measured logs")
     p.add_argument("--format", default="auto", choices=(*FORMATS, "cycle"),
                    help="format of the files in a --suite folder (as regen replay; cycle: speed-trace CSVs)")
+    p.add_argument("--conditions", default="measured", choices=("measured", "preset"),
+                   help="a --suite folder of measured logs: each drive in its logged air density (elevation and "
+                        "ambient, ISO 2533), ambient temperature and first SOC, or every drive in the preset's")
     p.add_argument("--weights", default="0.25,1,4",
                    help="pedal-feel weight factors to train one policy each ('' for none)")
     p.add_argument("--n-timesteps", type=int, default=200_000, help="timesteps per trained policy")

@@ -150,10 +150,11 @@ def run_sweep(configs: list[dict[str, Any]], backend: str = "local", address: st
 
 
 # ------------------------------------------------------------------------------------------ suites
-def load_drives(suite: str | Sequence, format: str = "auto", dt_s: float = 0.1):
+def load_drives(suite: str | Sequence, format: str = "auto", dt_s: float = 0.1, conditions: bool = True):
     """A suite name (regen_env.scenarios.SUITES) or a folder (or file) of speed traces / measured logs: the
     formats `regen replay` reads (bmw-i3, table), or "cycle": CSVs with a time and a speed column; or a list
-    of Drives, as it is."""
+    of Drives, as it is. A measured log's drive keeps its measured conditions (MeasuredLog.drive_conditions:
+    air density, ambient temperature, first SOC) unless `conditions` is False (the preset's for every drive)."""
     from regen_env.scenarios import SUITES, Drive, evaluation_suite
     from vehicle import cycles
     from vehicle.logs import read_logs
@@ -181,7 +182,8 @@ def load_drives(suite: str | Sequence, format: str = "auto", dt_s: float = 0.1):
         if format == "auto" and (logs is None or any("speed_mps" not in lg for lg in logs)):
             drives.append(Drive(cycles.load_cycle(f)))
         else:
-            drives.extend(Drive(lg.to_scenario(dt_s)) for lg in logs)
+            drives.extend(Drive(lg.to_scenario(dt_s), conditions=lg.drive_conditions() if conditions else {})
+                          for lg in logs)
     return drives, str(p)
 
 
@@ -358,9 +360,10 @@ def run_pareto(car: str = "saab-93-ehb", suite: str | Sequence = "held-out",
                coast_decels: Sequence[float] = DEFAULT_COAST_DECELS_MPS2,
                retarders: Sequence[float] = DEFAULT_RETARDERS_PER_S,
                speed_gains: Sequence[float] = DEFAULT_SPEED_GAINS_S_PER_M,
-               runs: Sequence[str | Path] = ()) -> ParetoResult:
+               runs: Sequence[str | Path] = (), conditions: bool = True) -> ParetoResult:
     """Train the weight sweep, evaluate it with the zoo, the baselines and any earlier `regen train` runs
-    (`runs`: their directories, points named `run:<directory name>`) on the suite, score and plot."""
+    (`runs`: their directories, points named `run:<directory name>`) on the suite, score and plot.
+    conditions: measured logs' drives in their logged conditions (load_drives), else in the preset's."""
     from agents.modelzoo import zoo_model_for
     from agents.train import ENV_IDS
     from agents.trained import TrainedPolicy
@@ -384,7 +387,7 @@ def run_pareto(car: str = "saab-93-ehb", suite: str | Sequence = "held-out",
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {str(out)!r} is a file: expected a directory")
     out.mkdir(parents=True, exist_ok=True)
-    drives, suite_name = load_drives(suite, format)
+    drives, suite_name = load_drives(suite, format, conditions=conditions)
     configs = [{"weight": float(w), "env_id": ENV_IDS[car], "algo": algo, "n_timesteps": int(n_timesteps),
                 "seed": int(seed), "n_envs": n_envs, "hyperparams": hyperparams,
                 "out": str((out / f"{algo}_feel_x{w:g}").resolve())} for w in weights]

@@ -173,6 +173,11 @@ def control_loop(action, peak, regen, pa, obs_args, rew_args, ep_steps, max_step
         yield 0
 
 
+def _or_preset(drawn: np.ndarray | None, preset: np.ndarray) -> np.ndarray | None:
+    """A drawn per-env value with its NaN entries (neither the drive nor the draw fixes one) at the preset's."""
+    return None if drawn is None else np.where(np.isnan(drawn), preset, drawn)
+
+
 class RegenCore:
     """N regen-braking envs on the batched kernels.
 
@@ -301,13 +306,16 @@ class RegenCore:
         overrides = {}
         if d.added_mass_kg is not None:
             overrides["chassis.mass_kg"] = self.preset_mass_kg[idx] + d.added_mass_kg
-        amb = d.ambient_temperature_c
+        amb = _or_preset(d.ambient_temperature_c, per_env(self.setup.car.sim.ambient_temperature_c, self.n)[idx])
         if amb is not None:
             overrides["sim.ambient_temperature_c"] = amb
+        rho = _or_preset(d.air_density_kg_m3, per_env(self.setup.car.chassis.air_density_kg_m3, self.n)[idx])
+        if rho is not None:
+            overrides["chassis.air_density_kg_m3"] = rho
         amb_now = amb if amb is not None else per_env(self.setup.car.sim.ambient_temperature_c, self.n)[idx]
         temp0 = amb_now + (d.disc_temperature_above_ambient_c if d.disc_temperature_above_ambient_c is not None
                            else 0.0)
-        soc = d.initial_soc_percent
+        soc = _or_preset(d.initial_soc_percent, self.chain.battery["initial_soc_percent"][idx])
         p.reset_envs(idx, d.rows, road=d.roads, initial_temperature_c=temp0,
                      initial_soc_percent=soc if self.setup.is_bev else None, overrides=overrides)
         self.chain.kp["ambient"][idx] = p.kp["ambient"][idx]
@@ -319,6 +327,8 @@ class RegenCore:
         for j, i in enumerate(idx):
             self.draws[i] = {"drive": self.sampler.pool[d.rows[j]].scenario.name, "road": d.roads[j],
                              "mass_kg": float(p.kp["mass"][i]), "ambient_temperature_c": float(p.kp["ambient"][i]),
+                             "air_density_kg_m3": float(rho[j]) if rho is not None
+                             else float(per_env(self.setup.car.chassis.air_density_kg_m3, self.n)[i]),
                              "initial_temperature_c": float(temp0[j]),
                              "initial_soc_percent": float(self.chain.battery_state["soc_percent"][i])}
         self.obs.reset(p.meas, idx)

@@ -11,18 +11,45 @@ from dataclasses import dataclass
 import numpy as np
 
 from vehicle import cycles
+from vehicle.params import all_sections
 from vehicle.scenario import Scenario
 
 ROADS = ("dry", "wet", "snow", "ice", "cobble")
 
 
+# What a measured drive may fix of its episodes (MeasuredLog.drive_conditions): preset key -> EpisodeDraw field.
+CONDITIONS = {"chassis.air_density_kg_m3": "air_density_kg_m3", "sim.ambient_temperature_c": "ambient_temperature_c",
+              "battery.initial_soc_percent": "initial_soc_percent"}
+
+
+def _condition_range(key: str) -> tuple[float, float]:
+    sec, name = key.split(".")
+    return all_sections()[sec].__dataclass_fields__[name].metadata["range"]
+
+
 @dataclass(frozen=True)
 class Drive:
-    """One pool entry: a scenario and the road surfaces an episode of it may be driven on (one drawn)."""
+    """One pool entry: a scenario and the road surfaces an episode of it may be driven on (one drawn).
+
+    conditions: what the drive was measured in, fixed for each of its episodes over the randomisation and the
+    preset: keys of CONDITIONS (air density, ambient temperature, first SOC), e.g. a measured log's
+    MeasuredLog.drive_conditions(); empty for a drive cycle.
+    """
 
     scenario: Scenario
     roads: tuple[str, ...] = ("dry",)
     weight: float = 1.0
+    conditions: dict[str, float] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for k, v in self.conditions.items():
+            if k not in CONDITIONS:
+                raise ValueError(f"drive {self.scenario.name!r}: condition {k!r} = {v!r}; expected keys of "
+                                 f"{list(CONDITIONS)}")
+            lo, hi = _condition_range(k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"drive {self.scenario.name!r}: condition {k} = {v!r}; expected a number in "
+                                 f"[{lo}, {hi}]")
 
 
 @dataclass(frozen=True)
@@ -66,6 +93,7 @@ class EpisodeDraw:
     ambient_temperature_c: np.ndarray | None = None
     disc_temperature_above_ambient_c: np.ndarray | None = None
     initial_soc_percent: np.ndarray | None = None
+    air_density_kg_m3: np.ndarray | None = None  # NaN: the preset's
 
 
 def window(scenario: Scenario, start_s: float, duration_s: float, name: str | None = None) -> Scenario:
@@ -207,6 +235,7 @@ class EpisodeSampler:
         if not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
             raise ValueError(f"drive weights {w.tolist()}: expected finite, >= 0, not all 0")
         self.p = w / w.sum()
+        self._condition_keys = {k for d in self.pool for k in d.conditions}
 
     @property
     def scenarios(self) -> list[Scenario]:
@@ -223,7 +252,16 @@ class EpisodeSampler:
         def u(rng_range):
             return None if rng_range is None else rng.uniform(rng_range[0], rng_range[1], size=n)
 
-        return EpisodeDraw(rows=r, roads=roads, added_mass_kg=u(rz.added_mass_kg),
+        draw = EpisodeDraw(rows=r, roads=roads, added_mass_kg=u(rz.added_mass_kg),
                            ambient_temperature_c=u(rz.ambient_temperature_c),
                            disc_temperature_above_ambient_c=u(rz.disc_temperature_above_ambient_c),
                            initial_soc_percent=u(rz.initial_soc_percent))
+        # a drive's measured conditions win over the draw; NaN where neither fixes a value (the preset's). Set
+        # whenever any drive of the pool has the key, so an env leaves one drive's conditions at its next reset
+        for key, attr in CONDITIONS.items():
+            if key in self._condition_keys:
+                fixed_v = np.array([self.pool[k].conditions.get(key, np.nan) for k in r])
+                drawn = getattr(draw, attr)
+                base = np.full(len(r), np.nan) if drawn is None else drawn
+                setattr(draw, attr, np.where(np.isfinite(fixed_v), fixed_v, base))
+        return draw

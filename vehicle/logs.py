@@ -202,6 +202,17 @@ class MeasuredLog:
             raise ValueError(f"log {self.name!r} ({self.meta.get('file', '')}): mean elevation {h:.0f} m, ambient "
                              f"{t:.1f} degC: {e}") from None
 
+    def drive_conditions(self) -> dict[str, float]:
+        """What the drive was measured in, for its episodes in an environment (regen_env.scenarios.Drive):
+        preset_values() (the air density), the mean ambient temperature (sim.ambient_temperature_c; the replay's
+        start temperature) and the first SOC (battery.initial_soc_percent), each where the log has what it needs."""
+        out = self.preset_values()
+        if "ambient_temperature_c" in self.signals:
+            out["sim.ambient_temperature_c"] = float(np.mean(self.signals["ambient_temperature_c"]))
+        if "soc_percent" in self.signals:
+            out["battery.initial_soc_percent"] = float(self.signals["soc_percent"][0])
+        return out
+
     # ------------------------------------------------------------------ energy
 
     def battery_power_w(self) -> np.ndarray:

@@ -20,7 +20,8 @@ from .thermal import build_network
 # 7-env demo ran 13 ms per control period instead of 1.2 ms beside one busy process (2 cores).
 PARALLEL_MIN_ENV_STEPS = 8192
 # parameters an env may change per episode (Plant.reset_envs overrides) -> their kernel record field
-RANDOMISABLE = {"chassis.mass_kg": "mass", "sim.ambient_temperature_c": "ambient"}
+RANDOMISABLE = {"chassis.mass_kg": "mass", "sim.ambient_temperature_c": "ambient",
+                "chassis.air_density_kg_m3": "half_rho_cda"}  # the density sets 0.5 rho CdA with the env's CdA
 
 
 def _piston_area(d: np.ndarray) -> np.ndarray:
@@ -363,6 +364,8 @@ class Plant:
             v = per_env(vals, m, name)
             if not np.all(np.isfinite(v)) or np.any(v < lo) or np.any(v > hi):
                 raise ValueError(f"{name} = {np.asarray(v).tolist()}: expected values in [{lo}, {hi}]")
+            if name == "chassis.air_density_kg_m3":
+                v = 0.5 * v * per_env(self.params.chassis.drag_area_m2, self.n)[idx]
             kp_vals[RANDOMISABLE[name]] = v
         # all inputs valid: change state
         kp, st = self.kp, self.state
