@@ -200,8 +200,12 @@ def test_pareto_default_metrics_pass_the_checks(tmp_path, capsys, monkeypatch):
                  "--feel-metric", "jerk_rms", "--gains", "0.1, 0.2,", "--weights", ""]) == 2
     _one_line_error(capsys, "stub reached")
     assert seen["gains"] == [0.1, 0.2] and seen["weights"] == [] and seen["energy_metric"] == "recovered_share"
+    assert seen["conditions"] is True  # a folder of logs in its logged conditions unless asked otherwise
     assert main(["pareto", "--out", str(tmp_path)]) == 2  # the defaults
     _one_line_error(capsys, "stub reached")
+    assert main(["pareto", "--out", str(tmp_path), "--conditions", "preset"]) == 2
+    _one_line_error(capsys, "stub reached")
+    assert seen["conditions"] is False
 
 
 # ------------------------------------------------------------------------------------------------ zoo
