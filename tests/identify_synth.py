@@ -36,6 +36,7 @@ TRUTH = {
     "regen_lift_off": ("propulsion.regen_lift_off_decel_mps2", 0.5, 0.7),
     "regen_charge_power_limit": ("battery.max_charge_c_rate_per_h", 0.5, 0.6),
     "battery_current_sensor": ("current_gain", 1.07, 1.10),
+    "speed_sensor_gain": ("speed_gain", 1.05, 1.08),
 }
 # effects of the electric-side library (electric_energy target) that the battery_energy library does not have
 ELECTRIC_TRUTH = {
@@ -63,7 +64,7 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list
     truth: dict = {"effect": effect, "value": None}
     sets: dict = {}
     aux_per_k = heating_gain = current_gain = 0.0
-    grade_offset = 0.0
+    grade_offset, speed_gain = 0.0, 1.0
     several = isinstance(effect, tuple)
     for eff in (effect if several else (effect,)):
         if eff not in TRUTH and eff not in ELECTRIC_TRUTH:
@@ -85,6 +86,8 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list
             current_gain = val
         elif how == "grade_offset":
             grade_offset = val
+        elif how == "speed_gain":
+            speed_gain = val
     params = base.replace(**sets) if sets else base
     amb = np.array(AMBIENT_C[:n_drives]) + rng.uniform(-1.5, 1.5, n_drives)
     scen, heat, ac = [], [], []
@@ -124,7 +127,8 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list
             truth["value"] = DRIFT_W
         cur = np.round((cur + rng.normal(0, 0.5, cur.shape)) / 0.1) * 0.1
         volt = np.round((res.signal("meas_battery_voltage_v")[k][m] + rng.normal(0, 0.2, cur.shape)) / 0.1) * 0.1
-        speed = np.round(np.maximum(res.signal("speed_mps")[k][m] + rng.normal(0, 0.03, cur.shape), 0) * 360) / 360
+        speed = np.round(np.maximum(speed_gain * res.signal("speed_mps")[k][m] + rng.normal(0, 0.03, cur.shape), 0)
+                         * 360) / 360
         sig = {"speed_mps": speed, "battery_current_a": cur, "battery_voltage_v": volt,
                "grade": scen[k].grade[: len(t)] - grade_offset,
                "heating_power_w": heat[k][: len(t)], "aircon_power_w": ac[k][: len(t)],

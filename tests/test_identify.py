@@ -28,7 +28,8 @@ TOLERANCE = {"auxiliary_base_load": 80.0, "auxiliary_load_vs_ambient": 10.0, "he
              "mass": 60.0, "aero_drag": 0.06, "rolling_resistance": 0.0012, "grade_offset": 0.0012,
              "inverter_efficiency": 0.015, "drivetrain_efficiency": 0.015, "regen_lift_off": 0.1,
              "regen_charge_power_limit": 0.1, "battery_current_sensor": 0.015,
-             "motor_copper_loss": 0.005, "inverter_conduction_loss": 0.5, "inverter_regen_efficiency": 0.015}
+             "motor_copper_loss": 0.005, "inverter_conduction_loss": 0.5, "inverter_regen_efficiency": 0.015,
+             "speed_sensor_gain": 0.01}
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +44,7 @@ def test_generator_covers_the_library(bev):
 
 @pytest.fixture(scope="module")
 def hidden(bev):
-    """Per seed 0..11: (truth, result); the twelve calibrations share one batched screening run."""
+    """Per seed 0..len(TRUTH) - 1: (truth, result); the calibrations share one batched screening run."""
     made = [make_drives(seed, effect_of_seed(seed)) for seed in range(len(TRUTH))]
     return [(truth, res.as_json()) for (_, truth), res in zip(made, calibrate_many(bev, [m[0] for m in made]),
                                                                 strict=True)]
@@ -289,6 +290,33 @@ def test_each_measured_drive_is_replayed_in_its_own_air():
     preds = run_envs(bev, drives, [EnvSpec.of(0), EnvSpec.of(1), EnvSpec.of(1, {"chassis.air_density_kg_m3": rho[0]})])
     assert preds[1].energy_j < preds[0].energy_j
     assert preds[2].energy_j == pytest.approx(preds[0].energy_j, rel=1e-9)
+
+
+def test_a_speedometer_reading_high_is_replayed_at_the_true_speed():
+    """speed_sensor_gain S: the plant follows logged / S, a grade from elevation over the logged distance is S
+    times steeper, and the shaft power a log without motor speed gives (logged torque x logged speed) is S
+    times the true one; with the motor speed logged it is not scaled."""
+    import dataclasses
+
+    from vehicle.identify.library import env_values
+    from vehicle.identify.replay import _scenario_for, prepare_drives
+    from vehicle.logs import read_bmw_i3
+
+    log = read_bmw_i3(Path(__file__).parent / "data" / "bmw_i3_excerpt.csv")
+    bev = load_preset("bev-compact")
+    (eff,) = by_name(bev, "motor_power", ["speed_sensor_gain"])
+    for lg, scaled in ((log, True), (dataclasses.replace(log, signals={
+            **log.signals, "motor_speed_rad_s": log.signal("speed_mps") * 9.7 / 0.35}), False)):
+        (d,) = prepare_drives(bev, [lg], "motor_power")
+        vals = env_values([eff], [np.array([1.05])], d, bev)
+        assert vals == {"input.speed_gain": pytest.approx(1.05)}
+        sc = _scenario_for(d, vals)
+        np.testing.assert_allclose(sc.target_speed_mps, d.scenario.target_speed_mps / 1.05)
+        np.testing.assert_allclose(sc.grade, np.clip(d.scenario.grade * 1.05, -0.5, 0.5))
+        y = np.array([1000.0, -500.0])
+        np.testing.assert_allclose(eff.transform(np.array([1.05]), d, None, y), y * 1.05 if scaled else y)
+    (e_energy,) = by_name(bev, "battery_energy", ["speed_sensor_gain"])
+    assert e_energy.transform is None  # the measured battery energy does not depend on the speed signal
 
 
 def test_a_result_says_when_it_rests_on_few_drives_or_does_not_carry_to_the_held_out_ones():

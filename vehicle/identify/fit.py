@@ -22,7 +22,7 @@ from scipy.optimize import lsq_linear
 from vehicle.params import PlantParams
 
 from .library import Effect, apply_sensors, env_values
-from .replay import ENERGY_TARGETS, Drive, EnvSpec, drive_total, run_envs
+from .replay import ENERGY_TARGETS, INPUT_NOMINAL, Drive, EnvSpec, drive_total, run_envs
 
 FD_FRACTION = 0.05  # finite-difference step: this share of a parameter's bound range
 BOOTSTRAP_SAMPLES = 4000
@@ -92,15 +92,12 @@ class Linear:
         return self._rows[i]
 
 
-_INPUT_NOMINAL = {"input.heating_gain": 1.0, "input.grade_offset": 0.0}
-
-
 def _spec(model: Model, d: Drive, di: int, params: PlantParams) -> EnvSpec:
     """The env of a model on a drive; keys at their preset (or no-transform) value are left out, so every
     model at its nominal point is one env, and so is a model extended by an effect at its nominal value."""
     vals = env_values(model.effects, model.thetas, d, params)
     keep = {k: v for k, v in vals.items()
-            if v != (_INPUT_NOMINAL[k] if k in _INPUT_NOMINAL else _nominal(params, k))}
+            if v != (INPUT_NOMINAL[k] if k in INPUT_NOMINAL else _nominal(params, k))}
     if d.heating_w is None or not np.any(d.heating_w):
         keep.pop("input.heating_gain", None)  # no logged heating: the gain changes nothing (one env less)
     return EnvSpec.of(di, keep)

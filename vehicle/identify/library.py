@@ -20,7 +20,7 @@ import numpy as np
 
 from vehicle.params import PlantParams
 
-from .replay import Drive, Prediction
+from .replay import INPUT_NOMINAL, Drive, Prediction
 
 REFERENCE_TEMPERATURE_C = 20.0
 
@@ -129,7 +129,7 @@ def _bev_effects(params: PlantParams) -> list[Effect]:
                "vehicle/logs.py notes: the i3 summer logs' CAN heating power often exceeds the battery power at rest",
                (Param("heating_gain", 1.0, 0.0, 1.5, "drawn heating power / logged"),),
                deltas=lambda th, d, p: {"input.heating_gain": float(th[0]) - 1.0}, signals=BEV_SIGNALS),
-        road["mass"], road["aero_drag"], road["rolling_resistance"], road["grade_offset"],
+        road["mass"], road["aero_drag"], road["rolling_resistance"], road["grade_offset"], road["speed_sensor_gain"],
         _absolute("inverter_efficiency", "power_electronics.efficiency", 0.80, 0.99, t,
                   "power electronics efficiency (constant-efficiency inverter)", "thesis 3.4 / 4.6.3", params,
                   BEV_SIGNALS),
@@ -160,6 +160,15 @@ def _road_load(params: PlantParams, t: str, signals: tuple[str, ...]) -> dict[st
                "GPS altitude bias over distance (elevation-derived grade, vehicle/logs.py grade())",
                (Param("grade_offset", 0.0, -0.01, 0.01, "added to the grade, rise over run"),),
                deltas=lambda th, d, p: {"input.grade_offset": float(th[0])}, signals=signals),
+        Effect("speed_sensor_gain", "input", t,
+               "the logged speed reads gain times the true speed (a speedometer or a rolling radius off its value)",
+               "UN ECE R39: a speedometer may read high, never low, by up to 10 % + 4 km/h; tyre wear shrinks the "
+               "radius a wheel-speed signal assumes",
+               (Param("speed_gain", 1.0, 0.95, 1.1, "logged / true speed"),),
+               deltas=lambda th, d, p: {"input.speed_gain": float(th[0]) - 1.0},
+               # the shaft power a log without motor speed gives is logged torque x logged speed: gain x true
+               transform=(lambda th, d, pr, y: y * (1.0 if "motor_speed_rad_s" in d.log.names else float(th[0])))
+               if t == "motor_power" else None, signals=(*signals, "speed_mps")),
         _absolute("drivetrain_efficiency", "propulsion.motor_drivetrain_efficiency", 0.85, 1.0, t,
                   "reduction gear and differential efficiency", "single-speed EV gearbox losses (Gillespie ch. 2)",
                   params, signals),
@@ -361,10 +370,8 @@ def env_values(effects: list[Effect], thetas: list[np.ndarray], drive: Drive, pa
             delta[k] = delta.get(k, 0.0) + float(v)
     out = {}
     for k, v in delta.items():
-        if k == "input.heating_gain":
-            out[k] = 1.0 + v
-        elif k.startswith("input."):
-            out[k] = v
+        if k.startswith("input."):
+            out[k] = INPUT_NOMINAL[k] + v
         else:
             out[k] = _scalar(params, k) + v
     return _clip_to_ranges(out, params)

@@ -6,7 +6,7 @@ grid and, on that grid, the measured target and every other measured signal (for
 
 An `EnvSpec` is one env of a batched run: a drive plus a model variant, given as dotted preset parameters
 ("chassis.mass_kg": 1400.0; per-env parameter values, vehicle.params) and input transforms
-("input.heating_gain", "input.grade_offset"). `run_envs` puts every spec into a batched Plant (drives of
+(INPUT_NOMINAL: heating gain, grade offset, speed gain). `run_envs` puts every spec into a batched Plant (drives of
 similar length share one Plant, so no env runs far past its drive's end) and returns the predicted signals
 on each drive's grid. Measured-signal (sensor) transforms need no plant run; `vehicle.identify.library`
 applies them to these predictions.
@@ -59,7 +59,8 @@ TARGETS = ("battery_energy", "torque_wheel", "motor_power", "electric_energy", "
 ELECTRIC_TARGETS = ("battery_energy", "motor_power", "electric_energy")  # targets of a battery-electric car
 ENERGY_TARGETS = ("battery_energy", "electric_energy")  # scored by the drive's battery energy
 BRAKE_TARGETS = ("torque_wheel", "disc_temperature")  # brake-rig logs: pedals and EHB requests replayed
-INPUT_KEYS = ("input.heating_gain", "input.grade_offset")
+# input transforms the replay applies to a drive's measured inputs, at their no-transform value
+INPUT_NOMINAL = {"input.heating_gain": 1.0, "input.grade_offset": 0.0, "input.speed_gain": 1.0}
 TORQUE_WHEEL = tuple(f"torque_wheel_{c}_nm" for c in ("fl", "fr", "rl", "rr"))
 DISC_TEMPERATURE = tuple(f"disc_temperature_{c}_c" for c in ("fl", "fr", "rl", "rr"))
 PEDALS = ("brake_pedal_travel_m", "throttle")  # a torque_wheel log with both replays them (_pedal_replay)
@@ -286,15 +287,21 @@ class EnvSpec:
 
 
 def _scenario_for(d: Drive, inputs: dict[str, float]) -> Scenario:
+    """The drive's scenario with the input transforms: grade offset, heating gain and a logged speed that reads
+    speed_gain times the true one (the plant follows logged / gain; a grade from elevation over the logged
+    distance is gain times steeper)."""
     g = inputs.get("input.grade_offset", 0.0)
     h = inputs.get("input.heating_gain", 1.0)
+    s = inputs.get("input.speed_gain", 1.0)
     sc = d.scenario
-    if g == 0.0 and h == 1.0:
+    if g == 0.0 and h == 1.0 and s == 1.0:
         return sc
     meta = dict(sc.meta)
     if h != 1.0 and d.heating_w is not None:
         meta["aux_power_w"] = np.maximum(d.other_aux_w + h * d.heating_w, 0.0)
-    return dataclasses.replace(sc, grade=np.clip(sc.grade + g, -0.5, 0.5), meta=meta)
+    grade = sc.grade if s == 1.0 or "grade" in d.log.names else sc.grade * s
+    return dataclasses.replace(sc, grade=np.clip(grade + g, -0.5, 0.5), meta=meta,
+                               target_speed_mps=sc.target_speed_mps / s, initial_speed_mps=sc.initial_speed_mps / s)
 
 
 def _buckets(durations: np.ndarray, waste: float = 0.15) -> list[np.ndarray]:
