@@ -183,7 +183,8 @@ def _cmd_deploy(a: argparse.Namespace) -> int:
 
     old = signal.signal(signal.SIGINT, on_signal)
     try:
-        runner = Runner(bus, a.policy, a.preset, dry_run=a.dry_run, out_dir=a.out, stem="deploy")
+        runner = Runner(bus, a.policy, a.preset, dry_run=a.dry_run, out_dir=a.out, stem="deploy",
+                        channel=a.channel)
         if not a.json:
             print(f"regen deploy: {runner.policy.name} on {a.interface}:{a.channel} "
                   f"({'dry run: listening, nothing sent' if a.dry_run else 'SENDING'}); logs in {a.out}; "

@@ -29,10 +29,11 @@ class Recorder:
         columns: the signal table's column names (rows are written in this order).
         flush_period_s: the writer thread flushes at least this often.
         max_backlog: more queued items than this reads as a stalled logger.
+        channel: the CAN channel the frames were taken on, as the candump log names it (can0, vcan0, ...).
     """
 
     def __init__(self, out_dir: str | Path, stem: str, columns: list[str], flush_period_s: float = 0.02,
-                 max_backlog: int = 20000) -> None:
+                 max_backlog: int = 20000, channel: str = "can0") -> None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         self.frames_path = out / f"{stem}.log"
@@ -42,7 +43,7 @@ class Recorder:
         self.flush_period_s = float(flush_period_s)
         self.max_backlog = int(max_backlog)
         self._q: queue.SimpleQueue = queue.SimpleQueue()
-        self._frames = can.CanutilsLogWriter(self.frames_path, channel="can0")
+        self._frames = can.CanutilsLogWriter(self.frames_path, channel=str(channel))
         self._table_fh = open(self.signals_path, "w", newline="", buffering=1 << 20)  # noqa: SIM115
         self._table = csv.writer(self._table_fh)
         self._table.writerow(self.columns)

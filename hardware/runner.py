@@ -227,11 +227,13 @@ class Runner:
         config: RunnerConfig.
         recorder: a Recorder for frames, signals and events (None: no files).
         dry_run: listen and compute without sending anything.
+        out_dir, stem: with no recorder, write the logs to out_dir/<stem>.log, _signals.csv, _events.txt.
+        channel: the CAN channel the frame log names (the bus's channel, can0 in the car).
     """
 
     def __init__(self, bus: can.BusABC, policy, setup: str | CarSetup = "saab-93-ehb",
                  config: RunnerConfig | None = None, recorder: Recorder | None = None, dry_run: bool = False,
-                 out_dir: str | Path | None = None, stem: str = "run") -> None:
+                 out_dir: str | Path | None = None, stem: str = "run", channel: str = "can0") -> None:
         self.setup = car_setup(setup) if isinstance(setup, str) else setup
         if self.setup.is_bev or not self.setup.car.has_ehb:
             raise ValueError(f"car {self.setup.car.name!r}: the runner commands EHB pressures; this car "
@@ -305,7 +307,7 @@ class Runner:
         self.regen_nm = self._regen_wheel_nm[:, :self.chain.n_motors]  # this period's regen request (a view)
         if recorder is None and out_dir is not None:
             recorder = Recorder(out_dir, stem, ["env", "time_s", *TABLE_EXTRA,
-                                                *(f"meas_{n}" for n in MEASURED_NAMES)])
+                                                *(f"meas_{n}" for n in MEASURED_NAMES)], channel=channel)
         self.recorder = recorder
         # the policy's time: wall time in the car; the lock-step SIL sets thread CPU time (time.thread_time), so
         # that other processes preempting this one on a shared machine do not read as an overrun

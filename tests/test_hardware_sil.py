@@ -215,6 +215,16 @@ def test_deploy_dry_run_sends_nothing(tmp_path, capsys):
         mon.shutdown()
 
 
+def test_the_frame_log_names_the_channel_the_runner_sent_on(tmp_path, capsys):
+    """The runner's own frames (heartbeat, requests) carry no channel; the candump log books them on --channel."""
+    ch = f"deploy-channel-{os.getpid()}"
+    rc = main(["deploy", "--policy", "proportional-0.4", "--interface", "virtual", "--channel", ch,
+               "--duration", "0.2", "--no-realtime", "--json", "--out", str(tmp_path)])
+    stats = json.loads(capsys.readouterr().out)
+    sent = [m for m in can.CanutilsLogReader(stats["files"]["frames"]) if not m.is_rx]
+    assert rc in (0, 1) and len(sent) >= 10 and {m.channel for m in sent} == {ch}
+
+
 def test_deploy_with_a_bad_interface_is_one_line_exit_2(capsys):
     assert main(["deploy", "--policy", "proportional-0.4", "--interface", "no-such-interface", "--dry-run",
                  "--duration", "0.1"]) == 2
