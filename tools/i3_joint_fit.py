@@ -4,7 +4,8 @@ One batched linearisation of several effects over all 32 trips (vehicle.identify
 subset of up to --max-effects of them fitted (bounded least squares on the linearised model) on the odd trips
 and scored on the even ones, the calibration's fixed split. --speed-gain S replays each trip at its logged
 speed / S first (a speed signal that reads S times the true speed, as UN R39 lets a speedometer read high; the
-grade from elevation over the logged distance is then S times too flat), to test that cause. Not the
+grade from elevation over the logged distance is then S times too flat; the library's speed_sensor_gain
+transform, held at S), to test that cause; --effects speed_sensor_gain fits it instead. Not the
 calibration: no selection, no significance, the held-out half scores every subset (an upper bound on what the
 pipeline could reach with these effects).
 
@@ -22,7 +23,7 @@ import numpy as np
 
 from vehicle.identify import fit as F
 from vehicle.identify.library import effects_for
-from vehicle.identify.replay import prepare_drives
+from vehicle.identify.replay import _scenario_for, prepare_drives
 from vehicle.logs import read_logs
 from vehicle.params import load_preset
 
@@ -39,13 +40,9 @@ def _library(params) -> dict:
 
 
 def _at_speed_gain(d, gain: float):
-    if gain == 1.0:
-        return d
-    sc = d.scenario
-    grade = sc.grade if "grade" in d.log.signals else sc.grade * gain  # elevation-derived grade: over logged distance
-    return dataclasses.replace(d, scenario=dataclasses.replace(
-        sc, target_speed_mps=sc.target_speed_mps / gain, initial_speed_mps=sc.initial_speed_mps / gain,
-        grade=np.clip(grade, -0.5, 0.5)))
+    """The drive replayed as if its logged speed read gain times the true one (the library's speed_sensor_gain
+    input transform, held fixed here)."""
+    return d if gain == 1.0 else dataclasses.replace(d, scenario=_scenario_for(d, {"input.speed_gain": gain}))
 
 
 def main(argv: list[str] | None = None) -> int:
