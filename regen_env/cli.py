@@ -115,7 +115,7 @@ def _cmd_validate(a: argparse.Namespace) -> int:
 
 
 def _cmd_replay(a: argparse.Namespace) -> int:
-    from vehicle.identify.cli import air_from_log, preset_from_args
+    from vehicle.identify.cli import air_from_log, ambient_from_log, preset_from_args
     from vehicle.logs import read_logs_report
     from vehicle.replay import median_abs_error_percent, replay
 
@@ -137,7 +137,8 @@ def _cmd_replay(a: argparse.Namespace) -> int:
         print(f"regen replay: skipped {f}: {why.removeprefix(f'{f}: ')}", file=sys.stderr)
     if not usable:
         raise ValueError(f"{a.log}: no usable log ({len(skipped)} skipped)")
-    results = replay(params, usable, progress=not a.json, heating=a.heating, air_from_log=air_from_log(a))
+    results = replay(params, usable, progress=not a.json, heating=a.heating, air_from_log=air_from_log(a),
+                      ambient_from_log=ambient_from_log(a))
     rows = [r.as_dict() for r in results]
     if a.json:
         if Path(a.log).is_dir():

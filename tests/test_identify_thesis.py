@@ -218,6 +218,27 @@ def test_effect_free_disc_drives_give_no_finding(disc):
     assert j["baseline"]["median_held_out_error"] < 2.0  # the replay's floor: noise and quantisation
 
 
+def test_the_discs_cool_in_the_air_the_log_measured(thesis_car):
+    """The replay's plant cools discs towards each log's mean ambient (sim.ambient_temperature_c), not the preset's
+    20 degC: on effect-free drives at 7-28 degC the disc-temperature error does not grow with the ambient's distance
+    from 20 degC; with the preset's ambient it does (ambient_from_log=False, what the replay did before)."""
+    from vehicle.identify import fit as F
+    from vehicle.identify.replay import prepare_drives
+
+    logs = [lg for seed in (1, 4) for lg in make_disc_drives(seed, None)[0]]
+    off = np.array([abs(float(np.mean(lg.signal("ambient_temperature_c"))) - 20.0) for lg in logs])
+    assert off.max() > 10.0 and off.min() < 3.5  # the generator's seeds give both kinds of drive
+    rms = {}
+    for from_log in (True, False):
+        ds = prepare_drives(thesis_car, logs, "disc_temperature", ambient_from_log=from_log)
+        assert [d.preset_values.get("sim.ambient_temperature_c") is not None for d in ds] == [from_log] * len(ds)
+        preds = F.run_envs(thesis_car, ds, [F.EnvSpec.of(i) for i in range(len(ds))])
+        rms[from_log] = np.array([np.sqrt(np.mean((pr.target - d.measured) ** 2)) for d, pr in zip(ds, preds,
+                                                                                                   strict=True)])
+    assert rms[True].max() < 1.25 * rms[True].min(), rms[True]
+    assert rms[False][off.argmax()] > 1.8 * rms[False][off.argmin()], rms[False]
+
+
 def test_disc_target_needs_a_disc_temperature(thesis_car):
     from vehicle.identify.replay import prepare_drives
 

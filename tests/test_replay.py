@@ -87,12 +87,40 @@ def test_replay_takes_the_air_density_from_the_logs_elevation_and_ambient_temper
     assert result.air_density_kg_m3 == pytest.approx(rho)
     # without elevation the preset's density stays; 2000 m higher (the same grades) the thinner air needs less energy
     flat = dataclasses.replace(log, signals={k: v for k, v in log.signals.items() if k != "elevation_m"})
-    assert flat.preset_values() == {}
+    assert flat.preset_values() == {"sim.ambient_temperature_c": pytest.approx(
+        log.signal("ambient_temperature_c").mean())}
+    assert flat.preset_values(ambient=False) == {}
     high = dataclasses.replace(log, signals={**log.signals, "elevation_m": log.signal("elevation_m") + 2000.0})
     up = replay(load_preset("bev-compact"), high)[0]
     assert up.air_density_kg_m3 == pytest.approx(air_density_kg_m3(log.signal("elevation_m").mean() + 2000.0,
                                                                    log.signal("ambient_temperature_c").mean()))
     assert up.predicted_battery_energy_kwh < result.predicted_battery_energy_kwh
+
+
+def test_an_ambient_the_user_sets_wins_over_the_logs(capsys, monkeypatch, tmp_path):
+    """Each log's plant runs in the ambient it measured (MeasuredLog.preset_values), unless --set gives one."""
+    import vehicle.identify.pipeline as Pl
+    import vehicle.replay as R
+
+    seen: dict = {}
+    real = R.replay
+
+    def spy(*args, **kw):
+        seen.update(kw)
+        return real(*args, **kw)
+
+    def stub(*args, **kw):
+        seen.update(kw)
+        raise ValueError("stub reached")
+
+    monkeypatch.setattr(R, "replay", spy)
+    monkeypatch.setattr(Pl, "calibrate_stages", stub)
+    for extra, from_log in (((), True), (("--set", "sim.ambient_temperature_c=35"), False)):
+        assert main(["replay", "--log", str(EXCERPT), "--format", "bmw-i3", "--json", *extra]) == 0
+        assert seen.pop("ambient_from_log") is from_log
+        assert main(["calibrate", "--log", str(EXCERPT), "--format", "bmw-i3", "--out", str(tmp_path / "c"),
+                     *extra]) == 2
+        assert "stub reached" in capsys.readouterr().err and seen.pop("ambient_from_log") is from_log
 
 
 def test_a_density_the_user_sets_wins_over_the_logs_air(capsys):

@@ -190,25 +190,33 @@ class MeasuredLog:
     def _integral(self, y: np.ndarray) -> float:
         return float(np.trapezoid(y, self.time_s))
 
-    def preset_values(self) -> dict[str, float]:
-        """Preset values the drive's measured conditions fix: the air density from the mean elevation and
-        ambient temperature (vehicle.road.air_density_kg_m3) where the log has both; {} otherwise."""
-        if "elevation_m" not in self.signals or "ambient_temperature_c" not in self.signals:
-            return {}
-        h, t = float(np.mean(self.signals["elevation_m"])), float(np.mean(self.signals["ambient_temperature_c"]))
-        try:
-            return {"chassis.air_density_kg_m3": float(air_density_kg_m3(h, t))}
-        except ValueError as e:
-            raise ValueError(f"log {self.name!r} ({self.meta.get('file', '')}): mean elevation {h:.0f} m, ambient "
-                             f"{t:.1f} degC: {e}") from None
+    def preset_values(self, air: bool = True, ambient: bool = True) -> dict[str, float]:
+        """Preset values the drive's measured conditions fix, each where the log has what it needs: the air
+        density from the mean elevation and ambient temperature (air; vehicle.road.air_density_kg_m3) and the
+        mean ambient temperature (ambient; sim.ambient_temperature_c, what discs and motor cool towards)."""
+        out: dict[str, float] = {}
+        if "ambient_temperature_c" not in self.signals:
+            return out
+        t = float(np.mean(self.signals["ambient_temperature_c"]))
+        if air and "elevation_m" in self.signals:
+            h = float(np.mean(self.signals["elevation_m"]))
+            try:
+                out["chassis.air_density_kg_m3"] = float(air_density_kg_m3(h, t))
+            except ValueError as e:
+                raise ValueError(f"log {self.name!r} ({self.meta.get('file', '')}): mean elevation {h:.0f} m, "
+                                 f"ambient {t:.1f} degC: {e}") from None
+        if ambient:
+            if not -40.0 <= t <= 50.0:
+                raise ValueError(f"log {self.name!r} ({self.meta.get('file', '')}): mean ambient_temperature_c "
+                                 f"{t:.1f} degC: expected -40 .. 50 (sim.ambient_temperature_c)")
+            out["sim.ambient_temperature_c"] = t
+        return out
 
     def drive_conditions(self) -> dict[str, float]:
         """What the drive was measured in, for its episodes in an environment (regen_env.scenarios.Drive):
-        preset_values() (the air density), the mean ambient temperature (sim.ambient_temperature_c; the replay's
-        start temperature) and the first SOC (battery.initial_soc_percent), each where the log has what it needs."""
+        preset_values() (the air density, the mean ambient temperature) and the first SOC
+        (battery.initial_soc_percent), each where the log has what it needs."""
         out = self.preset_values()
-        if "ambient_temperature_c" in self.signals:
-            out["sim.ambient_temperature_c"] = float(np.mean(self.signals["ambient_temperature_c"]))
         if "soc_percent" in self.signals:
             out["battery.initial_soc_percent"] = float(self.signals["soc_percent"][0])
         return out

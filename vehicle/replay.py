@@ -71,7 +71,8 @@ def _compare(log: MeasuredLog, res: SimResult, env: int, electric: bool, rho: fl
 
 
 def replay(params: PlantParams, logs: MeasuredLog | Sequence[MeasuredLog], dt_s: float = 0.1,
-           progress: bool = False, heating: str = "can", air_from_log: bool = True) -> list[ReplayResult]:
+           progress: bool = False, heating: str = "can", air_from_log: bool = True,
+           ambient_from_log: bool = True) -> list[ReplayResult]:
     """Drive the plant along each log's measured speed (grade from elevation, measured auxiliary load) and
     compare. Each log runs to its own end; the first measured SOC and the mean ambient temperature start it,
     and its conditions fix what they measure (the air density from elevation and ambient temperature:
@@ -90,7 +91,7 @@ def replay(params: PlantParams, logs: MeasuredLog | Sequence[MeasuredLog], dt_s:
         if "ambient_temperature_c" in lg.names:
             kwargs["initial_temperature_c"] = float(np.mean(lg.signal("ambient_temperature_c")))
         sc = lg.to_scenario(dt_s, heating=heating)
-        fixed = lg.preset_values() if air_from_log else {}
+        fixed = lg.preset_values(air=air_from_log, ambient=ambient_from_log)
         p = params.replace(**fixed) if fixed else params
         res = simulate(p, sc, log_period_s=0.1, duration_s=sc.duration_s, **kwargs)
         out.append(_compare(lg, res, 0, electric, float(np.mean(p.chassis.air_density_kg_m3))))

@@ -32,6 +32,11 @@ def air_from_log(a: argparse.Namespace) -> bool:
     return "chassis.air_density_kg_m3" not in parse_sets(a.set_values)
 
 
+def ambient_from_log(a: argparse.Namespace) -> bool:
+    """Each log's plant in the ambient it measured, unless --set gives sim.ambient_temperature_c."""
+    return "sim.ambient_temperature_c" not in parse_sets(a.set_values)
+
+
 def parse_sets(items: list[str]) -> dict:
     """["chassis.mass_kg=1450", ...] -> {"chassis.mass_kg": 1450.0}; values are JSON (numbers, lists, strings)
     or a bare string. ValueError naming the item on a malformed one."""
@@ -152,7 +157,8 @@ def cmd_calibrate(a: argparse.Namespace) -> int:
         raise ValueError(f"--target {a.target!r}: expected one or more of {list(TARGETS)}, comma-separated")
     results = calibrate_stages(params, logs, targets, candidates=cands, folds=a.folds,
                                train=_train_names(a.train, [lg.name for lg in logs]), heating=a.heating,
-                               air_from_log=air_from_log(a), progress=not a.json)
+                               air_from_log=air_from_log(a), ambient_from_log=ambient_from_log(a),
+                               progress=not a.json)
     write_stage_outputs(results, params, a.preset, Path(a.out))
     out = stages_json(results)
     out["skipped"] = [{"file": f, "reason": why} for f, why in skipped]

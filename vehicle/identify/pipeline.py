@@ -131,6 +131,7 @@ def _evidence(lin: F.Linear, drives: Sequence[Drive], base_res: list[np.ndarray]
 def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | None = None,
               candidates: str | Sequence[str] = "all", folds: int | None = None,
               train: Sequence[str] | None = None, heating: str = "can", air_from_log: bool = True,
+              ambient_from_log: bool = True,
               progress: bool = False,
               max_effects: int = MAX_EFFECTS, seed: int = 0) -> CalibrationResult:
     """Run the pipeline on measured logs with a nominal preset.
@@ -145,16 +146,19 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
             fitted on all of them and scored on the other (held-out) drives. None: every drive, cross-validated.
         air_from_log: each drive in the air its log's elevation and ambient temperature give (False: the
             preset's chassis.air_density_kg_m3 for every drive).
+        ambient_from_log: each drive's plant in the mean ambient temperature its log measured
+            (sim.ambient_temperature_c; False: the preset's). The start temperatures follow the log either way.
         seed: the analysis's own random seed (bootstrap, surrogates).
     """
     return calibrate_many(params, [logs], target=target, candidates=candidates, folds=folds, train=train,
-                          heating=heating, air_from_log=air_from_log, progress=progress, max_effects=max_effects,
-                          seed=seed)[0]
+                          heating=heating, air_from_log=air_from_log, ambient_from_log=ambient_from_log,
+                          progress=progress, max_effects=max_effects, seed=seed)[0]
 
 
 def calibrate_many(params: PlantParams, log_sets: Sequence[Sequence[MeasuredLog]], target: str | None = None,
                    candidates: str | Sequence[str] = "all", folds: int | None = None,
                    train: Sequence[str] | None = None, heating: str = "can", air_from_log: bool = True,
+              ambient_from_log: bool = True,
               progress: bool = False,
                    max_effects: int = MAX_EFFECTS, seed: int = 0) -> list[CalibrationResult]:
     """`calibrate` of several independent sets of logs (each set selected, fitted and scored on its own; the
@@ -162,7 +166,8 @@ def calibrate_many(params: PlantParams, log_sets: Sequence[Sequence[MeasuredLog]
     one plant run (the screening is most of a calibration's plant time when nothing is found)."""
     target = target or default_target(params)
     lib: list[Effect] = by_name(params, target, candidates if candidates == "all" else list(candidates))
-    splits = [_split(prepare_drives(params, logs, target, heating=heating, air_from_log=air_from_log), train)
+    splits = [_split(prepare_drives(params, logs, target, heating=heating, air_from_log=air_from_log,
+                                    ambient_from_log=ambient_from_log), train)
               for logs in log_sets]
     drives = [d for sel, _ in splits for d in sel]
     # ---- screening: every candidate linearised at its nominal value, one batched run for all sets
@@ -191,6 +196,7 @@ def stage_params(params: PlantParams, res: CalibrationResult) -> PlantParams:
 def calibrate_stages(params: PlantParams, logs: Sequence[MeasuredLog], targets: Sequence[str],
                      candidates: str | Sequence[str] = "all", folds: int | None = None,
                      train: Sequence[str] | None = None, heating: str = "can", air_from_log: bool = True,
+              ambient_from_log: bool = True,
               progress: bool = False,
                      max_effects: int = MAX_EFFECTS, seed: int = 0) -> list[CalibrationResult]:
     """`calibrate` target by target, each stage starting from the model the stages before it extended.
@@ -227,7 +233,7 @@ def calibrate_stages(params: PlantParams, logs: Sequence[MeasuredLog], targets: 
         if not names:
             raise ValueError(f"target {t!r}: no candidate left (judged at earlier stages: {sorted(excluded)})")
         res = calibrate(p, logs, target=t, candidates=names, folds=folds, train=train, heating=heating,
-                        air_from_log=air_from_log,
+                        air_from_log=air_from_log, ambient_from_log=ambient_from_log,
                         progress=progress, max_effects=max_effects, seed=seed)
         res.extra["stage_params"] = p
         results.append(res)
@@ -237,19 +243,22 @@ def calibrate_stages(params: PlantParams, logs: Sequence[MeasuredLog], targets: 
     if len(targets) > 1:
         last = results[-1]
         scored = set(last.baseline_errors)
-        last.extra["nominal_errors"] = _scores(params, logs, last.target, heating, scored, progress, air_from_log)
+        last.extra["nominal_errors"] = _scores(params, logs, last.target, heating, scored, progress, air_from_log,
+                                                ambient_from_log)
         if params.propulsion_kind == "motor":  # the whole car, speed-driven: what a user's replay will see
             nominal = last.extra["nominal_errors"] if last.target == "battery_energy" else \
-                _scores(params, logs, "battery_energy", heating, scored, progress, air_from_log)
-            extended = _scores(p, logs, "battery_energy", heating, scored, progress, air_from_log)
+                _scores(params, logs, "battery_energy", heating, scored, progress, air_from_log, ambient_from_log)
+            extended = _scores(p, logs, "battery_energy", heating, scored, progress, air_from_log, ambient_from_log)
             last.extra["battery_energy"] = {"nominal": nominal, "extended": extended}
     return results
 
 
 def _scores(params: PlantParams, logs: Sequence[MeasuredLog], target: str, heating: str, names: set[str],
-            progress: bool, air_from_log: bool = True) -> dict[str, float]:
+            progress: bool, air_from_log: bool = True,
+            ambient_from_log: bool = True) -> dict[str, float]:
     """Per-drive errors of a preset on a target (no fit), over the drives named."""
-    drives = [d for d in prepare_drives(params, logs, target, heating=heating, air_from_log=air_from_log)
+    drives = [d for d in prepare_drives(params, logs, target, heating=heating, air_from_log=air_from_log,
+                                        ambient_from_log=ambient_from_log)
               if d.name in names]
     preds = F.run_envs(params, drives, [F.EnvSpec.of(i) for i in range(len(drives))], progress=progress)
     return {d.name: float(F.drive_errors([d], [pr.target])[0]) for d, pr in zip(drives, preds, strict=True)}

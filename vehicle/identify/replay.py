@@ -135,7 +135,7 @@ class Drive:
         start: keyword arguments of Plant.reset for this drive (initial SOC, initial temperature).
         heating_w, other_aux_w: the scenario-grid parts of the measured auxiliary load (heating, the rest).
         preset_values: dotted preset values the drive's measured conditions fix (MeasuredLog.preset_values:
-            the air density); an env's own model values take precedence.
+            the air density, the ambient temperature); an env's own model values take precedence.
     """
 
     name: str
@@ -186,7 +186,8 @@ def _window_values(log: MeasuredLog, t_rec: np.ndarray, mean: bool) -> dict[str,
 
 def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str | None = None,
                    record_period_s: float | None = None, heating: str = "can",
-                   dt_s: float | None = None, air_from_log: bool = True) -> list[Drive]:
+                   dt_s: float | None = None, air_from_log: bool = True,
+                   ambient_from_log: bool = True) -> list[Drive]:
     """Drives of the logs for `target` (default: default_target(params)); record_period_s defaults to 2 s
     (battery_energy, motor_power), 0.05 s (torque_wheel) or 0.5 s (disc_temperature), dt_s (the scenario grid)
     0.1 s or, for a brake rig's log, 0.01 s. A log without the target's signals raises ValueError."""
@@ -260,7 +261,7 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
         drives.append(Drive(name=lg.name, log=lg, scenario=sc, t_s=t_rec, target=target, measured=measured,
                             measured_energy_j=e_meas, signals=signals, conditions=cond, start=start,
                             heating_w=heat, other_aux_w=other,
-                            preset_values=lg.preset_values() if air_from_log else {}))
+                            preset_values=lg.preset_values(air=air_from_log, ambient=ambient_from_log)))
     return drives
 
 
