@@ -150,11 +150,13 @@ def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3)
 # (x2.5 moves the torque error by 0.3 points: it shows in disc temperatures, which this target does not score).
 RIG_DRIVES, RIG_LAPS = 4, (2, 2)  # four 2-lap drives: the seven hidden effects and a control in ~1.5 min
 RIG_EFFECTS = ("ehb_dead_time", "ehb_apply_lag", "ehb_release_lag", "ehb_pad_friction_level",
-               "ehb_pad_friction_vs_temperature", "torque_wheel_sensor", "torque_wheel_delay")
+               "ehb_pad_friction_vs_temperature", "ehb_pad_friction_vs_pressure", "ehb_pad_friction_vs_sliding_speed",
+               "torque_wheel_sensor", "torque_wheel_delay")
 
 
 def rig_effect_of_seed(seed: int) -> str:
-    """Seeds 0..6 draw every RIG_EFFECTS entry once, in an order from the generator's own master seed."""
+    """Seeds 0..len(RIG_EFFECTS)-1 draw every RIG_EFFECTS entry once, in an order from the generator's own master
+    seed."""
     order = np.random.default_rng(20261216).permutation(len(RIG_EFFECTS))
     return RIG_EFFECTS[int(order[seed % len(RIG_EFFECTS)])]
 
@@ -178,6 +180,10 @@ def make_rig_drives(seed: int, effect: str | None) -> tuple[list[MeasuredLog], d
     elif effect == "ehb_pad_friction_vs_temperature":
         values["ehb.pad_mu_curvature_per_k2"] = float(rng.uniform(2.0e-6, 2.6e-6))
         values["ehb.pad_mu_peak"] = float(np.mean(p.ehb.pad_mu_peak))
+    elif effect == "ehb_pad_friction_vs_pressure":  # per MPa, over the campaign's 1.5-4.4 MPa
+        values["ehb.pad_mu_per_pa"] = sign * float(rng.uniform(0.09, 0.12)) * 1e-6
+    elif effect == "ehb_pad_friction_vs_sliding_speed":  # per m/s of sliding speed
+        values["ehb.pad_mu_per_sliding_mps"] = sign * float(rng.uniform(0.018, 0.028))
     elif effect == "torque_wheel_sensor":  # each wheel's offset: the target, their sum, sees it twice
         gain, offset = 1.0 + sign * rng.uniform(0.06, 0.10), float(rng.uniform(15.0, 30.0)) * -sign
         values = {"torque_gain": gain, "torque_offset_nm": len(TORQUE_WHEELS) * offset}
@@ -192,6 +198,28 @@ def make_rig_drives(seed: int, effect: str | None) -> tuple[list[MeasuredLog], d
     if plant_keys:
         truth = p.replace(**plant_keys)
     logs, _ = make_lap_drives(seed, n_drives=RIG_DRIVES, laps=RIG_LAPS, truth=truth, torque_sensor=sensor)
+    return logs, {"effect": effect, "values": values}
+
+
+# The OEM pads' friction vs pressure and sliding speed, hidden in the OEM campaign (the driver's OEM brakes alone,
+# front torque wheels): their fade with temperature is test_calibrate_names_the_oem_friction_fade's.
+OEM_EFFECTS = ("oem_pad_friction_vs_pressure", "oem_pad_friction_vs_sliding_speed")
+
+
+def make_oem_drives(seed: int, effect: str | None) -> tuple[list[MeasuredLog], dict]:
+    """RIG_DRIVES OEM-campaign drives of RIG_LAPS laps with `effect` (OEM_EFFECTS or None) hidden; the truth."""
+    rng = np.random.default_rng([seed, 6432])
+    p = load_preset("saab-93-ehb")
+    sign = 1.0 if rng.random() < 0.5 else -1.0
+    values: dict[str, float] = {}
+    if effect == "oem_pad_friction_vs_pressure":  # per MPa, over the front wheels' 1-5 MPa
+        values["oem_brake.pad_mu_per_pa"] = sign * float(rng.uniform(0.10, 0.13)) * 1e-6
+    elif effect == "oem_pad_friction_vs_sliding_speed":
+        values["oem_brake.pad_mu_per_sliding_mps"] = sign * float(rng.uniform(0.018, 0.028))
+    elif effect is not None:
+        raise ValueError(f"effect = {effect!r}: expected one of {OEM_EFFECTS} or None")
+    logs, _ = make_lap_drives(seed, n_drives=RIG_DRIVES, laps=RIG_LAPS, system="oem",
+                              truth=p.replace(**values) if values else p)
     return logs, {"effect": effect, "values": values}
 
 

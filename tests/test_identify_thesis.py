@@ -19,12 +19,14 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from identify_thesis_synth import (  # noqa: E402
     DISC_EFFECTS,
+    OEM_EFFECTS,
     RIG_EFFECTS,
     constant_friction,
     constant_oem_friction,
     disc_effect_of_seed,
     make_disc_drives,
     make_lap_drives,
+    make_oem_drives,
     make_rig_drives,
     rig_effect_of_seed,
 )
@@ -133,30 +135,34 @@ def test_calibrate_names_the_oem_friction_fade(thesis_car):
 # parameter tolerance (absolute), stated here and in docs/calibration.md
 RIG_TOLERANCE = {"ehb.dead_time_s": 0.01, "ehb.apply_time_constant_s": 0.01, "ehb.release_time_constant_s": 0.01,
                  "ehb.pad_mu_peak": 0.005, "ehb.pad_mu_curvature_per_k2": 0.15e-6, "torque_gain": 0.015,
-                 "torque_offset_nm": 10.0, "torque_delay_s": 0.02}
+                 "torque_offset_nm": 10.0, "torque_delay_s": 0.02, "ehb.pad_mu_per_pa": 0.008e-6,
+                 "ehb.pad_mu_per_sliding_mps": 0.0015, "oem_brake.pad_mu_per_pa": 0.008e-6,
+                 "oem_brake.pad_mu_per_sliding_mps": 0.0015}
 
 
 @pytest.fixture(scope="module")
 def rig(thesis_car):
-    """Seeds 0..6 (every RIG_EFFECTS entry once): one batched screening run (the effect-free control:
+    """Seeds 0..len(RIG_EFFECTS)-1 (every RIG_EFFECTS entry once) and the OEM campaign's OEM_EFFECTS (seeds 20, 21)
+    with an effect-free OEM set (seed 22): one batched screening run (the EHB campaign's effect-free control:
     tests/test_identify_rig_control.py)."""
     made = [make_rig_drives(s, rig_effect_of_seed(s)) for s in range(len(RIG_EFFECTS))]
+    made += [make_oem_drives(20 + k, e) for k, e in enumerate((*OEM_EFFECTS, None))]
     res = calibrate_many(thesis_car, [m[0] for m in made])
     return [(truth, r.as_json()) for (_, truth), r in zip(made, res, strict=True)]
 
 
 def test_rig_generator_covers_the_brake_library(thesis_car):
-    """Every brake-library effect is hidden somewhere: RIG_EFFECTS here, the OEM fade in its own campaign
-    (test_calibrate_names_the_oem_friction_fade), the heat model's on the disc temperatures (DISC_EFFECTS),
-    which show them (docs/calibration.md)."""
+    """Every brake-library effect is hidden somewhere: RIG_EFFECTS here, the OEM pads' pressure and speed terms in
+    the OEM campaign (OEM_EFFECTS, here too), the OEM fade in its own (test_calibrate_names_the_oem_friction_fade),
+    the heat model's on the disc temperatures (DISC_EFFECTS), which show them (docs/calibration.md)."""
     drawn = {rig_effect_of_seed(s) for s in range(len(RIG_EFFECTS))}
     assert drawn == set(RIG_EFFECTS)
-    rest = set(library_names(thesis_car, "torque_wheel")) - drawn
+    rest = set(library_names(thesis_car, "torque_wheel")) - drawn - set(OEM_EFFECTS)
     assert rest == {"oem_pad_friction_vs_temperature", "convection_scale", "disc_heat_capacity"}
     assert rest - {"oem_pad_friction_vs_temperature"} <= set(DISC_EFFECTS)
 
 
-@pytest.mark.parametrize("seed", range(len(RIG_EFFECTS)))
+@pytest.mark.parametrize("seed", range(len(RIG_EFFECTS) + len(OEM_EFFECTS)))
 def test_hidden_rig_effect_named_fitted_and_cut(rig, seed):
     truth, j = rig[seed]
     assert j["findings"], f"seed {seed}: {truth} not found; candidates {j['candidates']}"
@@ -170,6 +176,11 @@ def test_hidden_rig_effect_named_fitted_and_cut(rig, seed):
     fitted = {q["name"]: q["value"] for q in params}
     for name, value in truth["values"].items():
         assert abs(fitted[name] - value) <= RIG_TOLERANCE[name], (seed, name, fitted[name], value)
+
+
+def test_effect_free_oem_campaign_gives_no_finding(rig):
+    truth, j = rig[-1]
+    assert truth["effect"] is None and not j["findings"], j["findings"]
 
 
 # ------------------------------------------------------------------------------------------ disc temperatures

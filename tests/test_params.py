@@ -29,7 +29,7 @@ PRESET = "saab-93-ehb"
 UNIT_SUFFIXES = (
     "_kg", "_m", "_m2", "_kg_m2", "_kg_m3", "_mps", "_mps2", "_s", "_hz", "_rad_s", "_rpm", "_deg", "_c",
     "_pa", "_pa_per_s", "_w", "_nm", "_per_s", "_per_s2", "_per_k2", "_mps2_per_pa", "_w_per_m_k",
-    "_w_per_m2_k", "_j_per_kg_k", "_w_s05_per_m25_k",
+    "_w_per_m2_k", "_j_per_kg_k", "_w_s05_per_m25_k", "_per_pa",
 )
 # Endings of quantities that are dimensionless by design (ratios, fractions, counts, friction coefficients).
 DIMENSIONLESS_SUFFIXES = (
@@ -215,7 +215,8 @@ def test_unit_suffixes_agree_with_the_allowed_ranges() -> None:
         if f.name.endswith(("_fraction", "_efficiency")):
             assert 0.0 <= lo and hi <= 1.0, path
         if f.name.endswith(("_kg", "_m", "_m2", "_kg_m2", "_kg_m3", "_s", "_hz", "_w", "_pa", "_w_per_m_k",
-                            "_coefficient", "_rpm", "_per_s", "_per_k2", "_w_per_m2_k", "_mps2_per_pa")):
+                            "_coefficient", "_rpm", "_per_s", "_per_k2", "_w_per_m2_k", "_mps2_per_pa")) and \
+                not f.name.endswith("_mu_per_pa"):  # a relative change per Pa may be negative
             assert lo >= 0.0, path
         if f.name.endswith("_c"):
             assert lo >= -273.15, path

@@ -327,6 +327,43 @@ def test_ehb_pad_friction_is_the_thesis_parabola(hot_discs):
     assert mu[-1] < mu[0] - 0.05  # 600 degC is far past the 250 degC peak
 
 
+@pytest.mark.parametrize("system", ["ehb", "oem_brake"])
+def test_pad_friction_follows_pressure_and_sliding_speed(system):
+    """<system>.pad_mu_per_pa and pad_mu_per_sliding_mps: the caliper torque is Eq 3.1 with the pad friction
+    mu(T) (1 + c_p (p - p_ref) + c_v (|omega| r_eff - v_ref)), per env, while the car coasts from 25 m/s under a
+    rising pressure (an EHB request ramp, or the pedal); both 0 is Eq 3.1 as it was."""
+    from vehicle import cycles
+
+    cp, cv = (0.0, -0.06e-6, 0.0, 0.05e-6), (0.0, 0.0, -0.012, 0.008)
+    car = load_preset(SAAB).replace(**{f"{system}.pad_mu_per_pa": cp, f"{system}.pad_mu_per_sliding_mps": cv,
+                                       f"{system}.pad_mu_reference_pressure_pa": 1.5e6,
+                                       f"{system}.pad_mu_reference_sliding_speed_mps": 6.0})
+    sc = cycles.ehb_ramp(5e5, corners=(0, 1, 2, 3), v0_mps=25.0, duration_s=8.0, max_pressure_pa=3.5e6)
+    if system == "oem_brake":
+        travel = np.minimum(0.012 * np.maximum(sc.time_s - 0.5, 0.0), 0.06)
+        sc = Scenario(name="pedal_ramp", time_s=sc.time_s, target_speed_mps=sc.target_speed_mps, grade=sc.grade,
+                      mode="replay", pedal_travel_m=travel, throttle=np.zeros_like(travel), initial_speed_mps=25.0,
+                      neutral=True)
+    r = simulate(car, sc, n_envs=4, log_period_s=0.05, duration_s=8.0)
+    sec = getattr(car, system)
+    name = "ehb" if system == "ehb" else "oem"
+    pressure = "ehb_pressure" if system == "ehb" else "oem_wheel_pressure"
+    for k, c in enumerate(CORNERS):
+        ax = "front" if k < 2 else "rear"
+        r_eff = float(getattr(sec, f"{ax}_effective_radius_m"))
+        gain = float(getattr(sec, f"{ax}_pistons_per_pad")) * math.pi * float(
+            getattr(sec, f"{ax}_piston_diameter_m")) ** 2 / 4.0 * 2.0 * r_eff
+        p, w = r.signal(f"{pressure}_{c}_pa"), r.signal(f"wheel_speed_{c}_rad_s")
+        torque, mu = r.signal(f"{name}_torque_{c}_nm"), r.signal(f"mu_{name}_{c}")
+        on = (p > 3e5) & (w > 2.0)  # braking, the wheel turning (a held wheel brakes less than its capacity)
+        assert on.sum(axis=1).min() > 40 and (p[on].max() - p[on].min()) > 2e6
+        factor = 1.0 + np.array(cp)[:, None] * (p - 1.5e6) + np.array(cv)[:, None] * (w * r_eff - 6.0)
+        np.testing.assert_allclose(torque[on], (gain * mu * p * factor)[on], rtol=2e-3)
+        assert np.ptp(factor[1][on[1]]) > 0.1 and np.ptp(factor[2][on[2]]) > 0.04  # both terms at work
+    with pytest.raises(ValueError, match="pad_mu_per_pa"):
+        load_preset(SAAB).replace(**{f"{system}.pad_mu_per_pa": 5e-7})
+
+
 def test_oem_pad_friction_level_and_temperature_coefficient_scale_the_table():
     """oem_brake.pad_mu_scale_ratio and pad_mu_fade_per_k2 (the calibration's OEM mu(T) extension): mu = scale *
     table(T) * (1 - q (T - 20 degC)^2), per env, at the temperature the friction follows (~300 degC here: pads

@@ -134,6 +134,9 @@ def kernel_param_dtype() -> np.dtype:
         ("mu_pad_w", f),
         # OEM pad friction: scale * table(T) * max(1 - fade max(T - 20 degC, 0)^2, 0.1) (oem_brake.pad_mu_*)
         ("oem_mu_scale", f), ("oem_mu_fade", f),
+        # pad friction vs pressure and sliding speed, per system (pad_mu_load_factor; vehicle.plant)
+        ("oem_mu_cp", f), ("oem_mu_pref", f), ("oem_mu_cw", f, (4,)), ("oem_mu_wref", f, (4,)),
+        ("ehb_mu_cp", f), ("ehb_mu_pref", f), ("ehb_mu_cw", f, (4,)), ("ehb_mu_wref", f, (4,)),
         # OEM ABS modulator (abs_on 0: none)
         ("abs_on", "i8"), ("abs_period_steps", "i8"), ("abs_dump_slip", f), ("abs_hold_slip", f), ("abs_dump_dt", f),
         ("abs_build_dt", f), ("abs_v_min", f), ("abs_margin", f), ("abs_msr", "i8"),
@@ -940,11 +943,21 @@ def _ehb_actuator(i, st, kp, stp, t, ext_req, sc_ehb, srow, sdt, scn, ehb_buf):
 
 
 @nb.njit(cache=True)
+def pad_mu_load_factor(p_pa, w_rad_s, cp, pref, cw, wref):
+    """Pad friction's factor on its mu(T): 1 + c_p (p - p_ref) + c_v (|omega| r_eff - v_ref), clipped to 0.2 .. 2
+    (pressure and sliding speed; Eriksson and Jacobson, Tribol. Int. 33 (2000); cw = c_v r_eff, wref = v_ref/r_eff)."""
+    return min(max(1.0 + cp * (p_pa - pref) + cw * (abs(w_rad_s) - wref), 0.2), 2.0)
+
+
+@nb.njit(cache=True)
 def _brake_capacity(st, kp, c):
     """Thesis Eq 3.1: the torque each brake system at corner c can give now, gain * mu * pressure (OEM at its
-    wheel cylinder, after the ABS; EHB)."""
-    cap_oem = kp.oem_gain[c] * st.mu_oem[c] * st.p_wheel[c]
-    cap_ehb = kp.ehb_gain[c] * st.mu_ehb[c] * st.p_ehb[c]
+    wheel cylinder, after the ABS; EHB), mu its mu(T) times its pressure and sliding-speed factor."""
+    p_oem, p_ehb, w = st.p_wheel[c], st.p_ehb[c], st.omega[c]
+    cap_oem = kp.oem_gain[c] * st.mu_oem[c] * p_oem * pad_mu_load_factor(p_oem, w, kp.oem_mu_cp, kp.oem_mu_pref,
+                                                                          kp.oem_mu_cw[c], kp.oem_mu_wref[c])
+    cap_ehb = kp.ehb_gain[c] * st.mu_ehb[c] * p_ehb * pad_mu_load_factor(p_ehb, w, kp.ehb_mu_cp, kp.ehb_mu_pref,
+                                                                          kp.ehb_mu_cw[c], kp.ehb_mu_wref[c])
     return cap_oem, cap_ehb
 
 

@@ -120,7 +120,21 @@ class WheelParams(_Validated):
 
 
 @dataclass(frozen=True, kw_only=True)
-class OEMBrakeParams(_Validated):
+class _PadFrictionLoad(_Validated):
+    """A brake system's pad friction vs pressure and sliding speed: mu(T) x (1 + c_p (p - p_ref) + c_v (|omega|
+    r_eff - v_ref)), clipped to 0.2 .. 2 (organic pads lose friction with contact pressure and speed, Eriksson and
+    Jacobson, Tribol. Int. 33 (2000); the thesis varied its EHB pressure and found none, 6.3.1)."""
+
+    pad_mu_per_pa: Scalar = _f(-3e-7, 3e-7, "c_p: relative change of the pad friction per Pa of caliper pressure "
+                                            "above the reference (1e-7: 0.1 per MPa); 0: none", default=0.0)
+    pad_mu_reference_pressure_pa: Scalar = _f(0.0, 3e7, "p_ref: the pressure term is zero here", default=2e6)
+    pad_mu_per_sliding_mps: Scalar = _f(-0.05, 0.05, "c_v: relative change per m/s of sliding speed (wheel speed x "
+                                                     "effective radius) above the reference; 0: none", default=0.0)
+    pad_mu_reference_sliding_speed_mps: Scalar = _f(0.0, 60.0, "v_ref: the speed term is zero here", default=5.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class OEMBrakeParams(_PadFrictionLoad):
     """Original hydraulic brakes: pedal map, master cylinder circuits, single-piston floating calipers."""
 
     SECTION = "oem_brake"
@@ -149,7 +163,7 @@ class OEMBrakeParams(_Validated):
 
 
 @dataclass(frozen=True, kw_only=True)
-class EHBParams(_Validated):
+class EHBParams(_PadFrictionLoad):
     """Added electro-hydraulic brake: calipers on the same discs and the SBC pressure actuator (thesis 6.4)."""
 
     SECTION = "ehb"

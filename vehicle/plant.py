@@ -45,6 +45,18 @@ def _ehb_params(kp: np.ndarray, p: PlantParams, E, dt: np.ndarray, gain) -> None
     kp["ehb_mu_tpeak"] = E("ehb", "pad_mu_peak_temperature_c")
     kp["ehb_mu_curv"] = E("ehb", "pad_mu_curvature_per_k2")
     kp["ehb_mu_floor"] = E("ehb", "pad_mu_floor")
+    _load_factor_params(kp, "ehb", E, "ehb")
+
+
+def _load_factor_params(kp: np.ndarray, system: str, E, sec: str) -> None:
+    """Pad friction vs pressure and sliding speed (vehicle.kernels.pad_mu_load_factor), the speed term per wheel
+    speed: c_v (|omega| r_eff - v_ref) = (c_v r_eff) (|omega| - v_ref / r_eff)."""
+    r = [E(sec, f"{ax}_effective_radius_m") for ax in ("front", "rear")]
+    r_eff = np.stack([r[0], r[0], r[1], r[1]], axis=1)
+    kp[f"{system}_mu_cp"] = E(sec, "pad_mu_per_pa")
+    kp[f"{system}_mu_pref"] = E(sec, "pad_mu_reference_pressure_pa")
+    kp[f"{system}_mu_cw"] = E(sec, "pad_mu_per_sliding_mps")[:, None] * r_eff
+    kp[f"{system}_mu_wref"] = E(sec, "pad_mu_reference_sliding_speed_mps")[:, None] / r_eff
 
 
 def _abs_params(kp: np.ndarray, p: PlantParams, E, dt: np.ndarray) -> None:
@@ -127,6 +139,7 @@ def kernel_params(p: PlantParams, n: int, road: np.ndarray, seeds: np.ndarray) -
         return np.stack([g[0], g[0], g[1], g[1]], axis=1)
 
     kp["oem_gain"] = gain("oem_brake")
+    _load_factor_params(kp, "oem", E, "oem_brake")
     kp["mu_pad_w"] = E("oem_brake", "friction_pad_temperature_weight")
     kp["oem_mu_scale"] = E("oem_brake", "pad_mu_scale_ratio")
     kp["oem_mu_fade"] = E("oem_brake", "pad_mu_fade_per_k2")

@@ -274,6 +274,20 @@ def _oem_friction_vs_temperature(params: PlantParams, t: str) -> Effect:
                           (("oem_brake.pad_mu_fade_per_k2", 0.0, 5e-6), ("oem_brake.pad_mu_scale_ratio", 0.7, 1.3)))
 
 
+def _friction_load(params: PlantParams, t: str, sec: str, label: str) -> list[Effect]:
+    """A brake system's pad friction vs caliper pressure and vs sliding speed (the plant's load factor on mu(T),
+    vehicle.kernels.pad_mu_load_factor), one effect each."""
+    src = "Eriksson and Jacobson, Tribol. Int. 33 (2000): organic pad friction falls with pressure and speed"
+    if sec == "ehb":
+        src += "; thesis 6.3.1 varied the EHB pressure and found no dependence"
+    return [_absolute(f"{label.lower()}_pad_friction_vs_pressure", f"{sec}.pad_mu_per_pa", -2e-7, 2e-7, t,
+                      f"{label} pad friction changing with caliper pressure (relative change per Pa)", src, params,
+                      BRAKE_SIGNALS),
+            _absolute(f"{label.lower()}_pad_friction_vs_sliding_speed", f"{sec}.pad_mu_per_sliding_mps", -0.04, 0.04,
+                      t, f"{label} pad friction changing with sliding speed (relative change per m/s)", src, params,
+                      BRAKE_SIGNALS)]
+
+
 def _scale(name: str, keys: list[str], t: str, meaning: str, source: str, param: Param) -> Effect:
     """A plant effect that scales several preset parameters by one factor (nominal 1)."""
     return Effect(name, "plant", t, meaning, source, (param,),
@@ -284,7 +298,7 @@ def _scale(name: str, keys: list[str], t: str, meaning: str, source: str, param:
 def _brake_effects(params: PlantParams, t: str = "torque_wheel") -> list[Effect]:
     """The brake rig's library for the torque wheel or the disc temperature (t): friction, actuator and heat
     model effects on both, and each target's own sensor effects."""
-    out = [_oem_friction_vs_temperature(params, t)]
+    out = [_oem_friction_vs_temperature(params, t), *_friction_load(params, t, "oem_brake", "OEM")]
     if params.has_ehb:
         out += [
             _absolute("ehb_dead_time", "ehb.dead_time_s", 0.0, 0.2, t, "EHB actuator dead time",
@@ -298,6 +312,7 @@ def _brake_effects(params: PlantParams, t: str = "torque_wheel") -> list[Effect]
             _absolute("ehb_pad_friction_level", "ehb.pad_mu_peak", 0.2, 0.6, t, "EHB pad friction coefficient level",
                       "thesis 6.3.1 parabolic mu(T)", params, BRAKE_SIGNALS),
             _ehb_friction_vs_temperature(params, t),
+            *_friction_load(params, t, "ehb", "EHB"),
         ]
     conv_keys = [f"{ax}_disc.{f}_convection_{c}" for ax in ("front", "rear") for f in ("face", "vent")
                  for c in ("x_w_per_m2_k", "y_w_s05_per_m25_k")]
