@@ -151,7 +151,7 @@ def make_lap_drives(seed: int, n_drives: int = 6, laps: tuple[int, int] = (2, 3)
 RIG_DRIVES, RIG_LAPS = 4, (2, 2)  # four 2-lap drives: the seven hidden effects and a control in ~1.5 min
 RIG_EFFECTS = ("ehb_dead_time", "ehb_apply_lag", "ehb_release_lag", "ehb_pad_friction_level",
                "ehb_pad_friction_vs_temperature", "ehb_pad_friction_vs_pressure", "ehb_pad_friction_vs_sliding_speed",
-               "torque_wheel_sensor", "torque_wheel_delay")
+               "pad_friction_contact_temperature", "torque_wheel_sensor", "torque_wheel_delay")
 
 
 def rig_effect_of_seed(seed: int) -> str:
@@ -181,9 +181,12 @@ def make_rig_drives(seed: int, effect: str | None) -> tuple[list[MeasuredLog], d
         values["ehb.pad_mu_curvature_per_k2"] = float(rng.uniform(2.0e-6, 2.6e-6))
         values["ehb.pad_mu_peak"] = float(np.mean(p.ehb.pad_mu_peak))
     elif effect == "ehb_pad_friction_vs_pressure":  # per MPa, over the campaign's 1.5-4.4 MPa
-        values["ehb.pad_mu_per_pa"] = sign * float(rng.uniform(0.09, 0.12)) * 1e-6
+        values["ehb.pad_mu_per_pa"] = sign * float(rng.uniform(0.10, 0.13)) * 1e-6
     elif effect == "ehb_pad_friction_vs_sliding_speed":  # per m/s of sliding speed
         values["ehb.pad_mu_per_sliding_mps"] = sign * float(rng.uniform(0.018, 0.028))
+    elif effect == "pad_friction_contact_temperature":  # preset 0.5; towards the disc (w < 0.5) the campaign's
+        # torque moves too little (4.5-5 % at w = 0, against a 2.3 % floor) for a 60 % cut: the pad side only
+        values["oem_brake.friction_pad_temperature_weight"] = float(rng.uniform(0.85, 1.0))
     elif effect == "torque_wheel_sensor":  # each wheel's offset: the target, their sum, sees it twice
         gain, offset = 1.0 + sign * rng.uniform(0.06, 0.10), float(rng.uniform(15.0, 30.0)) * -sign
         values = {"torque_gain": gain, "torque_offset_nm": len(TORQUE_WHEELS) * offset}

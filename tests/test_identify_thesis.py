@@ -137,7 +137,7 @@ RIG_TOLERANCE = {"ehb.dead_time_s": 0.01, "ehb.apply_time_constant_s": 0.01, "eh
                  "ehb.pad_mu_peak": 0.005, "ehb.pad_mu_curvature_per_k2": 0.15e-6, "torque_gain": 0.015,
                  "torque_offset_nm": 10.0, "torque_delay_s": 0.02, "ehb.pad_mu_per_pa": 0.008e-6,
                  "ehb.pad_mu_per_sliding_mps": 0.0015, "oem_brake.pad_mu_per_pa": 0.008e-6,
-                 "oem_brake.pad_mu_per_sliding_mps": 0.0015}
+                 "oem_brake.pad_mu_per_sliding_mps": 0.0015, "oem_brake.friction_pad_temperature_weight": 0.05}
 
 
 @pytest.fixture(scope="module")

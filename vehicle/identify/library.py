@@ -298,7 +298,12 @@ def _scale(name: str, keys: list[str], t: str, meaning: str, source: str, param:
 def _brake_effects(params: PlantParams, t: str = "torque_wheel") -> list[Effect]:
     """The brake rig's library for the torque wheel or the disc temperature (t): friction, actuator and heat
     model effects on both, and each target's own sensor effects."""
-    out = [_oem_friction_vs_temperature(params, t), *_friction_load(params, t, "oem_brake", "OEM")]
+    out = [_oem_friction_vs_temperature(params, t), *_friction_load(params, t, "oem_brake", "OEM"),
+           _absolute("pad_friction_contact_temperature", "oem_brake.friction_pad_temperature_weight", 0.0, 1.0, t,
+                     "the temperature both systems' pad friction follows, T_disc + w (T_pad - T_disc): how far it "
+                     "lags the disc with the pad's own heating and cooling",
+                     "thesis 6.3.1 (figs. 53-54: the same parabola over pad and over disc temperature) and 6.5 (a "
+                     "friction transient the disc-temperature model misses)", params, BRAKE_SIGNALS)]
     if params.has_ehb:
         out += [
             _absolute("ehb_dead_time", "ehb.dead_time_s", 0.0, 0.2, t, "EHB actuator dead time",
