@@ -8,6 +8,7 @@ temperatures. The pipeline gets the nominal preset only. Every library effect is
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -100,6 +101,9 @@ def test_electric_side_alone_finds_each_of_its_effects_exactly(bev):
     cases += [(len(TRUTH) + k, e) for k, e in enumerate(ELECTRIC_TRUTH)]
     assert {e for _, e in cases} == set(lib)
     made = [make_drives(s, e) for s, e in cases] + [make_drives(s, None) for s in range(2)]
+    # a speed signal's gain reaches the electric side only through the motor speed a log without one derives
+    made = [([dataclasses.replace(lg, signals={k: v for k, v in lg.signals.items() if k != "motor_speed_rad_s"})
+              for lg in logs] if truth["effect"] == "speed_sensor_gain" else logs, truth) for logs, truth in made]
     res = [r.as_json() for r in calibrate_many(bev, [m[0] for m in made], target="electric_energy")]
     for (_, truth), j in zip(made[:len(cases)], res[:len(cases)], strict=True):
         assert j["findings"], (truth, j["candidates"])
@@ -296,8 +300,6 @@ def test_a_speedometer_reading_high_is_replayed_at_the_true_speed():
     """speed_sensor_gain S: the plant follows logged / S, a grade from elevation over the logged distance is S
     times steeper, and the shaft power a log without motor speed gives (logged torque x logged speed) is S
     times the true one; with the motor speed logged it is not scaled."""
-    import dataclasses
-
     from vehicle.identify.library import env_values
     from vehicle.identify.replay import _scenario_for, prepare_drives
     from vehicle.logs import read_bmw_i3

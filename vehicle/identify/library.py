@@ -184,12 +184,12 @@ def _road_load(params: PlantParams, t: str, signals: tuple[str, ...]) -> dict[st
 
 def _electric_side_effects(params: PlantParams) -> list[Effect]:
     """What the battery sees of a motor driven at the logged torque and speed: auxiliaries, the heating log,
-    the inverter, the motor's copper loss, the current sensor (the battery_energy effects of the electric
-    side, scored on this target)."""
+    the inverter, the motor's copper loss, the current sensor, the speed sensor (the battery_energy effects of
+    the electric side, scored on this target)."""
     t = "electric_energy"
     bev = {e.name: e for e in _bev_effects(params)}
     names = ("auxiliary_base_load", "auxiliary_load_vs_ambient", "heating_signal_gain", "inverter_efficiency",
-             "battery_current_sensor")
+             "battery_current_sensor", "speed_sensor_gain")  # the last: the motor speed a log without one gives
     r = _scalar(params, "motor.winding_resistance_ohm")
     return [dataclasses.replace(bev[n], target=t) for n in names] + [
         _absolute("motor_copper_loss", "motor.winding_resistance_ohm", 0.25 * r, 6.0 * r, t,

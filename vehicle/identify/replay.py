@@ -446,6 +446,8 @@ def _electric_side(params: PlantParams, d: Drive, spec: EnvSpec) -> Prediction:
     n = t.size
     torque = np.interp(t, t_log, d.log.signal("motor_torque_nm"))
     speed = np.interp(t, t_log, _logged_motor_speed(d.log, d.conditions["motor_speed_per_speed"]))
+    if "motor_speed_rad_s" not in d.log.names:  # from a speed signal that reads speed_gain times the true one
+        speed = speed / vals.get("input.speed_gain", 1.0)
     volt = np.interp(t, t_log, d.log.signal("battery_voltage_v"))
     el = np.zeros(n, dtype=D.MOTOR_ELECTRICAL_DTYPE)
     D.motor_electrical(D.motor_records(p.motor, n), torque, speed, volt, el)
