@@ -115,6 +115,22 @@ def test_folder_skips_a_bad_file_with_its_reason(tmp_path):
         read_logs_report(tmp_path, "bmw-i3", strict=True)
 
 
+def test_folder_skips_a_log_whose_ambient_no_replay_can_take(tmp_path):
+    """A mean ambient of 70 degC (a sensor fault) is outside what the plant takes (-40 .. 50 degC): that file is
+    skipped with its reason, the folder's other logs are replayed."""
+    lines = _lines()
+    col = lines[0].split(";").index(next(h for h in lines[0].split(";") if h.startswith("Ambient Temperature")))
+    hot = [lines[0]] + [";".join("70" if i == col else v for i, v in enumerate(ln.split(";"))) for ln in lines[1:]]
+    _write(tmp_path, lines, "TripA.csv")
+    _write(tmp_path, hot, "TripB.csv")
+    logs, skipped = read_logs_report(tmp_path, "bmw-i3")
+    assert [lg.name for lg in logs] == ["TripA"]
+    (f, why), = skipped
+    assert f == str(tmp_path / "TripB.csv") and "ambient 70.0 degC" in why and "-60 .. 60" in why
+    with pytest.raises(ValueError, match="ambient 70.0 degC"):
+        read_logs_report(tmp_path, "bmw-i3", strict=True)
+
+
 def _with_speed(lines: list[str], rows: range, kmh: str) -> list[str]:
     out = list(lines)
     for r in rows:

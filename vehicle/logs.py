@@ -951,7 +951,9 @@ def read_logs_report(path_or_folder: str | os.PathLike, format: str = "auto",
                      strict: bool = False) -> tuple[list[MeasuredLog], list[tuple[str, str]]]:
     """Like read_logs, but a folder's unreadable file is skipped, not fatal: returns (logs, [(file, reason)]).
 
-    strict=True raises on the first unreadable file instead. A single file that cannot be read raises.
+    strict=True raises on the first unreadable file instead. A single file that cannot be read raises. A file whose
+    measured conditions no replay can take (MeasuredLog.preset_values: an ambient or air density out of range)
+    counts as unreadable.
     Each file warns at most once (LogReadWarning) about what its reader ignored or filled.
     """
     p = Path(path_or_folder)
@@ -966,10 +968,13 @@ def read_logs_report(path_or_folder: str | os.PathLike, format: str = "auto",
     for f in files:
         try:
             got = read_log(f, format)
+            got = got if isinstance(got, list) else [got]
+            for lg in got:  # conditions a replay cannot take (an ambient out of range): this file, not the folder
+                lg.preset_values()
         except ValueError as e:
             if strict:
                 raise
             skipped.append((str(f), str(e)))
             continue
-        out.extend(got if isinstance(got, list) else [got])
+        out.extend(got)
     return out, skipped
