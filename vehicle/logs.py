@@ -206,9 +206,14 @@ class MeasuredLog:
                 raise ValueError(f"log {self.name!r} ({self.meta.get('file', '')}): mean elevation {h:.0f} m, "
                                  f"ambient {t:.1f} degC: {e}") from None
         if ambient:
-            if not -40.0 <= t <= 50.0:
+            from dataclasses import fields
+
+            from vehicle.params import SimParams  # the range the plant takes, not a copy of it
+
+            lo, hi = next(f.metadata["range"] for f in fields(SimParams) if f.name == "ambient_temperature_c")
+            if not lo <= t <= hi:
                 raise ValueError(f"log {self.name!r} ({self.meta.get('file', '')}): mean ambient_temperature_c "
-                                 f"{t:.1f} degC: expected -40 .. 50 (sim.ambient_temperature_c)")
+                                 f"{t:.1f} degC: expected {lo:g} .. {hi:g} (sim.ambient_temperature_c)")
             out["sim.ambient_temperature_c"] = t
         return out
 

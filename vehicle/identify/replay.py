@@ -96,12 +96,13 @@ def motor_speed_per_speed(params: PlantParams) -> float:
     return float(np.mean(params.propulsion.motor_gear_ratio)) / radius
 
 
-def _logged_motor_speed(log: MeasuredLog, per_speed: float) -> np.ndarray:
+def _logged_motor_speed(log: MeasuredLog, per_speed: float, speed_gain: float = 1.0) -> np.ndarray:
     """The logged motor speed (resolver) where the log has it, else the logged speed times `per_speed`
-    (which misses the driven wheels' slip: about 1 % of the shaft power in town)."""
+    (which misses the driven wheels' slip: about 1 % of the shaft power in town) over `speed_gain` (a speed
+    signal that reads speed_gain times the true speed)."""
     if "motor_speed_rad_s" in log.names:
         return log.signal("motor_speed_rad_s")
-    return log.signal("speed_mps") * per_speed
+    return log.signal("speed_mps") * (per_speed / speed_gain)
 
 
 def default_target(params: PlantParams) -> str:
@@ -445,9 +446,8 @@ def _electric_side(params: PlantParams, d: Drive, spec: EnvSpec) -> Prediction:
     t = sc.time_s
     n = t.size
     torque = np.interp(t, t_log, d.log.signal("motor_torque_nm"))
-    speed = np.interp(t, t_log, _logged_motor_speed(d.log, d.conditions["motor_speed_per_speed"]))
-    if "motor_speed_rad_s" not in d.log.names:  # from a speed signal that reads speed_gain times the true one
-        speed = speed / vals.get("input.speed_gain", 1.0)
+    speed = np.interp(t, t_log, _logged_motor_speed(d.log, d.conditions["motor_speed_per_speed"],
+                                                    vals.get("input.speed_gain", 1.0)))
     volt = np.interp(t, t_log, d.log.signal("battery_voltage_v"))
     el = np.zeros(n, dtype=D.MOTOR_ELECTRICAL_DTYPE)
     D.motor_electrical(D.motor_records(p.motor, n), torque, speed, volt, el)
