@@ -3,6 +3,7 @@ battery, economy, parameter validation, robustness and batch equivalence."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -180,6 +181,63 @@ def test_battery_energy_conservation(dl, power_w):
     # the loss is I^2 R dt summed over the steps' currents (and a real share of the energy: R is not lost)
     assert s["resistive_loss_j"] == pytest.approx(p.internal_resistance_ohm * i2_sum * 1.0, rel=1e-9)
     assert s["resistive_loss_j"] > 1e-3 * abs(power_w) * 150.0
+
+
+@pytest.mark.parametrize("temperature_c", [0.0, 25.0, 40.0])
+def test_battery_resistance_follows_arrhenius(dl, temperature_c):
+    """V = OCV - I R(T) with R(T) = R_ref exp(Ea / R_gas (1/T - 1/T_ref)) (T in K): 30 kJ/mol makes the
+    resistance 3.0 times R_ref at 0 degC for T_ref 25 degC; the pack held at temperature_c (no heat flow)."""
+    ea, t_ref, r_ref = 30000.0, 25.0, 0.1
+    p = dl.replace(**{"battery.resistance_activation_energy_j_per_mol": ea, "battery.internal_resistance_ohm": r_ref,
+                      "battery.resistance_reference_temperature_c": t_ref, "battery.heat_capacity_j_per_k": 1e7,
+                      "battery.thermal_conductance_w_per_k": 0.0, "battery.capacity_fade_per_cycle": 0.0}).battery
+    bat = D.Battery(p, 1, initial_soc_percent=60.0, dt_s=0.01, initial_temperature_c=temperature_c)
+    r_expected = r_ref * math.exp(ea / 8.314462618 * (1.0 / (temperature_c + 273.15) - 1.0 / (t_ref + 273.15)))
+    ocv0 = float(bat.state["open_circuit_voltage_v"][0])
+    bat.step(20000.0, 0.01, ambient_temperature_c=temperature_c)
+    s = bat.state[0]
+    ocv_mean = 0.5 * (ocv0 + float(bat.ocv_v(s["soc_percent"])[0]))
+    assert (ocv_mean - s["terminal_voltage_v"]) / s["current_a"] == pytest.approx(r_expected, rel=1e-6)
+    assert s["terminal_voltage_v"] * s["current_a"] == pytest.approx(20000.0, rel=1e-5)  # met (OCV step mean)
+    if temperature_c == 0.0:
+        assert r_expected / r_ref == pytest.approx(3.03, abs=0.01)
+
+
+def test_battery_temperature_lumped_heat_balance(dl):
+    """C dT/dt = I^2 R - G (T - T_amb) at constant current (R constant): T(t) = T_inf + (T_0 - T_inf)
+    exp(-G t / C), T_inf = T_amb + I^2 R / G; and with G = 0 the heat I^2 R t all stays, T rises by it / C.
+    A flat OCV keeps the current of a constant power request constant."""
+    p = dl.replace(**{"battery.ocv_vs_soc_cell_v": [[0.0, 3.7], [100.0, 3.7]], "battery.capacity_ah": 500.0,
+                      "battery.heat_capacity_j_per_k": 2.0e4, "battery.thermal_conductance_w_per_k": 10.0,
+                      "battery.resistance_activation_energy_j_per_mol": 0.0, "battery.soc_min_percent": 0.0,
+                      "battery.capacity_fade_per_cycle": 0.0}).battery
+    adiabatic = dataclasses.replace(p, thermal_conductance_w_per_k=0.0)
+    bat = D.Battery(p, 1, initial_soc_percent=90.0, dt_s=0.5, initial_temperature_c=30.0)
+    amb, t_end = 10.0, 1800.0
+    heat = 0.0
+    for _ in range(int(t_end / 0.5)):
+        bat.step(15000.0, 0.5, ambient_temperature_c=amb)
+        heat += float(bat.state["current_a"][0]) ** 2 * p.internal_resistance_ohm * 0.5
+    i_mean_sq = heat / (p.internal_resistance_ohm * t_end)
+    t_inf = amb + i_mean_sq * p.internal_resistance_ohm / 10.0
+    expected = t_inf + (30.0 - t_inf) * math.exp(-10.0 * t_end / 2.0e4)
+    assert bat.state["current_a"][0] == pytest.approx(math.sqrt(i_mean_sq), rel=1e-12)  # constant throughout
+    assert bat.state["temperature_c"][0] == pytest.approx(expected, abs=1e-9)
+    assert bat.state["resistive_loss_j"][0] == pytest.approx(heat, rel=1e-9)
+    b2 = D.Battery(adiabatic, 1, initial_soc_percent=90.0, dt_s=0.5, initial_temperature_c=30.0)
+    for _ in range(int(t_end / 0.5)):
+        b2.step(15000.0, 0.5, ambient_temperature_c=amb)
+    assert b2.state["temperature_c"][0] == pytest.approx(30.0 + b2.state["resistive_loss_j"][0] / 2.0e4, rel=1e-9)
+
+
+def test_battery_temperature_input_refused(dl):
+    bat = D.Battery(dl.battery, 1)
+    before = bat.state.copy()
+    with pytest.raises(ParameterError, match=r"ambient_temperature_c = \[nan\]: expected degC in \[-60, 150\]"):
+        bat.step(1000.0, 0.1, ambient_temperature_c=float("nan"))
+    assert bat.state.tobytes() == before.tobytes()  # refused before any state changed
+    with pytest.raises(ParameterError, match="initial_temperature_c"):
+        D.Battery(dl.battery, 1, initial_temperature_c=400.0)
 
 
 def test_c_rate_limits(dl):

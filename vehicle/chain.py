@@ -177,6 +177,7 @@ class EmulationChain:
         self.battery_state[idx] = np.zeros(1, dtype=D.BATTERY_STATE_DTYPE)[0]
         self.battery_state["soc_percent"][idx] = soc0
         self.battery_state["capacity_ah"][idx] = self.battery["capacity_ah"][idx]
+        self.battery_state["temperature_c"][idx] = temp0[idx]
         self.initial_soc_percent[idx] = soc0
         sub_b, sub_s = self.battery[idx], self.battery_state[idx]
         D.battery_limits(sub_b, sub_s, self._soc_t, self._ocv_t, self.dt_s)

@@ -58,6 +58,8 @@ LIMIT_NAMES = ("rated", "thermal", "voltage", "power", "battery", "speed")
 FIELD_FACTOR_FLOOR = 1e-9  # numerical floor of k_f when the supply cannot sustain any e.m.f.
 CAPACITY_FLOOR_FRACTION = 0.01  # linear fade stops here, so the capacity never reaches zero
 SECONDS_PER_HOUR = 3600.0
+GAS_CONSTANT_J_PER_MOL_K = 8.314462618  # CODATA 2018
+KELVIN_OFFSET_K = 273.15
 PARALLEL_MIN_ENVS = 1024  # the Python wrappers run smaller batches on one thread (no thread-launch overhead)
 
 
@@ -187,6 +189,7 @@ BATTERY_STATE_DTYPE = np.dtype([
     ("discharge_current_limit_a", "f8"), ("charge_current_limit_a", "f8"),
     ("discharge_power_limit_w", "f8"), ("charge_power_limit_w", "f8"),
     ("chemical_energy_j", "f8"), ("resistive_loss_j", "f8"), ("terminal_energy_j", "f8"),
+    ("temperature_c", "f8"), ("resistance_ohm", "f8"),  # lumped pack temperature and its R(T)
 ], align=True)
 
 
@@ -435,9 +438,22 @@ def _ocv(soc, cells, soc_table, ocv_table):
 
 
 @nb.njit(cache=True)
+def battery_resistance_ohm(p, temperature_c):
+    """R(T) = R_ref exp(Ea / R_gas (1/T - 1/T_ref)), T in K: the Arrhenius law of a Li-ion cell's resistance
+    (Waag, Kaebitz, Sauer 2013, Applied Energy 102, 885-897); the exponent is held within +-5 (x150)."""
+    ea = p.resistance_activation_energy_j_per_mol
+    if ea == 0.0:
+        return p.internal_resistance_ohm
+    x = ea / GAS_CONSTANT_J_PER_MOL_K * (1.0 / (temperature_c + KELVIN_OFFSET_K)
+                                         - 1.0 / (p.resistance_reference_temperature_c + KELVIN_OFFSET_K))
+    return p.internal_resistance_ohm * math.exp(min(max(x, -5.0), 5.0))
+
+
+@nb.njit(cache=True)
 def battery_limits_env(p, s, soc_table, ocv_table, dt_s):
     """C-rate and SOC-window current limits and the matching terminal power limits (thesis 3.3.3, 3.3.2)."""
-    soc, q, r = s.soc_percent, s.capacity_ah, p.internal_resistance_ohm
+    soc, q, r = s.soc_percent, s.capacity_ah, battery_resistance_ohm(p, s.temperature_c)
+    s.resistance_ohm = r
     ocv = _ocv(soc, p.cells_in_series, soc_table, ocv_table)
     to_a = 36.0 * q / dt_s  # 1 % of SOC in one step, in A (Q in Ah, SOC in %)
     i_dis = min(p.max_discharge_c_rate_per_h * q, max(soc - p.soc_min_percent, 0.0) * to_a)
@@ -460,10 +476,11 @@ def battery_limits(bp, bs, soc_table_percent, cell_ocv_table_v, dt_s):
 
 
 @nb.njit(cache=True)
-def battery_step_env(p, s, soc_table, ocv_table, power_request_w, dt_s):
-    """One env of `battery_step`: p a BATTERY_PARAM_DTYPE record, s a BATTERY_STATE_DTYPE record (updated)."""
+def battery_step_env(p, s, soc_table, ocv_table, power_request_w, dt_s, ambient_c):
+    """One env of `battery_step`: p a BATTERY_PARAM_DTYPE record, s a BATTERY_STATE_DTYPE record (updated),
+    ambient_c the temperature the pack exchanges heat with (degC)."""
     battery_limits_env(p, s, soc_table, ocv_table, dt_s)
-    r, q, soc0 = p.internal_resistance_ohm, s.capacity_ah, s.soc_percent
+    r, q, soc0 = s.resistance_ohm, s.capacity_ah, s.soc_percent
     ocv0 = s.open_circuit_voltage_v
     pw = power_request_w
     disc = ocv0 * ocv0 - 4.0 * r * pw
@@ -489,12 +506,20 @@ def battery_step_env(p, s, soc_table, ocv_table, power_request_w, dt_s):
     s.equivalent_full_cycles = s.throughput_ah / (2.0 * p.capacity_ah)
     s.capacity_ah = p.capacity_ah * max(1.0 - p.capacity_fade_per_cycle * s.equivalent_full_cycles,
                                         CAPACITY_FLOOR_FRACTION)
+    # lumped pack temperature, C dT/dt = I^2 R - G (T - T_amb), integrated exactly over the step (stable for any dt)
+    heat_w, g, c = cur * cur * r, p.thermal_conductance_w_per_k, p.heat_capacity_j_per_k
+    if g > 0.0:
+        t_inf = ambient_c + heat_w / g
+        s.temperature_c = t_inf + (s.temperature_c - t_inf) * math.exp(-g * dt_s / c)
+    else:
+        s.temperature_c += heat_w * dt_s / c
     battery_limits_env(p, s, soc_table, ocv_table, dt_s)
 
 
 @nb.njit(cache=True, parallel=True)
-def battery_step(bp, bs, soc_table_percent, cell_ocv_table_v, power_request_w, dt_s):
-    """Terminal power request -> current (V = OCV - I R), limits, coulomb counting, fade (thesis 3.3, 4.7).
+def battery_step(bp, bs, soc_table_percent, cell_ocv_table_v, power_request_w, dt_s, ambient_temperature_c):
+    """Terminal power request -> current (V = OCV - I R(T)), limits, coulomb counting, fade, pack temperature
+    (thesis 3.3, 4.7).
 
     Current solves (OCV - I R) I = P (discharge positive), or sits at the maximum-power point when P is
     beyond it, then is clamped to the C-rate and SOC-window limits, so the SOC stays inside the window.
@@ -502,10 +527,12 @@ def battery_step(bp, bs, soc_table_percent, cell_ocv_table_v, power_request_w, d
     (trapezoid): chemical += OCV I dt, resistive loss += I^2 R dt, terminal += (OCV - I R) I dt, so terminal
     = chemical - loss exactly. Capacity fades linearly in equivalent full cycles = throughput Ah / (2 Q_i);
     the SOC (a fraction of the present capacity) is kept as the capacity fades. The limits in `bs` are then
-    refreshed for the next step of the same dt_s. Updates BATTERY_STATE_DTYPE records `bs` in place.
+    refreshed for the next step of the same dt_s. R(T) is battery_resistance_ohm at the pack temperature, which
+    follows I^2 R heating and the conductance to ambient_temperature_c (per env). Updates `bs` in place.
     """
     for i in nb.prange(bp.shape[0]):
-        battery_step_env(bp[i], bs[i], soc_table_percent, cell_ocv_table_v, power_request_w[i], dt_s)
+        battery_step_env(bp[i], bs[i], soc_table_percent, cell_ocv_table_v, power_request_w[i], dt_s,
+                         ambient_temperature_c[i])
 
 
 # ------------------------------------------------------------------------------------------ economy
@@ -660,7 +687,7 @@ class Battery:
     """Batched battery pack: parameter records, the OCV table and BATTERY_STATE_DTYPE state."""
 
     def __init__(self, params: BatteryParams, n_envs: int | None = None, initial_soc_percent: Any = None,
-                 dt_s: float = 0.01):
+                 dt_s: float = 0.01, initial_temperature_c: Any = None):
         self.params = params
         self.n = _n_envs(params, n_envs=n_envs)
         self.records = battery_records(params, self.n)
@@ -674,6 +701,9 @@ class Battery:
             raise ParameterError(f"initial_soc_percent = {soc0.tolist()}: expected numbers in [0, 100]")
         self.state["soc_percent"] = soc0
         self.state["capacity_ah"] = self.records["capacity_ah"]
+        self.state["temperature_c"] = self._temperature(
+            self.records["resistance_reference_temperature_c"] if initial_temperature_c is None
+            else initial_temperature_c, "initial_temperature_c")
         self.initial_soc_percent = soc0.copy()
         self.refresh_limits(dt_s)
 
@@ -682,12 +712,22 @@ class Battery:
         with _threads_for(self.n):
             battery_limits(self.records, self.state, self.soc_table_percent, self.cell_ocv_table_v, self._dt(dt_s))
 
-    def step(self, power_request_w: Any, dt_s: float) -> np.ndarray:
-        """Draw this terminal power (W, discharge positive) for dt_s; returns the delivered power (W)."""
-        args = (_arr(power_request_w, self.n, "power_request_w"), self._dt(dt_s))
+    def step(self, power_request_w: Any, dt_s: float, ambient_temperature_c: Any = None) -> np.ndarray:
+        """Draw this terminal power (W, discharge positive) for dt_s with the pack exchanging heat with
+        ambient_temperature_c (degC, default: the resistance's reference temperature); returns the delivered
+        power (W)."""
+        amb = self._temperature(self.records["resistance_reference_temperature_c"] if ambient_temperature_c is None
+                                else ambient_temperature_c, "ambient_temperature_c")
+        args = (_arr(power_request_w, self.n, "power_request_w"), self._dt(dt_s), amb)
         with _threads_for(self.n):
             battery_step(self.records, self.state, self.soc_table_percent, self.cell_ocv_table_v, *args)
         return self.state["delivered_power_w"].copy()
+
+    def _temperature(self, value: Any, name: str) -> np.ndarray:
+        t = _arr(value, self.n, name)
+        if np.any(~np.isfinite(t)) or np.any(t < -60.0) or np.any(t > 150.0):
+            raise ParameterError(f"{name} = {t.tolist()}: expected degC in [-60, 150]")
+        return t
 
     @staticmethod
     def _dt(dt_s: float) -> float:

@@ -603,7 +603,7 @@ def _chain_env(i, cs, ckp, mp, ms, ml, me, bp, bs, soc_t, ocv_t, net, mu_t, mu_v
         cs.field_factor[m] = el.field_factor
     p_batt += ckp.aux_w
     cs.acc_j[A_AUX] += ckp.aux_w * dt
-    battery_step_env(bp, bs, soc_t, ocv_t, p_batt, dt)
+    battery_step_env(bp, bs, soc_t, ocv_t, p_batt, dt, ckp.ambient)
     if bs.delivered_power_w >= 0.0:
         cs.acc_j[A_BATTERY_OUT] += bs.delivered_power_w * dt
     else:
@@ -1129,7 +1129,7 @@ def _electric_drive_power(st, kp, mp, bp, bs, me, soc_t, ocv_t, t_m, w_drv_mid, 
     p_el = me.electrical_power_w
     p_inv = inverter_battery_power_env(kp.inv_eta, kp.inv_eta_r, kp.inv_vd, p_el, me.current_a)
     p_req = p_inv + aux
-    battery_step_env(bp, bs, soc_t, ocv_t, p_req, dt)
+    battery_step_env(bp, bs, soc_t, ocv_t, p_req, dt, kp.ambient)
     e_shaft = t_m * w_m_mid * dt
     st.energy_j[E_SHAFT] += e_shaft
     if e_drive < 0.0:

@@ -414,7 +414,8 @@ class PowerElectronicsParams(_Validated):
 
 @dataclass(frozen=True, kw_only=True)
 class BatteryParams(_Validated):
-    """Li-ion pack: OCV(SOC), internal resistance, C-rate limits, SOC window, linear fade (thesis 3.3, 4.7)."""
+    """Li-ion pack: OCV(SOC), internal resistance (Arrhenius in the pack temperature), C-rate limits, SOC window,
+    linear fade (thesis 3.3, 4.7), a lumped pack temperature."""
 
     SECTION = "battery"
     capacity_ah: Scalar = _f(0.1, 1000.0, "initial (fresh) capacity Q_b,max,i")
@@ -428,6 +429,15 @@ class BatteryParams(_Validated):
     initial_soc_percent: Scalar = _f(0.0, 100.0)
     capacity_fade_per_cycle: Scalar = _f(0.0, 0.01, "fraction of the initial capacity lost per equivalent "
                                                     "full cycle (throughput Ah / (2 Q_i))")
+    resistance_activation_energy_j_per_mol: Scalar = _f(
+        0.0, 1.0e5, "Arrhenius: R(T) = internal_resistance_ohm exp(Ea / R_gas (1/T - 1/T_ref)); 0: R independent "
+                    "of temperature", default=0.0)
+    resistance_reference_temperature_c: Scalar = _f(-40.0, 80.0, "T_ref: the temperature at which the resistance "
+                                                                 "is internal_resistance_ohm", default=25.0)
+    heat_capacity_j_per_k: Scalar = _f(1.0, 1.0e7, "pack heat capacity C of the lumped thermal model "
+                                                   "C dT/dt = I^2 R(T) - G (T - T_ambient)", default=2.0e5)
+    thermal_conductance_w_per_k: Scalar = _f(0.0, 1.0e4, "G: heat flow from the pack to the ambient per K",
+                                             default=30.0)
 
     def _check(self) -> None:
         cells = np.atleast_1d(np.asarray(self.cells_in_series))

@@ -279,7 +279,8 @@ class Plant:
         """Start every env at the beginning of its scenario (one for all, or one per env).
 
         A battery-electric car starts at `initial_soc_percent` (default battery.initial_soc_percent) with
-        its motor at the coolant temperature; a scenario's meta["aux_power_w"] (K,) trace, if any, adds to
+        its motor at the coolant temperature and its battery pack at initial_temperature_c (default: each env's
+        ambient), as the discs; a scenario's meta["aux_power_w"] (K,) trace, if any, adds to
         propulsion.auxiliary_power_w.
         """
         scen = [scenario] * self.n if isinstance(scenario, Scenario) else list(scenario)
@@ -407,7 +408,7 @@ class Plant:
         K.update_friction_all(st, kp, self._net_tuple, self._tables[2], self._tables[3], idx)
         for buf in (self.ehb_buf, self.drv_buf, self.sens_buf, self.meas, self.ext_request_pa, self.ext_regen_nm):
             buf[idx] = 0.0
-        self._reset_driveline(soc0, idx)
+        self._reset_driveline(soc0, idx, t0[idx])
         # until the first sensor sample the sensors read the initial state, noiseless
         self.meas[idx, K.M_SPEED] = v0
         self.meas[idx, K.M_OMEGA:K.M_OMEGA + 4] = st["omega"][idx]
@@ -427,7 +428,8 @@ class Plant:
             raise ValueError(f"initial_soc_percent = {np.asarray(soc0).tolist()}: expected numbers in [0, 100]")
         return np.asarray(soc0, dtype=np.float64)
 
-    def _reset_driveline(self, soc0: np.ndarray | None, idx: np.ndarray) -> None:
+    def _reset_driveline(self, soc0: np.ndarray | None, idx: np.ndarray, temp0: np.ndarray) -> None:
+        """Motor at its coolant temperature, battery at SOC soc0 (None: its preset's) and temperature temp0."""
         for rec, dt in ((self.motor_thermal, D.MOTOR_THERMAL_DTYPE), (self.battery, D.BATTERY_STATE_DTYPE),
                         (self._motor_limits, D.MOTOR_LIMITS_DTYPE), (self._motor_electrical, D.MOTOR_ELECTRICAL_DTYPE)):
             rec[idx] = np.zeros(1, dtype=dt)[0]
@@ -441,6 +443,7 @@ class Plant:
         self.motor_thermal[idx] = sub
         self.battery["soc_percent"][idx] = br["initial_soc_percent"][idx] if soc0 is None else soc0
         self.battery["capacity_ah"][idx] = br["capacity_ah"][idx]
+        self.battery["temperature_c"][idx] = temp0
         self.initial_soc_percent[idx] = self.battery["soc_percent"][idx]
         # the kernel refreshes the battery limits (OCV, current and power limits) at each advance
 
