@@ -20,6 +20,7 @@ import numpy as np
 from agents.baselines import BASELINES
 from agents.policy import Policy
 from agents.registry import make_policy
+from vehicle.driveline import battery_records, pack_ocv_v
 from vehicle.params import per_env
 from vehicle.signals import LOG_INDEX
 
@@ -245,10 +246,11 @@ class _Recorder:
         self.meta = [{k: float(v[i]) for k, v in chassis.items()} for i in range(n)]
         bat = core.setup.driveline.battery
         ocv = np.asarray(bat.ocv_vs_soc_cell_v, dtype=float)
+        v_max = float(np.max(pack_ocv_v(battery_records(bat, n), 100.0, ocv[:, 0], ocv[:, 1])))
         for m in self.meta:
             m.update(soc_max_percent=float(np.max(per_env(bat.soc_max_percent, 1))),
                      soc_min_percent=float(np.max(per_env(bat.soc_min_percent, 1))),
-                     battery_max_voltage_v=float(np.max(per_env(bat.cells_in_series, 1)) * ocv[:, 1].max()),
+                     battery_max_voltage_v=v_max,
                      battery_capacity_ah=float(np.max(per_env(bat.capacity_ah, 1))))
 
     def _soc(self) -> np.ndarray:

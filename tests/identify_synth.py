@@ -141,6 +141,24 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list
     return logs, truth
 
 
+def print_hidden_table(made: list, results: list, digits: int = 2) -> None:
+    """The docs' Markdown table of hidden-effect seeds: made [(logs, truth)], results the calibrations."""
+    print("| seed | injected | value | top finding | estimate [95 % CI] | not separable | median held-out error "
+          "before -> after (%) | p |")
+    print("|---|---|---|---|---|---|---|---|")
+    for s, ((_, truth), r) in enumerate(zip(made, results, strict=True)):
+        j = r.as_json()
+        f = j["findings"][0] if j["findings"] else None
+        row = next(c for c in j["candidates"] if c["effect"] == truth["effect"])
+        p = (f["parameters"] if f and f["effect"] == truth["effect"] else row["parameters"])[0]
+        print(f"| {s} | {truth['effect']} | {truth['value']:.4g} | {f['effect'] if f else 'none'} | "
+              f"{p['value']:.4g} [{p['ci'][0]:.4g}, {p['ci'][1]:.4g}] | "
+              f"{'; '.join('/'.join(x) for x in j['not_separable']) or '-'} | "
+              f"{j['baseline']['median_held_out_error']:.{digits}f} -> "
+              f"{j['final']['median_held_out_error']:.{digits}f} | "
+              f"{f['p_value'] if f else row['p_value']:.4f} |")
+
+
 def _table() -> None:
     """Print what the pipeline finds per seed (docs/calibration.md): `python tests/identify_synth.py`."""
     import time
@@ -151,19 +169,7 @@ def _table() -> None:
     t0 = time.perf_counter()
     made = [make_drives(s, effect_of_seed(s)) for s in range(len(TRUTH))]
     res = calibrate_many(bev, [m[0] for m in made])
-    print("| seed | injected | value | top finding | estimate [95 % CI] | not separable | median held-out error "
-          "before -> after (%) | p |")
-    print("|---|---|---|---|---|---|---|---|")
-    for s, ((_, truth), r) in enumerate(zip(made, res, strict=True)):
-        j = r.as_json()
-        f = j["findings"][0] if j["findings"] else None
-        row = next(c for c in j["candidates"] if c["effect"] == truth["effect"])
-        p = (f["parameters"] if f and f["effect"] == truth["effect"] else row["parameters"])[0]
-        print(f"| {s} | {truth['effect']} | {truth['value']:.4g} | {f['effect'] if f else 'none'} | "
-              f"{p['value']:.4g} [{p['ci'][0]:.4g}, {p['ci'][1]:.4g}] | "
-              f"{'; '.join('/'.join(x) for x in j['not_separable']) or '-'} | "
-              f"{j['baseline']['median_held_out_error']:.2f} -> {j['final']['median_held_out_error']:.2f} | "
-              f"{f['p_value'] if f else row['p_value']:.4f} |")
+    print_hidden_table(made, res)
     t1 = time.perf_counter()
     sets = [make_drives(s, None)[0] for s in range(20)] + [make_drives(7, "drift")[0]]
     res = calibrate_many(bev, sets)

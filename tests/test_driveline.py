@@ -230,6 +230,33 @@ def test_battery_temperature_lumped_heat_balance(dl):
     assert b2.state["temperature_c"][0] == pytest.approx(30.0 + b2.state["resistive_loss_j"][0] / 2.0e4, rel=1e-9)
 
 
+def test_battery_polarisation_builds_and_relaxes_as_a_first_order_rc(dl):
+    """Thevenin RC branch: under a steady current the terminal voltage settles at OCV - I (R + R1); when the
+    current stops the voltage recovers as OCV - V1(0) exp(-t / tau) (flat OCV, no temperature dependence);
+    the energy account still closes (terminal = chemical - loss)."""
+    r1, tau = 0.04, 20.0
+    p = dl.replace(**{"battery.ocv_vs_soc_cell_v": [[0.0, 3.7], [100.0, 3.7]], "battery.capacity_ah": 500.0,
+                      "battery.polarisation_resistance_ohm": r1, "battery.polarisation_time_constant_s": tau,
+                      "battery.capacity_fade_per_cycle": 0.0}).battery
+    bat = D.Battery(p, 1, initial_soc_percent=60.0, dt_s=0.1)
+    ocv = float(bat.ocv_v(60.0)[0])
+    for _ in range(int(15 * tau / 0.1)):
+        bat.step(20000.0, 0.1)
+    s = bat.state[0]
+    assert s["terminal_voltage_v"] == pytest.approx(ocv - s["current_a"] * (p.internal_resistance_ohm + r1), abs=1e-6)
+    assert s["polarisation_voltage_v"] == pytest.approx(s["current_a"] * r1, rel=1e-6)
+    assert s["terminal_energy_j"] == pytest.approx(s["chemical_energy_j"] - s["resistive_loss_j"], rel=1e-10)
+    v1_0 = float(s["polarisation_voltage_v"])
+    for k in range(1, 101):
+        bat.step(0.0, 0.1)
+        assert bat.state["current_a"][0] == 0.0
+        assert bat.state["polarisation_voltage_v"][0] == pytest.approx(v1_0 * math.exp(-0.1 * k / tau), rel=1e-9)
+    # the step's terminal voltage is OCV minus V1's mean over the step: the exact integral of the decay
+    v1_prev = v1_0 * math.exp(-0.1 * 99 / tau)
+    assert bat.state["terminal_voltage_v"][0] == pytest.approx(ocv - v1_prev * tau / 0.1 * (1 - math.exp(-0.1 / tau)),
+                                                               abs=1e-9)
+
+
 def test_battery_temperature_input_refused(dl):
     bat = D.Battery(dl.battery, 1)
     before = bat.state.copy()

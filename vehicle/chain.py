@@ -275,7 +275,7 @@ class EmulationChain:
     def economy(self) -> tuple[np.ndarray, np.ndarray]:
         """(range m, consumption kWh/100 km) by the thesis 4.10 formulas since reset."""
         d = self.state["acc_j"][:, A_DISTANCE]
-        vmax = self.battery["cells_in_series"] * self._ocv_t[-1]
+        vmax = D.pack_ocv_v(self.battery, 100.0, self._soc_t, self._ocv_t)
         with np.errstate(divide="ignore", invalid="ignore"):
             r = D.electric_range_m(d, self.initial_soc_percent, self.battery_state["soc_percent"],
                                    self.battery["soc_max_percent"], self.battery["soc_min_percent"])

@@ -190,6 +190,7 @@ BATTERY_STATE_DTYPE = np.dtype([
     ("discharge_power_limit_w", "f8"), ("charge_power_limit_w", "f8"),
     ("chemical_energy_j", "f8"), ("resistive_loss_j", "f8"), ("terminal_energy_j", "f8"),
     ("temperature_c", "f8"), ("resistance_ohm", "f8"),  # lumped pack temperature and its R(T)
+    ("polarisation_voltage_v", "f8"),  # the Thevenin RC branch's voltage (discharge positive)
 ], align=True)
 
 
@@ -422,19 +423,36 @@ def inverter_motor_power_limits(efficiency, regen_efficiency, battery_discharge_
 
 
 # ---------------------------------------------------------------------------------- battery kernels
+OCV_CORRECTION_PIVOT_PERCENT = 50.0  # the SOC about which battery.ocv_slope_cell_v_per_percent turns the table
+
+
 @nb.njit(cache=True)
-def _ocv(soc, cells, soc_table, ocv_table):
-    """Pack open-circuit voltage: cells * piecewise-linear cell OCV(SOC), clamped at the table ends."""
+def _ocv(soc, p, soc_table, ocv_table):
+    """Pack open-circuit voltage: cells * (piecewise-linear cell OCV(SOC), clamped at the table ends, + the
+    preset's correction offset + slope (SOC - 50 %))."""
     n = soc_table.shape[0]
     if soc <= soc_table[0]:
-        return cells * ocv_table[0]
-    if soc >= soc_table[n - 1]:
-        return cells * ocv_table[n - 1]
-    j = 1
-    while soc_table[j] < soc:
-        j += 1
-    x0, x1 = soc_table[j - 1], soc_table[j]
-    return cells * (ocv_table[j - 1] + (ocv_table[j] - ocv_table[j - 1]) * (soc - x0) / (x1 - x0))
+        cell = ocv_table[0]
+    elif soc >= soc_table[n - 1]:
+        cell = ocv_table[n - 1]
+    else:
+        j = 1
+        while soc_table[j] < soc:
+            j += 1
+        x0, x1 = soc_table[j - 1], soc_table[j]
+        cell = ocv_table[j - 1] + (ocv_table[j] - ocv_table[j - 1]) * (soc - x0) / (x1 - x0)
+    corr = p.ocv_offset_cell_v + p.ocv_slope_cell_v_per_percent * (soc - OCV_CORRECTION_PIVOT_PERCENT)
+    return p.cells_in_series * (cell + corr)
+
+
+def pack_ocv_v(records: np.ndarray, soc_percent: Any, soc_table_percent: np.ndarray,
+               cell_ocv_table_v: np.ndarray) -> np.ndarray:
+    """Pack OCV (V) at these SOCs, numpy form of the kernels' _ocv: records BATTERY_PARAM_DTYPE (one or per
+    SOC), the cell table (SOC %, V)."""
+    soc = np.asarray(soc_percent, dtype=np.float64)
+    cell = np.interp(soc, soc_table_percent, cell_ocv_table_v)
+    corr = records["ocv_offset_cell_v"] + records["ocv_slope_cell_v_per_percent"] * (soc - OCV_CORRECTION_PIVOT_PERCENT)
+    return records["cells_in_series"] * (cell + corr)
 
 
 @nb.njit(cache=True)
@@ -454,18 +472,19 @@ def battery_limits_env(p, s, soc_table, ocv_table, dt_s):
     """C-rate and SOC-window current limits and the matching terminal power limits (thesis 3.3.3, 3.3.2)."""
     soc, q, r = s.soc_percent, s.capacity_ah, battery_resistance_ohm(p, s.temperature_c)
     s.resistance_ohm = r
-    ocv = _ocv(soc, p.cells_in_series, soc_table, ocv_table)
+    ocv = _ocv(soc, p, soc_table, ocv_table)
     to_a = 36.0 * q / dt_s  # 1 % of SOC in one step, in A (Q in Ah, SOC in %)
     i_dis = min(p.max_discharge_c_rate_per_h * q, max(soc - p.soc_min_percent, 0.0) * to_a)
     i_chg = min(p.max_charge_c_rate_per_h * q, max(p.soc_max_percent - soc, 0.0) * to_a)
     s.open_circuit_voltage_v = ocv
     s.discharge_current_limit_a = i_dis
     s.charge_current_limit_a = i_chg
-    if i_dis <= ocv / (2.0 * r):
-        s.discharge_power_limit_w = (ocv - i_dis * r) * i_dis
-    else:  # terminal power (OCV - I R) I peaks at OCV^2 / 4R
-        s.discharge_power_limit_w = ocv * ocv / (4.0 * r)
-    s.charge_power_limit_w = (ocv + i_chg * r) * i_chg
+    e = ocv - s.polarisation_voltage_v  # the source behind R this step
+    if i_dis <= e / (2.0 * r):
+        s.discharge_power_limit_w = (e - i_dis * r) * i_dis
+    else:  # terminal power (E - I R) I peaks at E^2 / 4R
+        s.discharge_power_limit_w = e * e / (4.0 * r)
+    s.charge_power_limit_w = (e + i_chg * r) * i_chg
 
 
 @nb.njit(cache=True, parallel=True)
@@ -482,9 +501,10 @@ def battery_step_env(p, s, soc_table, ocv_table, power_request_w, dt_s, ambient_
     battery_limits_env(p, s, soc_table, ocv_table, dt_s)
     r, q, soc0 = s.resistance_ohm, s.capacity_ah, s.soc_percent
     ocv0 = s.open_circuit_voltage_v
+    e0 = ocv0 - s.polarisation_voltage_v
     pw = power_request_w
-    disc = ocv0 * ocv0 - 4.0 * r * pw
-    cur = 2.0 * pw / (ocv0 + math.sqrt(disc)) if disc >= 0.0 else ocv0 / (2.0 * r)
+    disc = e0 * e0 - 4.0 * r * pw
+    cur = 2.0 * pw / (e0 + math.sqrt(disc)) if disc >= 0.0 else e0 / (2.0 * r)
     cur = min(max(cur, -s.charge_current_limit_a), s.discharge_current_limit_a)
     soc1 = soc0 - cur * dt_s / (36.0 * q)
     if cur > 0.0 and soc0 >= p.soc_min_percent:
@@ -492,11 +512,22 @@ def battery_step_env(p, s, soc_table, ocv_table, power_request_w, dt_s, ambient_
     elif cur < 0.0 and soc0 <= p.soc_max_percent:
         soc1 = min(soc1, p.soc_max_percent)
     soc1 = min(max(soc1, 0.0), 100.0)
-    ocv1 = _ocv(soc1, p.cells_in_series, soc_table, ocv_table)
+    ocv1 = _ocv(soc1, p, soc_table, ocv_table)
     ocv_mean = 0.5 * (ocv0 + ocv1)
-    v = ocv_mean - cur * r
+    # RC branch (Plett, Battery Management Systems I, 2015, sec. 2.6): dV1/dt = (I R1 - V1) / tau, exact at
+    # constant I; its step mean enters the voltage. R1 follows the same temperature factor as R.
+    r1 = p.polarisation_resistance_ohm * r / p.internal_resistance_ohm
+    v1_end, v1_mean = s.polarisation_voltage_v, s.polarisation_voltage_v
+    if r1 > 0.0:
+        x = dt_s / p.polarisation_time_constant_s
+        v_ss = cur * r1
+        decay = math.exp(-x)
+        v1_end = v_ss + (s.polarisation_voltage_v - v_ss) * decay
+        v1_mean = v_ss + (s.polarisation_voltage_v - v_ss) * (1.0 - decay) / x
+    v = ocv_mean - cur * r - v1_mean
     s.chemical_energy_j += ocv_mean * cur * dt_s
-    s.resistive_loss_j += cur * cur * r * dt_s
+    # loss: I^2 R and the RC branch's V1 I (its resistor's heat and its capacitor's store, which returns)
+    s.resistive_loss_j += (cur * cur * r + v1_mean * cur) * dt_s
     s.terminal_energy_j += v * cur * dt_s
     s.current_a = cur
     s.terminal_voltage_v = v
@@ -506,8 +537,10 @@ def battery_step_env(p, s, soc_table, ocv_table, power_request_w, dt_s, ambient_
     s.equivalent_full_cycles = s.throughput_ah / (2.0 * p.capacity_ah)
     s.capacity_ah = p.capacity_ah * max(1.0 - p.capacity_fade_per_cycle * s.equivalent_full_cycles,
                                         CAPACITY_FLOOR_FRACTION)
+    s.polarisation_voltage_v = v1_end
     # lumped pack temperature, C dT/dt = I^2 R - G (T - T_amb), integrated exactly over the step (stable for any dt)
-    heat_w, g, c = cur * cur * r, p.thermal_conductance_w_per_k, p.heat_capacity_j_per_k
+    heat_w, g, c = cur * cur * r + (v1_mean * v1_mean / r1 if r1 > 0.0 else 0.0), p.thermal_conductance_w_per_k, \
+        p.heat_capacity_j_per_k
     if g > 0.0:
         t_inf = ambient_c + heat_w / g
         s.temperature_c = t_inf + (s.temperature_c - t_inf) * math.exp(-g * dt_s / c)
@@ -533,6 +566,24 @@ def battery_step(bp, bs, soc_table_percent, cell_ocv_table_v, power_request_w, d
     for i in nb.prange(bp.shape[0]):
         battery_step_env(bp[i], bs[i], soc_table_percent, cell_ocv_table_v, power_request_w[i], dt_s,
                          ambient_temperature_c[i])
+
+
+@nb.njit(cache=True, parallel=True)
+def battery_follow(bp, bs, soc_table_percent, cell_ocv_table_v, power_w, temperature_c, steps, dt_s,
+                   ambient_temperature_c, out_voltage_v, out_current_a, out_soc_percent):
+    """The pack driven by a terminal power trace at a prescribed pack temperature (a measured one): per env i
+    and step k < steps[i], the temperature is set to temperature_c[i, k], then battery_step_env draws
+    power_w[i, k] for dt_s; out_voltage_v / out_current_a / out_soc_percent (n, K) get the step's terminal
+    voltage, current and end SOC (0 past steps[i]). The battery side of a log replay (vehicle.identify.replay,
+    target battery_voltage)."""
+    for i in nb.prange(bp.shape[0]):
+        for k in range(steps[i]):
+            bs[i].temperature_c = temperature_c[i, k]
+            battery_step_env(bp[i], bs[i], soc_table_percent, cell_ocv_table_v, power_w[i, k], dt_s,
+                             ambient_temperature_c[i])
+            out_voltage_v[i, k] = bs[i].terminal_voltage_v
+            out_current_a[i, k] = bs[i].current_a
+            out_soc_percent[i, k] = bs[i].soc_percent
 
 
 # ------------------------------------------------------------------------------------------ economy
@@ -736,14 +787,13 @@ class Battery:
         return float(dt_s)
 
     def ocv_v(self, soc_percent: Any) -> np.ndarray:
-        """Pack open-circuit voltage at these SOCs (the cell table times cells in series)."""
-        cells = self.records["cells_in_series"]
-        return cells * np.interp(soc_percent, self.soc_table_percent, self.cell_ocv_table_v)
+        """Pack open-circuit voltage at these SOCs (the corrected cell table times cells in series, per env)."""
+        return pack_ocv_v(self.records, soc_percent, self.soc_table_percent, self.cell_ocv_table_v)
 
     @property
     def max_pack_voltage_v(self) -> np.ndarray:
         """V_b,max of the economy model: the pack OCV at 100 % SOC."""
-        return self.records["cells_in_series"] * self.cell_ocv_table_v[-1]
+        return pack_ocv_v(self.records, 100.0, self.soc_table_percent, self.cell_ocv_table_v)
 
     @property
     def soc_percent(self) -> np.ndarray:

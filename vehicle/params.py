@@ -429,6 +429,13 @@ class BatteryParams(_Validated):
     initial_soc_percent: Scalar = _f(0.0, 100.0)
     capacity_fade_per_cycle: Scalar = _f(0.0, 0.01, "fraction of the initial capacity lost per equivalent "
                                                     "full cycle (throughput Ah / (2 Q_i))")
+    ocv_offset_cell_v: Scalar = _f(-0.5, 0.5, "correction of the cell OCV table: + offset + slope (SOC - 50 %)",
+                                   default=0.0)
+    ocv_slope_cell_v_per_percent: Scalar = _f(-0.01, 0.01, "see ocv_offset_cell_v (V per % of SOC)", default=0.0)
+    polarisation_resistance_ohm: Scalar = _f(0.0, 1.0, "R1 of a first-order Thevenin RC branch in series with R "
+                                                       "(the voltage that builds and decays with the current); 0: none",
+                                             default=0.0)
+    polarisation_time_constant_s: Scalar = _f(0.1, 3600.0, "tau = R1 C1 of the RC branch", default=30.0)
     resistance_activation_energy_j_per_mol: Scalar = _f(
         0.0, 1.0e5, "Arrhenius: R(T) = internal_resistance_ohm exp(Ea / R_gas (1/T - 1/T_ref)); 0: R independent "
                     "of temperature", default=0.0)

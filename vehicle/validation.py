@@ -649,7 +649,7 @@ def driveline_checks(p: PlantParams) -> list[Check]:
     cells = float(np.mean(b.cells_in_series))
     ocv = np.asarray(b.ocv_vs_soc_cell_v)
     socs = np.linspace(float(np.mean(b.soc_min_percent)), float(np.mean(b.soc_max_percent)), 201)
-    cell_v = np.interp(socs, ocv[:, 0], ocv[:, 1])
+    cell_v = D.pack_ocv_v(D.battery_records(b, 1)[0], socs, ocv[:, 0], ocv[:, 1]) / cells
     usable_j = float(np.mean(b.capacity_ah)) * 3600.0 * cells * float(np.trapezoid(cell_v, socs / 100.0))
     range_int = usable_j / (e_term / dist) / 1000.0 if e_term > 0 else math.inf
     r_c = DRIVELINE_ROWS[2]

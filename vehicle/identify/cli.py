@@ -96,7 +96,9 @@ def add_calibrate_parser(sub) -> None:
                    help="log format: bmw-i3, signals (the project's own signal tables; 'table' is the same)")
     c.add_argument("--target", default=None,
                    help="signal to score: battery_energy, motor_power (a BEV log with the inverter's torque), "
-                        "electric_energy, torque_wheel or disc_temperature (a brake rig's disc temperatures); "
+                        "electric_energy, battery_voltage (the battery alone: its resistance, OCV curve, "
+                        "polarisation, capacity), torque_wheel or disc_temperature (a brake rig's disc "
+                        "temperatures); "
                         "comma-separated targets run as stages, each from the model the ones before "
                         "extended (e.g. motor_power,battery_energy: road load on the shaft power, then the electric "
                         "side on the energy). Default: battery_energy for a BEV, torque_wheel for the thesis car")

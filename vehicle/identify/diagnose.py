@@ -135,6 +135,8 @@ def where(res: Sequence[np.ndarray], drives: Sequence[Drive]) -> dict:
     meas = np.concatenate([d.measured for d in drives])
     electric = drives[0].target in ELECTRIC_TARGETS
     labels = ("driving", "regenerating") if electric else ("braking", "released")
+    if drives[0].target == "battery_voltage":  # the measured target is a voltage: phases by the current's sign
+        meas = np.concatenate([d.signals["battery_current_a"] for d in drives])
     masks = (meas > 0, meas <= 0) if electric else (
         np.concatenate([d.counted for d in drives]), ~np.concatenate([d.counted for d in drives]))
     for lab, m in zip(labels, masks, strict=True):

@@ -29,6 +29,9 @@ BOOTSTRAP_SAMPLES = 4000
 ALPHA = 0.05
 MIN_RELATIVE_GAIN = 0.10  # a finding must cut the mean held-out error by at least this share
 MIN_GAIN_POINTS = 0.25  # ... and by at least this many percentage points (battery energy; see docs/calibration.md)
+# per target where its error's floor differs: the terminal voltage's RMS error on effect-free drives is ~0.01 %
+# (0.04 V of 380 V; tests/test_identify_battery.py), 0.05 points is 0.19 V, twice the i3 logs' 0.1 V resolution
+MIN_GAIN_POINTS_BY_TARGET = {"battery_voltage": 0.05}
 GN_ITERATIONS = 5  # nonlinear (secant) iterations of a candidate at most, while its fit moves by more than
 STEP_TOL = 0.01  # this share of its bound range
 

@@ -100,7 +100,47 @@ BRAKE_SIGNALS = ("torque_wheel", "ehb_pressure", "disc_temperature")
 
 # Battery resistance (constant or vs temperature) is not in the battery_energy library: the battery's terminal
 # energy V * I is what the motor, inverter and auxiliaries draw, whatever the internal resistance (it changes
-# the terminal voltage and current, not their product), so per-drive energy cannot see it.
+# the terminal voltage and current, not their product), so per-drive energy cannot see it; the battery_voltage
+# target does (_battery_voltage_effects).
+VOLTAGE_SIGNALS = ("battery_voltage_v",)
+
+
+def _battery_voltage_effects(params: PlantParams) -> list[Effect]:
+    """What the pack's terminal voltage under the logged power sees: its resistance, the resistance's
+    temperature dependence, its OCV curve and the capacity the SOC follows."""
+    t = "battery_voltage"
+    r = _scalar(params, "battery.internal_resistance_ohm")
+    q = _scalar(params, "battery.capacity_ah")
+    ocv_keys = ("battery.ocv_offset_cell_v", "battery.ocv_slope_cell_v_per_percent")
+    ocv_nom = [_scalar(params, k) for k in ocv_keys]
+    return [
+        _absolute("battery_resistance", "battery.internal_resistance_ohm", 0.3 * r, 3.0 * r, t,
+                  "the pack's internal resistance at its reference temperature (V = OCV - I R)",
+                  "thesis 3.3 (internal resistance battery model)", params, VOLTAGE_SIGNALS),
+        # Ea with the resistance at its reference: a temperature dependence turns R about T_ref, one shape
+        _preset_vector("battery_resistance_vs_temperature", params, t,
+                       "the pack resistance falling as the pack warms: Arrhenius activation energy Ea, with the "
+                       "resistance at the reference temperature",
+                       "Waag, Kaebitz, Sauer 2013 (Applied Energy 102): Li-ion impedance vs temperature, Arrhenius",
+                       (("battery.resistance_activation_energy_j_per_mol", 0.0, 80000.0),
+                        ("battery.internal_resistance_ohm", 0.3 * r, 3.0 * r)), VOLTAGE_SIGNALS),
+        Effect("battery_ocv_curve", "plant", t,
+               "the cells' open-circuit curve off the preset's table: an offset and a tilt about 50 % SOC",
+               "the preset's OCV table is a representative NMC curve, not this pack's (bev-compact sources)",
+               (Param(ocv_keys[0], ocv_nom[0], -0.5, 0.5, "V per cell"),
+                Param(ocv_keys[1], ocv_nom[1], -0.01, 0.01, "V per cell per % SOC")),
+               deltas=lambda th, d, p: {k: float(v) - n for k, v, n in zip(ocv_keys, th, ocv_nom, strict=True)},
+               preset_keys=lambda th, p: {k: float(v) for k, v in zip(ocv_keys, th, strict=True)},
+               signals=VOLTAGE_SIGNALS),
+        _absolute("battery_polarisation", "battery.polarisation_resistance_ohm", 0.0, 3.0 * r, t,
+                  "a voltage that builds and decays with the current (diffusion, charge transfer): the resistance "
+                  "R1 of a first-order RC branch at the preset's time constant",
+                  "Thevenin equivalent circuit (Plett, Battery Management Systems I, 2015, sec. 2.6; He, Xiong, Fan "
+                  "2011, Energies 4: the one-RC model)", params, VOLTAGE_SIGNALS),
+        _absolute("battery_capacity", "battery.capacity_ah", 0.7 * q, 1.3 * q, t,
+                  "the capacity the SOC (and so the OCV) follows as charge flows", "coulomb counting, thesis 3.3",
+                  params, VOLTAGE_SIGNALS)]
+
 
 
 def _bev_effects(params: PlantParams) -> list[Effect]:
@@ -243,7 +283,8 @@ def _delay(d: Drive, y: np.ndarray, delay_s: float) -> np.ndarray:
 
 
 def _preset_vector(name: str, params: PlantParams, t: str, meaning: str, source: str,
-                   keys_bounds: tuple[tuple[str, float, float], ...]) -> Effect:
+                   keys_bounds: tuple[tuple[str, float, float], ...],
+                   signals: tuple[str, ...] = BRAKE_SIGNALS) -> Effect:
     """An effect that is several preset parameters fitted together as one shape (absolute values; nominal: the
     preset's; each bound widened to hold it)."""
     keys = tuple(k for k, _, _ in keys_bounds)
@@ -252,8 +293,7 @@ def _preset_vector(name: str, params: PlantParams, t: str, meaning: str, source:
                   tuple(Param(k, n, min(lo, n), max(hi, n), "preset parameter")
                         for (k, lo, hi), n in zip(keys_bounds, nom, strict=True)),
                   deltas=lambda th, d, p: {k: float(v) - n for k, v, n in zip(keys, th, nom, strict=True)},
-                  preset_keys=lambda th, p: {k: float(v) for k, v in zip(keys, th, strict=True)},
-                  signals=BRAKE_SIGNALS)
+                  preset_keys=lambda th, p: {k: float(v) for k, v in zip(keys, th, strict=True)}, signals=signals)
 
 
 def _ehb_friction_vs_temperature(params: PlantParams, t: str) -> Effect:
@@ -359,6 +399,8 @@ def effects_for(params: PlantParams, target: str) -> list[Effect]:
         return _electric_side_effects(params)
     if target == "disc_temperature":
         return _brake_effects(params, target)
+    if target == "battery_voltage":
+        return _battery_voltage_effects(params)
     return _bev_effects(params) if target == "battery_energy" else _brake_effects(params)
 
 

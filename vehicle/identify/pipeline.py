@@ -18,13 +18,12 @@ from .replay import DISC_TEMPERATURE, TORQUE_WHEEL, Drive, default_target, prepa
 
 MAX_EFFECTS = 3
 REFINE_TOP = 3  # candidates refined further after the first nonlinear (secant) iteration
-SCREEN_P = 0.2  # candidates with a screening p-value below this are tried in forward selection
 FEW_DRIVES = 6  # fewer training drives than this: findings are flagged tentative (the bootstrap over drives floors)
 COLLINEAR = 0.9  # |correlation| of prediction changes above which two candidates are not separable
 _TARGET_SIGNALS = {"battery_energy": ("battery_current_a", "battery_voltage_v", "soc_percent", "displayed_soc_percent",
                                       "min_soc_percent", "max_soc_percent"),
                    "torque_wheel": TORQUE_WHEEL, "motor_power": ("motor_torque_nm",),
-                   "disc_temperature": DISC_TEMPERATURE}
+                   "disc_temperature": DISC_TEMPERATURE, "battery_voltage": ("battery_voltage_v",)}
 _TARGET_SIGNALS["electric_energy"] = _TARGET_SIGNALS["battery_energy"] + ("motor_torque_nm",)  # an input there
 
 
@@ -343,7 +342,7 @@ def _select(params: PlantParams, sel: list[Drive], test: list[Drive], lins: list
     def significant(before: np.ndarray, cv: F.CVResult, p: float, n_tests: int) -> bool:
         b = float(np.mean(np.abs(before)))
         return (p < F.ALPHA / max(n_tests, 1) and cv.score <= (1.0 - F.MIN_RELATIVE_GAIN) * b
-                and b - cv.score >= F.MIN_GAIN_POINTS)
+                and b - cv.score >= F.MIN_GAIN_POINTS_BY_TARGET.get(target, F.MIN_GAIN_POINTS))
 
     findings: list[Finding] = []
     not_sep: list[list[str]] = []
@@ -387,7 +386,7 @@ def _select(params: PlantParams, sel: list[Drive], test: list[Drive], lins: list
                             + _evidence(current_lin, sel, base_res, corr_before)))
             current_err, used, last_step = current_cv.errors, {a, b}, [0, 1]
     if current_cv is not None:
-        pool = [j for j in range(len(lib)) if pvals[j] < SCREEN_P and j not in used
+        pool = [j for j in range(len(lib)) if j not in used
                 and lib[j].name not in {n for pair in not_sep for n in pair}]
         # ---- forward selection: a score step on the current model's linearisation stacked with each remaining
         # candidate's screening columns (no plant run), then the two best confirmed on the plant
@@ -543,5 +542,8 @@ def _metric(target: str) -> str:
                "torque_wheel": "per-drive RMS torque-wheel torque error while braking, percent of the RMS measured "
                                "torque",
                "disc_temperature": "per-drive RMS error of the disc temperatures' rise above ambient, percent of the "
-                                   "RMS measured rise"}
+                                   "RMS measured rise",
+               "battery_voltage": "per-drive RMS error of the battery terminal voltage (the battery alone, driven by "
+                                  "the logged power at the logged pack temperature), percent of the RMS measured "
+                                  "voltage"}
     return metrics[target]

@@ -33,6 +33,11 @@ Targets (what the calibration scores):
   against the plant's disc temperature of that corner) every 0.5 s; the per-drive error is the RMS error in
   percent of the RMS measured rise. It sees the heat model (convection, heat capacity) and, through the brake
   torque the replayed pressures give, the pad friction, which the torque wheel sees too.
+- "battery_voltage" (battery-electric cars whose log has the pack voltage and current): per record window the
+  mean terminal voltage (V) of the one battery model driven by the logged terminal power V * I at the logged
+  pack temperature (vehicle.driveline.battery_follow, no plant run), from the logged first SOC; the per-drive
+  error is the RMS voltage error in percent of the RMS measured voltage. It sees what battery energy cannot:
+  the internal resistance (and its temperature dependence), the OCV curve, the capacity the SOC follows.
 - "electric_energy" (the same logs): battery energy as for battery_energy, with the motor driven by the
   logged torque at the motor speed of the logged speed instead of by the plant's road load: the electric
   side alone (the motor's electrical model, the inverter, the auxiliary loads; vehicle.driveline's models
@@ -55,8 +60,8 @@ from vehicle.plant import Plant
 from vehicle.scenario import Scenario
 from vehicle.signals import LOG_INDEX
 
-TARGETS = ("battery_energy", "torque_wheel", "motor_power", "electric_energy", "disc_temperature")
-ELECTRIC_TARGETS = ("battery_energy", "motor_power", "electric_energy")  # targets of a battery-electric car
+TARGETS = ("battery_energy", "torque_wheel", "motor_power", "electric_energy", "disc_temperature", "battery_voltage")
+ELECTRIC_TARGETS = ("battery_energy", "motor_power", "electric_energy", "battery_voltage")  # battery-electric car
 ENERGY_TARGETS = ("battery_energy", "electric_energy")  # scored by the drive's battery energy
 BRAKE_TARGETS = ("torque_wheel", "disc_temperature")  # brake-rig logs: pedals and EHB requests replayed
 # input transforms the replay applies to a drive's measured inputs, at their no-transform value
@@ -68,7 +73,8 @@ SELECT_WINDOWS = 9  # torque_wheel: windows (0.45 s at 0.05 s) the braking selec
 BRAKING_FRACTION = 0.05  # torque_wheel error counts braking samples above this share of the peak braking torque
 MOVING_SPEED_MPS = 2.0  # motor_power error counts the windows above this mean measured speed
 # physics step each target replays at (run_envs): converged for what the target scores
-REPLAY_STEP_S = {**dict.fromkeys(ELECTRIC_TARGETS, 0.005), "disc_temperature": 0.005, "torque_wheel": 0.002}
+REPLAY_STEP_S = {**dict.fromkeys(ELECTRIC_TARGETS, 0.005), "disc_temperature": 0.005, "torque_wheel": 0.002,
+                 "battery_voltage": 0.1}  # the battery alone: algebraic but for SOC and temperature
 # plant signals recorded per target (log columns; "meas_*" are the sensor outputs)
 _RECORD = {
     "battery_energy": ("speed_mps", "meas_battery_voltage_v", "meas_battery_current_a", "soc_percent",
@@ -205,8 +211,8 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
     for lg in logs:
         need = {"battery_energy": ("battery_voltage_v", "battery_current_a"),
                 "motor_power": ("motor_torque_nm", "speed_mps"),
-                "electric_energy": ("battery_voltage_v", "battery_current_a", "motor_torque_nm", "speed_mps")
-                }.get(target, ())
+                "electric_energy": ("battery_voltage_v", "battery_current_a", "motor_torque_nm", "speed_mps"),
+                "battery_voltage": ("battery_voltage_v", "battery_current_a")}.get(target, ())
         miss = [n for n in need if n not in lg.names]
         if target == "torque_wheel" and not any(n in lg.names for n in TORQUE_WHEEL):
             miss = [f"one of {list(TORQUE_WHEEL)}"]
@@ -235,6 +241,8 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
             e_cum = np.interp(t_rec, t_log, _cumulative(t_log, lg.battery_power_w()))
             measured = np.diff(e_cum) / period
             e_meas = float(e_cum[-1])
+        elif target == "battery_voltage":
+            measured = signals["battery_voltage_v"]
         elif target == "motor_power":
             p_cum = np.interp(t_rec, t_log, _cumulative(t_log, lg.signal("motor_torque_nm") * _logged_motor_speed(
                 lg, motor_speed_per_speed(params))))
@@ -350,6 +358,8 @@ def run_envs(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSp
     target = drives[specs[0].drive].target
     if target == "electric_energy":
         return [_electric_side(params, drives[s.drive], s) for s in specs]
+    if target == "battery_voltage":
+        return _battery_side(params, drives, specs, physics_dt_s or REPLAY_STEP_S[target])
     dt = physics_dt_s or REPLAY_STEP_S[target]
     base = params.replace(**{"sim.physics_dt_s": dt}) if dt != params.sim.physics_dt_s else params
     dur = np.array([drives[s.drive].duration_s for s in specs])
@@ -363,9 +373,8 @@ def run_envs(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSp
     return out  # type: ignore[return-value]
 
 
-def _run_group(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSpec], dt: float,
-               bar) -> list[Prediction]:
-    n = len(specs)
+def _env_params(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSpec]) -> PlantParams:
+    """The preset with per-env values: each spec's model values over its drive's measured conditions."""
     keys = sorted({k for s in specs for k, _ in s.values if not k.startswith("input.")}
                   | {k for s in specs for k in drives[s.drive].preset_values})
     over = {}
@@ -373,7 +382,13 @@ def _run_group(params: PlantParams, drives: Sequence[Drive], specs: Sequence[Env
         sec, name = k.split(".", 1)
         nominal = float(np.mean(getattr(getattr(params, sec), name)))
         over[k] = tuple(dict(s.values).get(k, drives[s.drive].preset_values.get(k, nominal)) for s in specs)
-    p = params.replace(**over) if over else params
+    return params.replace(**over) if over else params
+
+
+def _run_group(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSpec], dt: float,
+               bar) -> list[Prediction]:
+    n = len(specs)
+    p = _env_params(params, drives, specs)
     cache: dict = {}
     scen = []
     for s in specs:
@@ -464,6 +479,58 @@ def _electric_side(params: PlantParams, d: Drive, spec: EnvSpec) -> Prediction:
            "meas_battery_voltage_v": np.interp(d.t_s, t_log, d.log.signal("battery_voltage_v")),
            "motor_torque_nm": np.interp(d.t_s, t_log, d.log.signal("motor_torque_nm"))}
     return Prediction(target=np.diff(e) / np.diff(d.t_s), signals=sig, energy_j=float(e[-1]))
+
+
+def _battery_side(params: PlantParams, drives: Sequence[Drive], specs: Sequence[EnvSpec],
+                  dt: float) -> list[Prediction]:
+    """battery_voltage: every spec an env of one batched battery (vehicle.driveline.Battery records with the
+    spec's values), driven by its drive's logged terminal power (step means of the logged V * I) at the logged
+    pack temperature (the drive's ambient where the log has none), from the logged first SOC."""
+    from vehicle import driveline as D
+
+    n = len(specs)
+    period = float(drives[specs[0].drive].t_s[1] - drives[specs[0].drive].t_s[0])
+    stride = int(round(period / dt))
+    if abs(stride * dt - period) > 1e-9 * period:
+        raise ValueError(f"record period {period} s is not a multiple of the battery step {dt} s")
+    p = _env_params(params, drives, specs).battery
+    n_w = np.array([len(drives[s.drive].t_s) - 1 for s in specs])
+    steps = n_w * stride
+    k_max = int(steps.max())
+    power = np.zeros((n, k_max))
+    temp = np.zeros((n, k_max))
+    amb = np.array([drives[s.drive].conditions["ambient_temperature_c"] for s in specs])
+    soc0 = np.zeros(n)
+    traces: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
+    for j, s in enumerate(specs):
+        if s.drive not in traces:
+            d = drives[s.drive]
+            lg = d.log
+            t_log = lg.time_s - lg.time_s[0]
+            t_k = np.arange(steps[j] + 1) * dt
+            e = np.interp(t_k, t_log, _cumulative(t_log, lg.battery_power_w()))
+            tb = lg.signal("battery_temperature_c") if "battery_temperature_c" in lg.names else \
+                np.full(t_log.shape, d.conditions["ambient_temperature_c"])
+            soc = float(lg.signal("soc_percent")[0]) if "soc_percent" in lg.names else \
+                float(np.mean(p.initial_soc_percent))
+            traces[s.drive] = (np.diff(e) / dt, np.interp(0.5 * (t_k[1:] + t_k[:-1]), t_log, tb), soc)
+        pw, tk, soc0[j] = traces[s.drive]
+        power[j, :steps[j]] = pw
+        temp[j, :steps[j]] = tk
+    bat = D.Battery(p, n_envs=n, initial_soc_percent=soc0, dt_s=dt, initial_temperature_c=temp[:, 0])
+    volt, cur, soc = np.zeros((n, k_max)), np.zeros((n, k_max)), np.zeros((n, k_max))
+    D.battery_follow(bat.records, bat.state, bat.soc_table_percent, bat.cell_ocv_table_v, power, temp,
+                     steps.astype(np.int64), dt, amb, volt, cur, soc)
+    out = []
+    for j in range(n):
+        m = int(n_w[j])
+        v = volt[j, :steps[j]].reshape(m, stride)
+        i_a = cur[j, :steps[j]].reshape(m, stride)
+        sig = {"meas_battery_voltage_v": np.concatenate([[v[0, 0]], v[:, -1]]),
+               "meas_battery_current_a": np.concatenate([[i_a[0, 0]], i_a[:, -1]]),
+               "soc_percent": np.concatenate([[soc0[j]], soc[j, stride - 1:steps[j]:stride]])}
+        out.append(Prediction(target=v.mean(axis=1), signals=sig, energy_j=None))
+    return out
 
 
 def _initial(plant: Plant, cols: list[int], temp0_c: list[float] | None = None) -> np.ndarray:

@@ -83,7 +83,7 @@ def _plots(res: CalibrationResult, out: Path) -> dict[str, str]:
     paths = {}
     sel = res.extra["sel_drives"]
     base_y, fin_y = res.extra["base_y"], res.extra["final_y"]
-    unit = {"torque_wheel": "Nm", "disc_temperature": "K"}.get(res.target, "W")
+    unit = {"torque_wheel": "Nm", "disc_temperature": "K", "battery_voltage": "V"}.get(res.target, "W")
     # residual over time, worst drive
     k = int(np.argmax([np.mean(np.abs(y - d.measured)) for y, d in zip(base_y, sel, strict=True)]))
     d = sel[k]
