@@ -37,7 +37,11 @@ TRUTH = {
     "regen_charge_power_limit": ("battery.max_charge_c_rate_per_h", 0.5, 0.6),
     "battery_current_sensor": ("current_gain", 1.07, 1.10),
     "speed_sensor_gain": ("speed_gain", 1.05, 1.08),
+    # added 2026-12-25 (seeds 13-14, so that seeds 0-12 keep their effects)
+    "regen_limit_vs_soc": ("battery.charge_derate_start_soc_percent", 52.0, 58.0),
+    "regen_limit_vs_temperature": ("battery.charge_derate_per_k", 0.04, 0.06),
 }
+ADDED = ("regen_limit_vs_soc", "regen_limit_vs_temperature")
 # effects of the electric-side library (electric_energy target) that the battery_energy library does not have
 ELECTRIC_TRUTH = {
     "motor_copper_loss": ("motor.winding_resistance_ohm", 0.08, 0.12),
@@ -50,9 +54,13 @@ HEATING_BELOW_C, AIRCON_ABOVE_C = 15.0, 24.0  # heating logged in the cold drive
 
 
 def effect_of_seed(seed: int) -> str:
-    """Seeds 0..len(TRUTH)-1 draw every effect once, in an order fixed by the generator's own master seed."""
-    names = sorted(TRUTH)
-    return names[int(np.random.default_rng(20261216).permutation(len(names))[seed % len(names)])]
+    """Seeds 0..len(TRUTH)-1 draw every effect once: the first thirteen in an order fixed by the generator's own
+    master seed, then the ones ADDED later, in their order."""
+    names = sorted(n for n in TRUTH if n not in ADDED)
+    k = seed % len(TRUTH)
+    if k >= len(names):
+        return ADDED[k - len(names)]
+    return names[int(np.random.default_rng(20261216).permutation(len(names))[k])]
 
 
 def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list[MeasuredLog], dict]:
@@ -89,7 +97,11 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list
         elif how == "speed_gain":
             speed_gain = val
     params = base.replace(**sets) if sets else base
-    amb = np.array(AMBIENT_C[:n_drives]) + rng.uniform(-1.5, 1.5, n_drives)
+    # a derating shows only where it acts: a winter campaign (20 K colder) for the cold derating, drives that
+    # start near full for the high-SOC one (the pipeline is not told)
+    winter = 20.0 if effect == "regen_limit_vs_temperature" else 0.0
+    soc_lo, soc_hi = (80.0, 94.0) if effect == "regen_limit_vs_soc" else (50.0, 90.0)
+    amb = np.array(AMBIENT_C[:n_drives]) - winter + rng.uniform(-1.5, 1.5, n_drives)
     scen, heat, ac = [], [], []
     for k in range(n_drives):
         name, t0 = CYCLES[k % len(CYCLES)]
@@ -110,7 +122,7 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list
         heat.append(h_log)
         ac.append(a_c)
     res = simulate(params, scen, n_envs=n_drives, log_period_s=0.1, seeds=[seed * 100 + k for k in range(n_drives)],
-                   initial_temperature_c=list(amb), initial_soc_percent=list(rng.uniform(50, 90, n_drives)))
+                   initial_temperature_c=list(amb), initial_soc_percent=list(rng.uniform(soc_lo, soc_hi, n_drives)))
     logs = []
     for k in range(n_drives):
         t = res.signal("time_s")[k]
@@ -133,7 +145,7 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list
                "grade": scen[k].grade[: len(t)] - grade_offset,
                "heating_power_w": heat[k][: len(t)], "aircon_power_w": ac[k][: len(t)],
                "ambient_temperature_c": np.full(len(t), amb[k]),
-               "battery_temperature_c": np.full(len(t), amb[k] + 5.0),
+               "battery_temperature_c": np.round(res.signal("battery_temperature_c")[k][m]),
                "soc_percent": np.round(res.signal("soc_percent")[k][m], 1),
                "motor_torque_nm": res.signal("meas_motor_torque_nm")[k][m],
                "motor_speed_rad_s": res.signal("meas_motor_speed_rad_s")[k][m]}

@@ -377,6 +377,21 @@ def wltc_fine(bev: PlantParams) -> SimResult:
     return simulate(bev, sc, log_period_s=0.01, duration_s=300.0)
 
 
+def test_pack_temperature_closes_its_heat_balance(bev: PlantParams, wltc_fine: SimResult) -> None:
+    """The logged pack temperature: C (T_end - T_0) = int I^2 R dt - G int (T - T_amb) dt over 300 s of WLTC
+    (bev-compact: C 2.3e5 J/K, G 30 W/K, R constant, no RC branch), within the log's trapezoid rule."""
+    r = wltc_fine
+    t = r.signal("time_s")[0]
+    temp, i = r.signal("battery_temperature_c")[0], r.signal("battery_current_a")[0]
+    amb = float(np.mean(bev.sim.ambient_temperature_c))
+    b = bev.battery
+    assert temp[0] == pytest.approx(amb, abs=0.01)  # starts at the ambient (the reset's default)
+    heat = float(np.trapezoid(i ** 2 * b.internal_resistance_ohm, t))
+    lost = b.thermal_conductance_w_per_k * float(np.trapezoid(temp - amb, t))
+    assert heat > 5e3  # a real rise: ~0.05 K
+    assert b.heat_capacity_j_per_k * (temp[-1] - temp[0]) == pytest.approx(heat - lost, rel=0.01)
+
+
 def test_battery_terminal_energy_is_chemical_change_minus_loss(bev: PlantParams, wltc_fine: SimResult) -> None:
     """int V I dt (logged) = 36 Q int_{SOC_end}^{SOC_0} OCV dSOC (from the OCV table) - R int I^2 dt (logged)."""
     r = wltc_fine

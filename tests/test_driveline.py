@@ -257,6 +257,27 @@ def test_battery_polarisation_builds_and_relaxes_as_a_first_order_rc(dl):
                                                                abs=1e-9)
 
 
+@pytest.mark.parametrize(("soc", "temperature_c", "share"), [(60.0, 25.0, 1.0), (85.0, 25.0, 0.5), (94.0, 25.0, 0.0),
+                                                             (60.0, 0.0, 0.6), (85.0, 0.0, 0.3), (60.0, -20.0, 0.0)])
+def test_charge_limit_derates_at_high_soc_and_in_the_cold(dl, soc, temperature_c, share):
+    """The charge current limit is the C-rate limit times (soc_max - SOC) / (soc_max - start) above the
+    start SOC, times 1 - k (T_onset - T) below the onset temperature (floored at 0): start 76 %, soc_max 94 %,
+    onset 10 degC, k 0.04 /K; the discharge limit is untouched."""
+    p = dl.replace(**{"battery.soc_max_percent": 94.0, "battery.soc_min_percent": 5.0,
+                      "battery.charge_derate_start_soc_percent": 76.0, "battery.charge_derate_per_k": 0.04,
+                      "battery.charge_derate_below_temperature_c": 10.0}).battery
+    bat = D.Battery(p, 1, initial_soc_percent=soc, dt_s=1.0, initial_temperature_c=temperature_c)
+    nominal = D.Battery(dataclasses.replace(p, charge_derate_per_k=0.0, charge_derate_start_soc_percent=100.0), 1,
+                        initial_soc_percent=soc, dt_s=1.0, initial_temperature_c=temperature_c)
+    c_rate_a = p.max_charge_c_rate_per_h * p.capacity_ah
+    window_a = (94.0 - soc) * 36.0 * p.capacity_ah / 1.0
+    assert bat.state["charge_current_limit_a"][0] == pytest.approx(min(c_rate_a * share, window_a), abs=1e-9)
+    assert nominal.state["charge_current_limit_a"][0] == pytest.approx(min(c_rate_a, window_a), abs=1e-9)
+    assert bat.state["discharge_current_limit_a"][0] == nominal.state["discharge_current_limit_a"][0]
+    bat.step(-1e6, 1.0, ambient_temperature_c=temperature_c)  # a regen beyond every limit takes the derated one
+    assert -bat.state["current_a"][0] == pytest.approx(min(c_rate_a * share, window_a), rel=1e-9, abs=1e-9)
+
+
 def test_battery_temperature_input_refused(dl):
     bat = D.Battery(dl.battery, 1)
     before = bat.state.copy()

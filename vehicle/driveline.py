@@ -468,6 +468,22 @@ def battery_resistance_ohm(p, temperature_c):
 
 
 @nb.njit(cache=True)
+def charge_derating(p, soc, temperature_c):
+    """Share of the C-rate charge current a BMS allows: falling linearly from 1 at
+    charge_derate_start_soc_percent to 0 at soc_max_percent, and by charge_derate_per_k per K below
+    charge_derate_below_temperature_c (floored at 0); regen derating at high SOC and in the cold (BMW i3
+    owner's handbook 2014, 'energy recovery is limited when the battery is full or cold')."""
+    f = 1.0
+    span = p.soc_max_percent - p.charge_derate_start_soc_percent
+    if span > 0.0 and soc > p.charge_derate_start_soc_percent:
+        f = max((p.soc_max_percent - soc) / span, 0.0)
+    cold = p.charge_derate_below_temperature_c - temperature_c
+    if p.charge_derate_per_k > 0.0 and cold > 0.0:
+        f *= max(1.0 - p.charge_derate_per_k * cold, 0.0)
+    return f
+
+
+@nb.njit(cache=True)
 def battery_limits_env(p, s, soc_table, ocv_table, dt_s):
     """C-rate and SOC-window current limits and the matching terminal power limits (thesis 3.3.3, 3.3.2)."""
     soc, q, r = s.soc_percent, s.capacity_ah, battery_resistance_ohm(p, s.temperature_c)
@@ -475,7 +491,8 @@ def battery_limits_env(p, s, soc_table, ocv_table, dt_s):
     ocv = _ocv(soc, p, soc_table, ocv_table)
     to_a = 36.0 * q / dt_s  # 1 % of SOC in one step, in A (Q in Ah, SOC in %)
     i_dis = min(p.max_discharge_c_rate_per_h * q, max(soc - p.soc_min_percent, 0.0) * to_a)
-    i_chg = min(p.max_charge_c_rate_per_h * q, max(p.soc_max_percent - soc, 0.0) * to_a)
+    i_chg = min(p.max_charge_c_rate_per_h * q * charge_derating(p, soc, s.temperature_c),
+                max(p.soc_max_percent - soc, 0.0) * to_a)
     s.open_circuit_voltage_v = ocv
     s.discharge_current_limit_a = i_dis
     s.charge_current_limit_a = i_chg

@@ -65,6 +65,7 @@ L_IB = LOG_INDEX["battery_current_a"]
 L_PB = LOG_INDEX["battery_power_w"]
 L_SOC = LOG_INDEX["soc_percent"]
 L_TWIND = LOG_INDEX["motor_winding_temperature_c"]
+L_TBAT = LOG_INDEX["battery_temperature_c"]
 L_AUX = LOG_INDEX["aux_power_w"]
 L_MEAS = LOG_INDEX["meas_vehicle_speed_mps"]
 M_SPEED = MEASURED_INDEX["vehicle_speed_mps"]
@@ -1273,6 +1274,7 @@ def _log_row(i, st, grade, srow, sdt, scn, sc_speed, bs, ms, meas, net_i, lg):
     lg[L_SOC] = bs.soc_percent
     lg[L_TWIND] = ms.winding_temperature_c
     lg[L_AUX] = st.aux_now
+    lg[L_TBAT] = bs.temperature_c
     for ch in range(N_MEAS):
         lg[L_MEAS + ch] = meas[i, ch]
 

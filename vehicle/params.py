@@ -436,6 +436,15 @@ class BatteryParams(_Validated):
                                                        "(the voltage that builds and decays with the current); 0: none",
                                              default=0.0)
     polarisation_time_constant_s: Scalar = _f(0.1, 3600.0, "tau = R1 C1 of the RC branch", default=30.0)
+    charge_derate_start_soc_percent: Scalar = _f(0.0, 100.0, "above this SOC the charge current limit falls "
+                                                             "linearly to 0 at soc_max_percent (a BMS's high-SOC "
+                                                             "regen derating); at or above soc_max_percent: none",
+                                                 default=100.0)
+    charge_derate_below_temperature_c: Scalar = _f(-40.0, 60.0, "below this pack temperature the charge current "
+                                                                "limit falls by charge_derate_per_k per K",
+                                                   default=10.0)
+    charge_derate_per_k: Scalar = _f(0.0, 1.0, "see charge_derate_below_temperature_c (lithium-plating protection "
+                                               "in the cold); 0: none", default=0.0)
     resistance_activation_energy_j_per_mol: Scalar = _f(
         0.0, 1.0e5, "Arrhenius: R(T) = internal_resistance_ohm exp(Ea / R_gas (1/T - 1/T_ref)); 0: R independent "
                     "of temperature", default=0.0)

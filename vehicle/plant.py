@@ -275,13 +275,14 @@ class Plant:
     # ------------------------------------------------------------------ set-up
     def reset(self, scenario: Scenario | Sequence[Scenario], road: str | Sequence = "dry",
               initial_temperature_c: float | Sequence[float] | None = None,
-              initial_soc_percent: float | Sequence[float] | None = None) -> None:
+              initial_soc_percent: float | Sequence[float] | None = None,
+              initial_battery_temperature_c: float | Sequence[float] | None = None) -> None:
         """Start every env at the beginning of its scenario (one for all, or one per env).
 
         A battery-electric car starts at `initial_soc_percent` (default battery.initial_soc_percent) with
-        its motor at the coolant temperature and its battery pack at initial_temperature_c (default: each env's
-        ambient), as the discs; a scenario's meta["aux_power_w"] (K,) trace, if any, adds to
-        propulsion.auxiliary_power_w.
+        its motor at the coolant temperature and its battery pack at initial_battery_temperature_c (default:
+        initial_temperature_c, the discs' start, itself each env's ambient by default); a scenario's
+        meta["aux_power_w"] (K,) trace, if any, adds to propulsion.auxiliary_power_w.
         """
         scen = [scenario] * self.n if isinstance(scenario, Scenario) else list(scenario)
         if len(scen) != self.n:
@@ -294,7 +295,8 @@ class Plant:
                 rows.append(s)
         self.set_scenarios(rows)
         self.reset_envs(np.arange(self.n), np.array([uniq[id(s)] for s in scen]), road=road,
-                        initial_temperature_c=initial_temperature_c, initial_soc_percent=initial_soc_percent)
+                        initial_temperature_c=initial_temperature_c, initial_soc_percent=initial_soc_percent,
+                        initial_battery_temperature_c=initial_battery_temperature_c)
 
     def set_scenarios(self, pool: Sequence[Scenario]) -> None:
         """Load a pool of scenarios as kernel tables; `reset_envs` then starts envs on rows of it.
@@ -346,7 +348,8 @@ class Plant:
     def reset_envs(self, env_ids: Sequence[int] | np.ndarray, rows: Sequence[int] | np.ndarray | int = 0,
                    road: str | Sequence | None = None, initial_temperature_c: float | Sequence[float] | None = None,
                    initial_soc_percent: float | Sequence[float] | None = None,
-                   overrides: dict[str, Sequence[float]] | None = None) -> None:
+                   overrides: dict[str, Sequence[float]] | None = None,
+                   initial_battery_temperature_c: float | Sequence[float] | None = None) -> None:
         """Restart envs `env_ids` at the start of pool rows `rows`, leaving every other env untouched.
 
         road: surface spec(s) for these envs (None keeps theirs); overrides: per-env values for the scalar
@@ -368,6 +371,11 @@ class Plant:
         temp0 = None if initial_temperature_c is None else per_env(initial_temperature_c, m, "initial_temperature_c")
         if temp0 is not None and (not np.all(np.isfinite(temp0)) or np.any(temp0 < -60) or np.any(temp0 > 1000)):
             raise ValueError(f"initial_temperature_c = {np.asarray(temp0).tolist()}: expected degC in [-60, 1000]")
+        tbat0 = None if initial_battery_temperature_c is None else \
+            per_env(initial_battery_temperature_c, m, "initial_battery_temperature_c")
+        if tbat0 is not None and (not np.all(np.isfinite(tbat0)) or np.any(tbat0 < -60) or np.any(tbat0 > 150)):
+            raise ValueError(f"initial_battery_temperature_c = {np.asarray(tbat0).tolist()}: expected degC in "
+                             "[-60, 150]")
         soc0 = self._check_soc(initial_soc_percent, m)
         kp_vals = {}
         for name, vals in (overrides or {}).items():
@@ -408,7 +416,7 @@ class Plant:
         K.update_friction_all(st, kp, self._net_tuple, self._tables[2], self._tables[3], idx)
         for buf in (self.ehb_buf, self.drv_buf, self.sens_buf, self.meas, self.ext_request_pa, self.ext_regen_nm):
             buf[idx] = 0.0
-        self._reset_driveline(soc0, idx, t0[idx])
+        self._reset_driveline(soc0, idx, t0[idx] if tbat0 is None else np.asarray(tbat0, dtype=np.float64))
         # until the first sensor sample the sensors read the initial state, noiseless
         self.meas[idx, K.M_SPEED] = v0
         self.meas[idx, K.M_OMEGA:K.M_OMEGA + 4] = st["omega"][idx]

@@ -65,6 +65,7 @@ LOG_SIGNALS: list[Signal] = [
     Signal("soc_percent", "%", "battery state of charge"),
     Signal("motor_winding_temperature_c", "degC", "traction motor winding temperature"),
     Signal("aux_power_w", "W", "auxiliary load on the battery"),
+    Signal("battery_temperature_c", "degC", "lumped traction battery pack temperature"),
 ]
 
 # Measured signals, as sensors deliver them (noise, quantisation, delay), in vehicle.kernels.MEAS_* order.

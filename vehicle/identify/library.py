@@ -84,12 +84,12 @@ def _scalar(params: PlantParams, key: str) -> float:
 def _absolute(name: str, key: str, lo: float, hi: float, target: str, meaning: str, source: str,
               params: PlantParams, signals: tuple[str, ...], probe: str | None = None) -> Effect:
     """An effect that is one preset parameter, fitted as its absolute value (nominal: the preset's).
-    probe "lo": a limit that acts only below the level a drive reaches; linearised at the preset's value by
-    the secant to the lower bound (a small step there sees no change)."""
+    probe "lo" ("hi"): a limit that acts only beyond the level a drive reaches; linearised at the preset's
+    value by the secant to the lower (upper) bound (a small step there sees no change)."""
     nom = _scalar(params, key)
     lo, hi = min(lo, nom), max(hi, nom)
     return Effect(name=name, kind="plant", target=target, meaning=meaning, source=source,
-                  params=(Param(key, nom, lo, hi, "preset parameter", lo if probe == "lo" else None),),
+                  params=(Param(key, nom, lo, hi, "preset parameter", {"lo": lo, "hi": hi}.get(probe or "")),),
                   deltas=lambda th, d, p, k=key, n=nom: {k: float(th[0]) - n},
                   preset_keys=lambda th, p, k=key: {k: float(th[0])}, signals=signals)
 
@@ -174,6 +174,7 @@ def _bev_effects(params: PlantParams) -> list[Effect]:
                   "power electronics efficiency (constant-efficiency inverter)", "thesis 3.4 / 4.6.3", params,
                   BEV_SIGNALS),
         road["drivetrain_efficiency"], road["regen_lift_off"], road["regen_charge_power_limit"],
+        road["regen_limit_vs_soc"], road["regen_limit_vs_temperature"],
         Effect("battery_current_sensor", "sensor", t,
                "battery current sensor gain and offset: measured I = gain * I + offset",
                "current sensor calibration (BMS shunt / Hall sensor gain and offset error)",
@@ -218,6 +219,14 @@ def _road_load(params: PlantParams, t: str, signals: tuple[str, ...]) -> dict[st
         _absolute("regen_charge_power_limit", "battery.max_charge_c_rate_per_h", 0.5, 5.0, t,
                   "regen power limit through the battery charge current limit", "BMS charge current limit",
                   params, signals, probe="lo"),
+        _absolute("regen_limit_vs_soc", "battery.charge_derate_start_soc_percent", 50.0, 100.0, t,
+                  "the charge (regen) current limit falling from this SOC to zero at the top of the window",
+                  "BMS high-SOC charge derating (BMW i3 owner's handbook 2014: recovery limited with a full battery)",
+                  params, signals, probe="lo"),
+        _absolute("regen_limit_vs_temperature", "battery.charge_derate_per_k", 0.0, 0.2, t,
+                  "the charge (regen) current limit falling per K of pack temperature below the preset's onset",
+                  "BMS cold charge derating against lithium plating (BMW i3 handbook 2014: recovery limited when "
+                  "the battery is cold)", params, signals, probe="hi"),
     ]
     return {e.name: e for e in out}
 

@@ -139,7 +139,7 @@ class Drive:
             value at the window's end for torque_wheel), plus "elapsed_time_s".
         conditions: drive-level conditions (ambient_temperature_c, battery_temperature_c) for library
             effects that depend on them.
-        start: keyword arguments of Plant.reset for this drive (initial SOC, initial temperature).
+        start: keyword arguments of Plant.reset for this drive (initial SOC, initial disc and pack temperatures).
         heating_w, other_aux_w: the scenario-grid parts of the measured auxiliary load (heating, the rest).
         preset_values: dotted preset values the drive's measured conditions fix (MeasuredLog.preset_values:
             the air density, the ambient temperature); an env's own model values take precedence.
@@ -256,6 +256,8 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
             start["initial_soc_percent"] = float(lg.signal("soc_percent")[0])
         if "ambient_temperature_c" in lg.names:
             start["initial_temperature_c"] = amb
+        if params.propulsion_kind == "motor" and "battery_temperature_c" in lg.names:
+            start["initial_battery_temperature_c"] = float(lg.signal("battery_temperature_c")[0])
         cond = {"ambient_temperature_c": amb,
                 "battery_temperature_c": float(np.mean(lg.signal("battery_temperature_c")))
                 if "battery_temperature_c" in lg.names else amb}
@@ -400,11 +402,11 @@ def _run_group(params: PlantParams, drives: Sequence[Drive], specs: Sequence[Env
     plant = Plant(p, n_envs=n)
     starts = [drives[s.drive].start for s in specs]
     kw = {}
-    for name in ("initial_soc_percent", "initial_temperature_c"):
+    ambient = float(np.mean(p.sim.ambient_temperature_c))
+    for name in ("initial_soc_percent", "initial_temperature_c", "initial_battery_temperature_c"):
         if any(name in st for st in starts):
-            default = float(np.mean(p.battery.initial_soc_percent)) if name == "initial_soc_percent" else \
-                float(np.mean(p.sim.ambient_temperature_c))
-            kw[name] = [st.get(name, default) for st in starts]
+            kw[name] = [st.get(name, float(np.mean(p.battery.initial_soc_percent)) if name == "initial_soc_percent"
+                               else st.get("initial_temperature_c", ambient)) for st in starts]
     plant.reset(scen, **kw)
     period = float(drives[specs[0].drive].t_s[1] - drives[specs[0].drive].t_s[0])
     stride = int(round(period / dt))
