@@ -37,11 +37,17 @@ TRUTH = {
     "regen_charge_power_limit": ("battery.max_charge_c_rate_per_h", 0.5, 0.6),
     "battery_current_sensor": ("current_gain", 1.07, 1.10),
     "speed_sensor_gain": ("speed_gain", 1.05, 1.08),
-    # added 2026-12-25 (seeds 13-14, so that seeds 0-12 keep their effects)
+    # added 2026-12-25 (seeds 13-15, so that seeds 0-12 keep their effects)
     "regen_limit_vs_soc": ("battery.charge_derate_start_soc_percent", 52.0, 58.0),
     "regen_limit_vs_temperature": ("battery.charge_derate_per_k", 0.04, 0.06),
+    "regen_fade_speed": ("propulsion.regen_fade_speed_mps", 5.0, 7.0),
 }
-ADDED = ("regen_limit_vs_soc", "regen_limit_vs_temperature")
+ADDED = ("regen_limit_vs_soc", "regen_limit_vs_temperature", "regen_fade_speed")
+# stop-and-go stretches for the fade speed (only a stop shows where the lift-off regen fades out): 30 s ending
+# 5 s after a stop from >= 40 km/h, found in the cycles' speed traces
+STOP_CYCLES = (("udds", 99.9), ("us06", 15.9), ("wltc3a", 960.8), ("udds", 307.9), ("nedc", 1133.9),
+               ("tsdc", 182.9), ("udds", 479.8), ("us06", 467.9), ("wltc3b", 1426.8), ("udds", 740.7),
+               ("wltc3b", 1769.9), ("udds", 594.9))
 # effects of the electric-side library (electric_energy target) that the battery_energy library does not have
 ELECTRIC_TRUTH = {
     "motor_copper_loss": ("motor.winding_resistance_ohm", 0.08, 0.12),
@@ -104,7 +110,7 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list
     amb = np.array(AMBIENT_C[:n_drives]) - winter + rng.uniform(-1.5, 1.5, n_drives)
     scen, heat, ac = [], [], []
     for k in range(n_drives):
-        name, t0 = CYCLES[k % len(CYCLES)]
+        name, t0 = (STOP_CYCLES if effect == "regen_fade_speed" else CYCLES)[k % len(CYCLES)]
         cyc = load_cycle(name, dt_s=0.1)
         i0 = int(t0 / 0.1)
         n = int(SEGMENT_S / 0.1) + 1

@@ -30,7 +30,8 @@ TOLERANCE = {"auxiliary_base_load": 80.0, "auxiliary_load_vs_ambient": 10.0, "he
              "inverter_efficiency": 0.015, "drivetrain_efficiency": 0.015, "regen_lift_off": 0.1,
              "regen_charge_power_limit": 0.1, "battery_current_sensor": 0.015,
              "motor_copper_loss": 0.005, "inverter_conduction_loss": 0.5, "inverter_regen_efficiency": 0.015,
-             "speed_sensor_gain": 0.01, "regen_limit_vs_soc": 2.0, "regen_limit_vs_temperature": 0.006}
+             "speed_sensor_gain": 0.01, "regen_limit_vs_soc": 2.0, "regen_limit_vs_temperature": 0.006,
+             "regen_fade_speed": 0.5}
 
 
 @pytest.fixture(scope="module")

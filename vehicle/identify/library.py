@@ -174,7 +174,7 @@ def _bev_effects(params: PlantParams) -> list[Effect]:
                   "power electronics efficiency (constant-efficiency inverter)", "thesis 3.4 / 4.6.3", params,
                   BEV_SIGNALS),
         road["drivetrain_efficiency"], road["regen_lift_off"], road["regen_charge_power_limit"],
-        road["regen_limit_vs_soc"], road["regen_limit_vs_temperature"],
+        road["regen_limit_vs_soc"], road["regen_limit_vs_temperature"], road["regen_fade_speed"],
         Effect("battery_current_sensor", "sensor", t,
                "battery current sensor gain and offset: measured I = gain * I + offset",
                "current sensor calibration (BMS shunt / Hall sensor gain and offset error)",
@@ -227,6 +227,10 @@ def _road_load(params: PlantParams, t: str, signals: tuple[str, ...]) -> dict[st
                   "the charge (regen) current limit falling per K of pack temperature below the preset's onset",
                   "BMS cold charge derating against lithium plating (BMW i3 handbook 2014: recovery limited when "
                   "the battery is cold)", params, signals, probe="hi"),
+        _absolute("regen_fade_speed", "propulsion.regen_fade_speed_mps", 0.5, 8.0, t,
+                  "the speed below which the lift-off regen fades out (regen vs speed at the low end; the motor's "
+                  "envelope and field weakening set it at the high end)", "one-pedal regen blending to the "
+                  "friction brakes near standstill (bev-compact sources)", params, signals),
     ]
     return {e.name: e for e in out}
 
