@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from identify_checks import injected_fit  # noqa: E402
 from identify_synth import ELECTRIC_TRUTH, TRUTH, effect_of_seed, make_drives  # noqa: E402
 
 from vehicle.identify import calibrate, calibrate_many, calibrate_stages, stages_json  # noqa: E402
@@ -55,17 +56,8 @@ def hidden(bev):
 @pytest.mark.parametrize("seed", range(len(TRUTH)))
 def test_hidden_effect_named_fitted_and_cut(hidden, seed):
     truth, j = hidden[seed]
-    assert j["findings"], f"seed {seed}: {truth} not found; candidates {j['candidates']}"
-    top = j["findings"][0]["effect"]
-    partners = {n for pair in j["not_separable"] for n in pair if top in pair}
-    assert top == truth["effect"] or truth["effect"] in partners, (seed, truth, top, j["not_separable"])
-    before = j["baseline"]["median_held_out_error"]
-    after = j["final"]["median_held_out_error"]
-    assert after <= 0.4 * before, (seed, truth, before, after)  # held-out error cut by >= 60 %
-    # the injected effect's own fit (the top finding's, or its row when it is the pick's not-separable partner)
-    # estimates the parameter (auxiliary_base_load: the change the generator added)
-    params = (j["findings"][0]["parameters"] if top == truth["effect"] else
-              next(c["parameters"] for c in j["candidates"] if c["effect"] == truth["effect"]))
+    params = injected_fit(truth, j, seed)
+    # the injected effect's own fit estimates the parameter (auxiliary_base_load: the change the generator added)
     assert abs(params[0]["value"] - truth["value"]) <= TOLERANCE[truth["effect"]], (seed, truth, params[0])
 
 
@@ -107,14 +99,8 @@ def test_electric_side_alone_finds_each_of_its_effects_exactly(bev):
               for lg in logs] if truth["effect"] == "speed_sensor_gain" else logs, truth) for logs, truth in made]
     res = [r.as_json() for r in calibrate_many(bev, [m[0] for m in made], target="electric_energy")]
     for (_, truth), j in zip(made[:len(cases)], res[:len(cases)], strict=True):
-        assert j["findings"], (truth, j["candidates"])
-        top = j["findings"][0]["effect"]
-        partners = {n for pair in j["not_separable"] for n in pair if top in pair}
-        assert top == truth["effect"] or truth["effect"] in partners, (truth, top, j["not_separable"])
-        params = (j["findings"][0]["parameters"] if top == truth["effect"] else
-                  next(c["parameters"] for c in j["candidates"] if c["effect"] == truth["effect"]))
+        params = injected_fit(truth, j)
         assert abs(params[0]["value"] - truth["value"]) <= TOLERANCE[truth["effect"]], (truth, params[0])
-        assert j["final"]["median_held_out_error"] <= 0.4 * j["baseline"]["median_held_out_error"], (truth, j["final"])
     for j in res[len(cases):]:
         assert j["findings"] == [] and j["baseline"]["median_held_out_error"] < 0.5, j
 

@@ -14,6 +14,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 from identify_battery_synth import TRUTH, effect_of_seed, make_battery_drives  # noqa: E402
+from identify_checks import injected_fit  # noqa: E402
 
 from vehicle import driveline as D  # noqa: E402
 from vehicle.identify import calibrate_many  # noqa: E402
@@ -50,13 +51,7 @@ def hidden(bev):
 @pytest.mark.parametrize("seed", range(len(TRUTH)))
 def test_hidden_battery_effect_named_fitted_and_cut(hidden, seed):
     truth, j = hidden[seed]
-    assert j["findings"], (truth, j["candidates"])
-    top = j["findings"][0]["effect"]
-    partners = {n for pair in j["not_separable"] for n in pair if top in pair}
-    assert top == truth["effect"] or truth["effect"] in partners, (truth, top, j["not_separable"])
-    assert j["final"]["median_held_out_error"] <= 0.4 * j["baseline"]["median_held_out_error"], (truth, j["final"])
-    params = (j["findings"][0]["parameters"] if top == truth["effect"] else
-              next(c["parameters"] for c in j["candidates"] if c["effect"] == truth["effect"]))
+    params = injected_fit(truth, j, seed)
     assert abs(params[0]["value"] - truth["value"]) <= TOLERANCE[truth["effect"]], (truth, params[0])
     assert params[0]["ci"][0] - TOLERANCE[truth["effect"]] <= truth["value"] <= params[0]["ci"][1] \
         + TOLERANCE[truth["effect"]], (truth, params[0])

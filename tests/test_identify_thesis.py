@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from identify_checks import injected_fit  # noqa: E402
 from identify_thesis_synth import (  # noqa: E402
     DISC_EFFECTS,
     OEM_EFFECTS,
@@ -165,14 +166,7 @@ def test_rig_generator_covers_the_brake_library(thesis_car):
 @pytest.mark.parametrize("seed", range(len(RIG_EFFECTS) + len(OEM_EFFECTS)))
 def test_hidden_rig_effect_named_fitted_and_cut(rig, seed):
     truth, j = rig[seed]
-    assert j["findings"], f"seed {seed}: {truth} not found; candidates {j['candidates']}"
-    top = j["findings"][0]
-    partners = {n for pair in j["not_separable"] for n in pair if top["effect"] in pair}
-    assert top["effect"] == truth["effect"] or truth["effect"] in partners, (seed, truth, top["effect"])
-    before, after = j["baseline"]["median_held_out_error"], j["final"]["median_held_out_error"]
-    assert after <= 0.4 * before, (seed, truth, before, after)  # held-out error cut by >= 60 %
-    params = (top["parameters"] if top["effect"] == truth["effect"] else
-              next(c["parameters"] for c in j["candidates"] if c["effect"] == truth["effect"]))
+    params = injected_fit(truth, j, seed)
     fitted = {q["name"]: q["value"] for q in params}
     for name, value in truth["values"].items():
         assert abs(fitted[name] - value) <= RIG_TOLERANCE[name], (seed, name, fitted[name], value)

@@ -445,14 +445,22 @@ def _ocv(soc, p, soc_table, ocv_table):
     return p.cells_in_series * (cell + corr)
 
 
+@nb.njit(cache=True)
+def _ocv_each(records, soc, soc_table, ocv_table, out):
+    for k in range(soc.shape[0]):
+        out[k] = _ocv(soc[k], records[k], soc_table, ocv_table)
+
+
 def pack_ocv_v(records: np.ndarray, soc_percent: Any, soc_table_percent: np.ndarray,
                cell_ocv_table_v: np.ndarray) -> np.ndarray:
-    """Pack OCV (V) at these SOCs, numpy form of the kernels' _ocv: records BATTERY_PARAM_DTYPE (one or per
-    SOC), the cell table (SOC %, V)."""
-    soc = np.asarray(soc_percent, dtype=np.float64)
-    cell = np.interp(soc, soc_table_percent, cell_ocv_table_v)
-    corr = records["ocv_offset_cell_v"] + records["ocv_slope_cell_v_per_percent"] * (soc - OCV_CORRECTION_PIVOT_PERCENT)
-    return records["cells_in_series"] * (cell + corr)
+    """Pack OCV (V) at these SOCs by the kernels' own _ocv: records BATTERY_PARAM_DTYPE (one, or one per env
+    broadcast against the SOCs), the cell table (SOC %, V); the broadcast shape of records and SOCs."""
+    rec = np.asarray(records).reshape(-1)
+    idx, soc = np.broadcast_arrays(np.arange(rec.size), np.asarray(soc_percent, dtype=np.float64))
+    out = np.empty(soc.size)
+    _ocv_each(rec[idx.ravel()], soc.ravel().copy(), np.ascontiguousarray(soc_table_percent,
+              dtype=np.float64), np.ascontiguousarray(cell_ocv_table_v, dtype=np.float64), out)
+    return out.reshape(soc.shape)
 
 
 @nb.njit(cache=True)
@@ -555,7 +563,7 @@ def battery_step_env(p, s, soc_table, ocv_table, power_request_w, dt_s, ambient_
     s.capacity_ah = p.capacity_ah * max(1.0 - p.capacity_fade_per_cycle * s.equivalent_full_cycles,
                                         CAPACITY_FLOOR_FRACTION)
     s.polarisation_voltage_v = v1_end
-    # lumped pack temperature, C dT/dt = I^2 R - G (T - T_amb), integrated exactly over the step (stable for any dt)
+    # lumped pack temperature, C dT/dt = I^2 R + V1^2 / R1 - G (T - T_amb), exact over the step (stable for any dt)
     heat_w, g, c = cur * cur * r + (v1_mean * v1_mean / r1 if r1 > 0.0 else 0.0), p.thermal_conductance_w_per_k, \
         p.heat_capacity_j_per_k
     if g > 0.0:
@@ -571,14 +579,16 @@ def battery_step(bp, bs, soc_table_percent, cell_ocv_table_v, power_request_w, d
     """Terminal power request -> current (V = OCV - I R(T)), limits, coulomb counting, fade, pack temperature
     (thesis 3.3, 4.7).
 
-    Current solves (OCV - I R) I = P (discharge positive), or sits at the maximum-power point when P is
-    beyond it, then is clamped to the C-rate and SOC-window limits, so the SOC stays inside the window.
-    SOC -= I dt / (36 Q) with Q in Ah and SOC in %. Energies over the step use the step-mean OCV
-    (trapezoid): chemical += OCV I dt, resistive loss += I^2 R dt, terminal += (OCV - I R) I dt, so terminal
-    = chemical - loss exactly. Capacity fades linearly in equivalent full cycles = throughput Ah / (2 Q_i);
+    Current solves (OCV - V1 - I R) I = P (discharge positive; V1 the RC branch's voltage at the step's
+    start), or sits at the maximum-power point when P is beyond it, then is clamped to the C-rate (derated:
+    charge_derating) and SOC-window limits, so the SOC stays inside the window. SOC -= I dt / (36 Q) with Q in
+    Ah and SOC in %. Energies over the step use the step-mean OCV (trapezoid) and V1: chemical += OCV I dt,
+    resistive loss += (I^2 R + V1 I) dt, terminal += (OCV - I R - V1) I dt, so terminal = chemical - loss
+    exactly. Capacity fades linearly in equivalent full cycles = throughput Ah / (2 Q_i);
     the SOC (a fraction of the present capacity) is kept as the capacity fades. The limits in `bs` are then
     refreshed for the next step of the same dt_s. R(T) is battery_resistance_ohm at the pack temperature, which
-    follows I^2 R heating and the conductance to ambient_temperature_c (per env). Updates `bs` in place.
+    follows I^2 R + V1^2 / R1 heating and the conductance to ambient_temperature_c (per env). Updates `bs` in
+    place.
     """
     for i in nb.prange(bp.shape[0]):
         battery_step_env(bp[i], bs[i], soc_table_percent, cell_ocv_table_v, power_request_w[i], dt_s,

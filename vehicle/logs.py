@@ -217,6 +217,19 @@ class MeasuredLog:
             out["sim.ambient_temperature_c"] = t
         return out
 
+    def start_state(self, electric: bool) -> dict[str, float]:
+        """Keyword arguments of Plant.reset that start a replay of this log where it started, each where the
+        log has it: the mean ambient (initial_temperature_c: discs and motor) and, for a battery-electric car,
+        the first SOC and the first pack temperature (initial_soc_percent, initial_battery_temperature_c)."""
+        out: dict[str, float] = {}
+        if electric and "soc_percent" in self.signals:
+            out["initial_soc_percent"] = float(self.signals["soc_percent"][0])
+        if "ambient_temperature_c" in self.signals:
+            out["initial_temperature_c"] = float(np.mean(self.signals["ambient_temperature_c"]))
+        if electric and "battery_temperature_c" in self.signals:
+            out["initial_battery_temperature_c"] = float(self.signals["battery_temperature_c"][0])
+        return out
+
     def drive_conditions(self) -> dict[str, float]:
         """What the drive was measured in, for its episodes in an environment (regen_env.scenarios.Drive):
         preset_values() (the air density, the mean ambient temperature) and the first SOC

@@ -451,7 +451,7 @@ class BatteryParams(_Validated):
     resistance_reference_temperature_c: Scalar = _f(-40.0, 80.0, "T_ref: the temperature at which the resistance "
                                                                  "is internal_resistance_ohm", default=25.0)
     heat_capacity_j_per_k: Scalar = _f(1.0, 1.0e7, "pack heat capacity C of the lumped thermal model "
-                                                   "C dT/dt = I^2 R(T) - G (T - T_ambient)", default=2.0e5)
+                                                   "C dT/dt = I^2 R(T) + V1^2 / R1 - G (T - T_ambient)", default=2.0e5)
     thermal_conductance_w_per_k: Scalar = _f(0.0, 1.0e4, "G: heat flow from the pack to the ambient per K",
                                              default=30.0)
 

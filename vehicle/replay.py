@@ -85,15 +85,10 @@ def replay(params: PlantParams, logs: MeasuredLog | Sequence[MeasuredLog], dt_s:
     electric = _is_electric(params)
     out = []
     for lg in tqdm(logs, desc="replay", disable=not progress):
-        kwargs = {}
-        if electric and "soc_percent" in lg.names:
-            kwargs["initial_soc_percent"] = float(lg.signal("soc_percent")[0])
-        if "ambient_temperature_c" in lg.names:
-            kwargs["initial_temperature_c"] = float(np.mean(lg.signal("ambient_temperature_c")))
         sc = lg.to_scenario(dt_s, heating=heating)
         fixed = lg.preset_values(air=air_from_log, ambient=ambient_from_log)
         p = params.replace(**fixed) if fixed else params
-        res = simulate(p, sc, log_period_s=0.1, duration_s=sc.duration_s, **kwargs)
+        res = simulate(p, sc, log_period_s=0.1, duration_s=sc.duration_s, **lg.start_state(electric))
         out.append(_compare(lg, res, 0, electric, float(np.mean(p.chassis.air_density_kg_m3))))
     return out
 

@@ -118,14 +118,16 @@ def simulate(params: PlantParams, scenario: Scenario | Sequence[Scenario], n_env
              road: str | Sequence = "dry", log_period_s: float = 0.05, seed: int = 0,
              seeds: Sequence[int] | None = None, duration_s: float | None = None, progress: bool = False,
              initial_temperature_c: float | Sequence[float] | None = None,
-             initial_soc_percent: float | Sequence[float] | None = None) -> SimResult:
+             initial_soc_percent: float | Sequence[float] | None = None,
+             initial_battery_temperature_c: float | Sequence[float] | None = None) -> SimResult:
     """Run the plant over the scenario(s) to their end (or duration_s) and return the logged signals.
 
-    initial_soc_percent: battery-electric cars only (default: the preset's battery.initial_soc_percent).
+    initial_soc_percent, initial_battery_temperature_c: battery-electric cars only (defaults: the preset's
+    battery.initial_soc_percent; the initial temperature). Plant.reset has the rest.
     """
     plant = Plant(params, n_envs=n_envs, seed=seed, seeds=seeds)
     plant.reset(scenario, road=road, initial_temperature_c=initial_temperature_c,
-                initial_soc_percent=initial_soc_percent)
+                initial_soc_percent=initial_soc_percent, initial_battery_temperature_c=initial_battery_temperature_c)
     dt = plant.dt_s
     if not (math.isfinite(log_period_s) and log_period_s >= dt):
         raise ValueError(f"log_period_s = {log_period_s!r}: expected at least the physics step {dt} s")

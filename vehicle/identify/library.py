@@ -111,8 +111,6 @@ def _battery_voltage_effects(params: PlantParams) -> list[Effect]:
     t = "battery_voltage"
     r = _scalar(params, "battery.internal_resistance_ohm")
     q = _scalar(params, "battery.capacity_ah")
-    ocv_keys = ("battery.ocv_offset_cell_v", "battery.ocv_slope_cell_v_per_percent")
-    ocv_nom = [_scalar(params, k) for k in ocv_keys]
     return [
         _absolute("battery_resistance", "battery.internal_resistance_ohm", 0.3 * r, 3.0 * r, t,
                   "the pack's internal resistance at its reference temperature (V = OCV - I R)",
@@ -124,14 +122,13 @@ def _battery_voltage_effects(params: PlantParams) -> list[Effect]:
                        "Waag, Kaebitz, Sauer 2013 (Applied Energy 102): Li-ion impedance vs temperature, Arrhenius",
                        (("battery.resistance_activation_energy_j_per_mol", 0.0, 80000.0),
                         ("battery.internal_resistance_ohm", 0.3 * r, 3.0 * r)), VOLTAGE_SIGNALS),
-        Effect("battery_ocv_curve", "plant", t,
-               "the cells' open-circuit curve off the preset's table: an offset and a tilt about 50 % SOC",
-               "the preset's OCV table is a representative NMC curve, not this pack's (bev-compact sources)",
-               (Param(ocv_keys[0], ocv_nom[0], -0.5, 0.5, "V per cell"),
-                Param(ocv_keys[1], ocv_nom[1], -0.01, 0.01, "V per cell per % SOC")),
-               deltas=lambda th, d, p: {k: float(v) - n for k, v, n in zip(ocv_keys, th, ocv_nom, strict=True)},
-               preset_keys=lambda th, p: {k: float(v) for k, v in zip(ocv_keys, th, strict=True)},
-               signals=VOLTAGE_SIGNALS),
+        _preset_vector("battery_ocv_curve", params, t,
+                       "the cells' open-circuit curve off the preset's table: an offset (V per cell) and a tilt "
+                       "about 50 % SOC (V per cell per %)",
+                       "the preset's OCV table is a representative NMC curve, not this pack's (bev-compact sources)",
+                       (("battery.ocv_offset_cell_v", -0.5, 0.5),
+                        ("battery.ocv_slope_cell_v_per_percent", -0.01, 0.01)),
+                       VOLTAGE_SIGNALS),
         _absolute("battery_polarisation", "battery.polarisation_resistance_ohm", 0.0, 3.0 * r, t,
                   "a voltage that builds and decays with the current (diffusion, charge transfer): the resistance "
                   "R1 of a first-order RC branch at the preset's time constant",
@@ -140,7 +137,6 @@ def _battery_voltage_effects(params: PlantParams) -> list[Effect]:
         _absolute("battery_capacity", "battery.capacity_ah", 0.7 * q, 1.3 * q, t,
                   "the capacity the SOC (and so the OCV) follows as charge flows", "coulomb counting, thesis 3.3",
                   params, VOLTAGE_SIGNALS)]
-
 
 
 def _bev_effects(params: PlantParams) -> list[Effect]:

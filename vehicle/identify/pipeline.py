@@ -130,8 +130,7 @@ def _evidence(lin: F.Linear, drives: Sequence[Drive], base_res: list[np.ndarray]
 def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | None = None,
               candidates: str | Sequence[str] = "all", folds: int | None = None,
               train: Sequence[str] | None = None, heating: str = "can", air_from_log: bool = True,
-              ambient_from_log: bool = True,
-              progress: bool = False,
+              ambient_from_log: bool = True, progress: bool = False,
               max_effects: int = MAX_EFFECTS, seed: int = 0) -> CalibrationResult:
     """Run the pipeline on measured logs with a nominal preset.
 
@@ -157,8 +156,7 @@ def calibrate(params: PlantParams, logs: Sequence[MeasuredLog], target: str | No
 def calibrate_many(params: PlantParams, log_sets: Sequence[Sequence[MeasuredLog]], target: str | None = None,
                    candidates: str | Sequence[str] = "all", folds: int | None = None,
                    train: Sequence[str] | None = None, heating: str = "can", air_from_log: bool = True,
-              ambient_from_log: bool = True,
-              progress: bool = False,
+                   ambient_from_log: bool = True, progress: bool = False,
                    max_effects: int = MAX_EFFECTS, seed: int = 0) -> list[CalibrationResult]:
     """`calibrate` of several independent sets of logs (each set selected, fitted and scored on its own; the
     arguments as there, `train` naming drives of every set), with the screening runs of all sets batched into
@@ -195,8 +193,7 @@ def stage_params(params: PlantParams, res: CalibrationResult) -> PlantParams:
 def calibrate_stages(params: PlantParams, logs: Sequence[MeasuredLog], targets: Sequence[str],
                      candidates: str | Sequence[str] = "all", folds: int | None = None,
                      train: Sequence[str] | None = None, heating: str = "can", air_from_log: bool = True,
-              ambient_from_log: bool = True,
-              progress: bool = False,
+                     ambient_from_log: bool = True, progress: bool = False,
                      max_effects: int = MAX_EFFECTS, seed: int = 0) -> list[CalibrationResult]:
     """`calibrate` target by target, each stage starting from the model the stages before it extended.
 

@@ -251,13 +251,7 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
             measured = sum(signals[n] for n in TORQUE_WHEEL if n in signals)
         else:  # disc_temperature: the mean rise above ambient of the corners the log has
             measured = np.mean([signals[n] for n in DISC_TEMPERATURE if n in signals], axis=0) - amb
-        start: dict[str, float] = {}
-        if params.propulsion_kind == "motor" and "soc_percent" in lg.names:
-            start["initial_soc_percent"] = float(lg.signal("soc_percent")[0])
-        if "ambient_temperature_c" in lg.names:
-            start["initial_temperature_c"] = amb
-        if params.propulsion_kind == "motor" and "battery_temperature_c" in lg.names:
-            start["initial_battery_temperature_c"] = float(lg.signal("battery_temperature_c")[0])
+        start = lg.start_state(electric=params.propulsion_kind == "motor")
         cond = {"ambient_temperature_c": amb,
                 "battery_temperature_c": float(np.mean(lg.signal("battery_temperature_c")))
                 if "battery_temperature_c" in lg.names else amb}
