@@ -747,6 +747,108 @@ class PanicRampOut(_Wrapper):
         return _finish(a * self.scale[:, None])
 
 
+# the rear axle's adhesion utilisation the "+rear-cap" layer allows: chosen on the training suites
+# (train-driving, train-flat-driving; docs/training.md "A cap on the rear axle's adhesion"), where 0.08 keeps
+# speed-gain-0.06's peak rear slip below proportional-0.4's (0.0160 against 0.0170) and 0.12 does not (0.0180)
+REAR_CAP_DEFAULT_UTILISATION = 0.08
+
+
+class RearAdhesionLimit:
+    """Thesis 2.2 / UN R13-H Annex 5: limit added regen on the rear axle to a share of the rear's load.
+
+    Description:
+        An action filter (bind, then limit). With the motors on the rear axle, the driver's rear friction
+        torque (the chain's four-corner OEM estimate split by the circuit pressures and the calipers' gains,
+        thesis Eq 3.1, equal pad friction front and rear assumed) and the requested regen together may use at
+        most `max_utilisation` of the rear's load, m g (1 - psi_f(z)) with the load transfer at the
+        accelerometer's braking rate z (regen_env.reward.front_load_share, the R13 term's): the request is
+        scaled down, all motors alike, to (max_utilisation x load x r - rear friction torque). So regen adds
+        nothing where the driver already brakes the rear hard and little where the rear is lightly loaded; a
+        car's own one-pedal regen (not in the request, which is additive) is the car's and is not counted.
+        With the motors on the front axle the request passes unchanged (front regen lowers the rear's share).
+
+    Arguments:
+        max_utilisation: the rear axle's adhesion utilisation (brake force / normal load) the driver's rear
+            friction and the added regen may reach together (> 0 and <= 1).
+    """
+
+    def __init__(self, max_utilisation: float = REAR_CAP_DEFAULT_UTILISATION) -> None:
+        self.max_utilisation = check_number("max_utilisation", max_utilisation, gt=0.0, le=1.0)
+        self.spec: ControlSpec | None = None
+
+    def bind(self, spec: ControlSpec, n_envs: int) -> RearAdhesionLimit:
+        """Check the spec carries the chassis and caliper figures the cap needs; returns self."""
+        n_envs = check_spec(spec, n_envs)
+        if spec.regen_axle not in ("front", "rear"):
+            raise ValueError(f"spec.regen_axle = {spec.regen_axle!r}: expected 'front' or 'rear' (the rear cap must "
+                             "know which axle the motors brake)")
+        self.active = spec.regen_axle == "rear"
+        if self.active:
+            check_number("spec.wheelbase_m", spec.wheelbase_m, gt=0.0)
+            check_number("spec.cg_height_m", spec.cg_height_m, ge=0.0)
+            check_number("spec.front_static_load_fraction", spec.front_static_load_fraction, gt=0.0, lt=1.0)
+            check_number("spec.gravity_mps2", spec.gravity_mps2, gt=0.0)
+            for ax, g in zip(("front", "rear"), spec.oem_brake_gain_m3, strict=True):
+                check_number(f"spec.oem_brake_gain_m3 ({ax})", g, gt=0.0)
+        cols = ["oem_brake_torque_nm", "oem_pressure_front_pa", "oem_pressure_rear_pa", "longitudinal_accel_mps2"]
+        self._cols = [spec.index(c) for c in cols]
+        self._peak = np.asarray(spec.peak_wheel_torque_nm, dtype=np.float64)
+        self.spec, self.n_envs = spec, n_envs
+        return self
+
+    def limit(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """(n_envs, n_motors) actions in [0, 1] of peak torque, scaled down where the rear friction and they
+        would use more than max_utilisation of the rear axle's load (a new array)."""
+        from regen_env.reward import front_load_share
+
+        if self.spec is None:
+            raise RuntimeError("RearAdhesionLimit.limit() before bind(spec, n_envs)")
+        a = _finish(np.array(action, dtype=np.float64).reshape(self.n_envs, -1))
+        if not self.active:
+            return a
+        sp = self.spec
+        x = np.nan_to_num(np.asarray(obs, dtype=np.float64)[:, self._cols], nan=0.0)
+        t_oem, p_f, p_r, accel = np.maximum(x[:, 0], 0.0), np.maximum(x[:, 1], 0.0), np.maximum(x[:, 2], 0.0), x[:, 3]
+        g_f, g_r = sp.oem_brake_gain_m3
+        den = g_f * p_f + g_r * p_r
+        t_rear = t_oem * np.divide(g_r * p_r, den, out=np.zeros_like(den), where=den > 0.0)
+        z = np.maximum(-accel, 0.0) / sp.gravity_mps2
+        load_n = sp.vehicle_mass_kg * sp.gravity_mps2 * (
+            1.0 - front_load_share(z, sp.front_static_load_fraction, sp.cg_height_m, sp.wheelbase_m))
+        room = np.maximum(self.max_utilisation * load_n * sp.wheel_radius_m - t_rear, 0.0)
+        asked = a @ self._peak
+        scale = np.minimum(np.divide(room, asked, out=np.ones_like(asked), where=asked > 0.0), 1.0)
+        return a * scale[:, None]
+
+
+class RearAdhesionCap(_Wrapper):
+    """The inner strategy under a cap on the rear axle's adhesion utilisation ("+rear-cap").
+
+    Description:
+        Passes the inner action through RearAdhesionLimit: on a car whose motors brake the rear axle, the
+        request is scaled down wherever it and the driver's rear friction would use more than
+        `max_utilisation` of the rear's load (with the load transfer); on a front-driven car it passes
+        unchanged. A safety layer in the manner of "+slip", but feed-forward: it acts before the rear wheels
+        slip, from the pressures and the accelerometer, where "+slip" ramps out once they do.
+
+    Arguments:
+        policy: the inner strategy.
+        max_utilisation: the rear axle's utilisation regen may raise it to (> 0 and <= 1).
+    """
+
+    suffix = "+rear-cap"
+
+    def __init__(self, policy: Policy, max_utilisation: float = REAR_CAP_DEFAULT_UTILISATION) -> None:
+        super().__init__(policy)
+        self.cap = RearAdhesionLimit(max_utilisation)
+
+    def _init_state(self) -> None:
+        self.cap.bind(self.spec, self.n_envs)
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        return self.cap.limit(obs, self.inner.act(obs))
+
+
 # ---------------------------------------------------------------------------------------------------------
 # registry
 
@@ -770,7 +872,7 @@ baselines leave them out."""
 
 _WRAPPERS: dict[str, Callable[[Policy], Policy]] = {"slip": SlipRampOut, "panic": PanicRampOut,
                                                     "no-throttle": WithheldUnderThrottle, "braking-only": BrakingOnly,
-                                                    "lift-off-only": LiftOffOnly}
+                                                    "lift-off-only": LiftOffOnly, "rear-cap": RearAdhesionCap}
 # name patterns with one number: (pattern, class, what the number must be)
 _PARAMETRISED = ((re.compile(r"proportional-(.+)"), ProportionalRegen,
                   "the gain of 'proportional-<k>' must be a finite number >= 0"),
@@ -824,8 +926,8 @@ def make_baseline(name: str) -> Policy:
         "constant-<level>" for any level in [0, 1], "coast-<decel>" (CoastRegen at decel_mps2 > 0; "coast" is
         0.6 m/s^2), "retarder-<c>" (RetarderRegen, c in 1/s), "speed-gain-<c>" (SpeedGainRegen, c in s/m),
         and the wrapper suffixes "+slip" (SlipRampOut), "+panic"
-        (PanicRampOut), "+no-throttle" (WithheldUnderThrottle), "+braking-only" (BrakingOnly) and
-        "+lift-off-only" (LiftOffOnly), applied
+        (PanicRampOut), "+no-throttle" (WithheldUnderThrottle), "+braking-only" (BrakingOnly),
+        "+lift-off-only" (LiftOffOnly) and "+rear-cap" (RearAdhesionCap), applied
         left to right, so "proportional-0.3+slip+panic" is PanicRampOut(SlipRampOut(ProportionalRegen(0.3))).
         A policy's name given back to make_baseline builds the same strategy (with default wrapper settings).
         Trained models ("sb3:PATH", "zoo:NAME") are agents.make_policy's (agents.registry).

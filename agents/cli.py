@@ -155,6 +155,7 @@ def _cmd_pareto(a: argparse.Namespace) -> int:
                      coast_decels=_floats("--coast-decels", a.coast_decels),
                      retarders=_floats("--retarders", a.retarders),
                      speed_gains=_floats("--speed-gains", a.speed_gains),
+                     rear_capped_speed_gains=_floats("--rear-capped-speed-gains", a.rear_capped_speed_gains),
                      runs=[r for r in (a.runs or "").split(",") if r.strip()],
                      conditions=a.conditions == "measured")
     if a.json:
@@ -171,6 +172,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         DEFAULT_COAST_DECELS_MPS2,
         DEFAULT_ENERGY_METRIC,
         DEFAULT_FEEL_METRIC,
+        DEFAULT_REAR_CAPPED_SPEED_GAINS_S_PER_M,
         DEFAULT_RETARDERS_PER_S,
         DEFAULT_SPEED_GAINS_S_PER_M,
     )
@@ -220,6 +222,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="retarder decelerations per speed (1/s) of the baseline sweep ('' for none)")
     p.add_argument("--speed-gains", default=",".join(f"{c:g}" for c in DEFAULT_SPEED_GAINS_S_PER_M),
                    help="proportional gains per speed (s/m) of the baseline sweep ('' for none)")
+    p.add_argument("--rear-capped-speed-gains",
+                   default=",".join(f"{c:g}" for c in DEFAULT_REAR_CAPPED_SPEED_GAINS_S_PER_M),
+                   help="gains per speed (s/m) of the speed-gain sweep under the rear-axle cap, "
+                        "speed-gain-<c>+rear-cap, on a car whose motors brake the rear axle ('' for none)")
     p.add_argument("--runs", default=None, metavar="RUN_DIR,...",
                    help="earlier `regen train` runs of --car to score beside the rest (points run:<dir name>)")
     p.add_argument("--feel-metric", default=DEFAULT_FEEL_METRIC,

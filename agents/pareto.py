@@ -38,6 +38,9 @@ DEFAULT_RETARDERS_PER_S = (0.005, 0.01, 0.015, 0.02, 0.03)
 # the same argument at the driver's braking (agents.baselines.SpeedGainRegen): regen only where the friction
 # brakes act, so a rear-driven car never brakes the rear axle alone
 DEFAULT_SPEED_GAINS_S_PER_M = (0.01, 0.02, 0.04, 0.06)
+# the speed-gain sweep under the rear-axle adhesion cap ("+rear-cap"), on cars whose motors brake the rear
+# axle only: there the uncapped sweep raises the peak rear slip above proportional-0.4's (docs/training.md)
+DEFAULT_REAR_CAPPED_SPEED_GAINS_S_PER_M = (0.04, 0.06, 0.08, 0.1)
 
 
 # ------------------------------------------------------------------------------------------ fronts
@@ -232,15 +235,25 @@ class ParetoResult:
 
 def baseline_policies(gains: Sequence[float], coast_decels: Sequence[float] = DEFAULT_COAST_DECELS_MPS2,
                       retarders: Sequence[float] = DEFAULT_RETARDERS_PER_S,
-                      speed_gains: Sequence[float] = DEFAULT_SPEED_GAINS_S_PER_M) -> list[str]:
-    """no-regen, the proportional sweep, the speed-gain sweep, the coast sweep ("coast" is 0.6 m/s^2), the
-    retarder sweep, coast released at the brake pedal (the trivial strategy that a feel axis blind to lift-off
-    rated perfect) and speed-scheduled."""
-    from agents.baselines import CoastRegen, RetarderRegen, SpeedGainRegen
+                      speed_gains: Sequence[float] = DEFAULT_SPEED_GAINS_S_PER_M,
+                      rear_capped_speed_gains: Sequence[float] = ()) -> list[str]:
+    """no-regen, the proportional sweep, the speed-gain sweep, the speed-gain sweep under the rear-axle
+    adhesion cap ("speed-gain-<c>+rear-cap"), the coast sweep ("coast" is 0.6 m/s^2), the retarder sweep, coast
+    released at the brake pedal (the trivial strategy that a feel axis blind to lift-off rated perfect) and
+    speed-scheduled."""
+    from agents.baselines import CoastRegen, RearAdhesionCap, RetarderRegen, SpeedGainRegen
 
     return ["no-regen", *(f"proportional-{k:g}" for k in gains), *(SpeedGainRegen(c).name for c in speed_gains),
+            *(SpeedGainRegen(c).name + RearAdhesionCap.suffix for c in rear_capped_speed_gains),
             *(CoastRegen(d).name for d in coast_decels), *(RetarderRegen(c).name for c in retarders),
             "coast+lift-off-only", "speed-scheduled"]
+
+
+def brakes_rear_axle(car: str) -> bool:
+    """Whether the car's motors brake the rear axle (its chain layout rwd1 / rwd2, thesis 4.8)."""
+    from regen_env.core import car_setup
+
+    return car_setup(car).chain.layout.startswith("rwd")
 
 
 def score(summary: list[dict], kinds: dict[str, str], feel_metric: str, energy_metric: str) -> tuple[list, dict, dict]:
@@ -360,9 +373,12 @@ def run_pareto(car: str = "saab-93-ehb", suite: str | Sequence = "held-out",
                coast_decels: Sequence[float] = DEFAULT_COAST_DECELS_MPS2,
                retarders: Sequence[float] = DEFAULT_RETARDERS_PER_S,
                speed_gains: Sequence[float] = DEFAULT_SPEED_GAINS_S_PER_M,
-               runs: Sequence[str | Path] = (), conditions: bool = True) -> ParetoResult:
+               runs: Sequence[str | Path] = (), conditions: bool = True,
+               rear_capped_speed_gains: Sequence[float] = DEFAULT_REAR_CAPPED_SPEED_GAINS_S_PER_M) -> ParetoResult:
     """Train the weight sweep, evaluate it with the zoo, the baselines and any earlier `regen train` runs
-    (`runs`: their directories, points named `run:<directory name>`) on the suite, score and plot.
+    (`runs`: their directories, points named `run:<directory name>`) on the suite, score and plot. The
+    rear-capped speed-gain sweep joins the baselines on a car whose motors brake the rear axle only (on a
+    front-driven car the cap passes every request: the same points as the speed-gain sweep).
     conditions: measured logs' drives in their logged conditions (load_drives), else in the preset's."""
     from agents.modelzoo import zoo_model_for
     from agents.train import ENV_IDS
@@ -376,7 +392,9 @@ def run_pareto(car: str = "saab-93-ehb", suite: str | Sequence = "held-out",
     for flag, levels, zero_ok, what in (("--gains", gains, True, "a gain >= 0"),
                                         ("--coast-decels", coast_decels, False, "a deceleration > 0 (m/s^2)"),
                                         ("--retarders", retarders, False, "a deceleration per speed > 0 (1/s)"),
-                                        ("--speed-gains", speed_gains, False, "a gain per speed > 0 (s/m)")):
+                                        ("--speed-gains", speed_gains, False, "a gain per speed > 0 (s/m)"),
+                                        ("--rear-capped-speed-gains", rear_capped_speed_gains, False,
+                                         "a gain per speed > 0 (s/m)")):
         for x in levels:
             if not (math.isfinite(x) and (x > 0 or (zero_ok and x == 0))):
                 raise ValueError(f"{flag}: {x!r} is not {what}")
@@ -412,7 +430,8 @@ def run_pareto(car: str = "saab-93-ehb", suite: str | Sequence = "held-out",
         policies.append(p)
         kinds[z] = "zoo"
         periods.append(p.meta.get("control_period_s"))
-    for b in baseline_policies(gains, coast_decels, retarders, speed_gains):
+    capped = rear_capped_speed_gains if brakes_rear_axle(car) else ()
+    for b in baseline_policies(gains, coast_decels, retarders, speed_gains, capped):
         policies.append(b)
         kinds[b] = "baseline"
     if control_period_s is None:

@@ -23,6 +23,11 @@ class ControlSpec:
         pedal_travel_max_m: full brake pedal travel.
         control_period_s: time between two actions.
         car: the car's preset name (PlantParams.name; "" where unknown): a trained model checks it.
+        regen_axle: the axle the motors brake, "front" or "rear" ("" where unknown).
+        cg_height_m, wheelbase_m, front_static_load_fraction: the chassis' load transfer (0 where unknown).
+        oem_brake_gain_m3: (front, rear) OEM brake torque per caliper pressure per unit pad friction of one
+            wheel (thesis Eq 3.1: pistons x piston area x 2 pads x effective radius; (0, 0) where unknown).
+        gravity_mps2: gravitational acceleration.
     """
 
     observation_names: tuple[str, ...]
@@ -34,6 +39,12 @@ class ControlSpec:
     pedal_travel_max_m: float
     control_period_s: float
     car: str = ""
+    regen_axle: str = ""
+    cg_height_m: float = 0.0
+    wheelbase_m: float = 0.0
+    front_static_load_fraction: float = 0.0
+    oem_brake_gain_m3: tuple[float, float] = (0.0, 0.0)
+    gravity_mps2: float = 9.81
 
     def index(self, name: str) -> int:
         """Column of a named observation signal; KeyError naming the known signals otherwise."""

@@ -48,6 +48,19 @@ def residual_spec(hp: dict[str, Any]) -> tuple[str, float, str] | None:
     return str(base), scale, mode
 
 
+def rear_cap_spec(hp: dict[str, Any]) -> float | None:
+    """The rear-axle adhesion cap of a residual run's hyper-parameters (`rear_cap`: the utilisation
+    agents.baselines.RearAdhesionLimit keeps the composed action under, in training and deployment), or None."""
+    cap = hp.get("rear_cap")
+    if cap in (None, 0, 0.0, "", "none"):
+        return None
+    if residual_spec(hp) is None:
+        raise ValueError(f"rear_cap = {cap!r}: a cap on the composed action needs residual_of (a residual run)")
+    if isinstance(cap, bool) or not isinstance(cap, int | float) or not (0.0 < float(cap) <= 1.0):
+        raise ValueError(f"rear_cap = {cap!r}: expected a rear adhesion utilisation in (0, 1]")
+    return float(cap)
+
+
 def find_model_files(path: str | Path) -> tuple[Path, Path | None]:
     """(model .zip, VecNormalize .pkl or None) of a run directory, a model .zip, or a checkpoint
     (checkpoints/model_<N>_steps.zip beside model_vecnormalize_<N>_steps.pkl)."""

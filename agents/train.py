@@ -25,14 +25,14 @@ from typing import Any
 
 import numpy as np
 
-from agents.runfiles import ALGOS, algo_class, find_model_files, residual_spec
+from agents.runfiles import ALGOS, algo_class, find_model_files, rear_cap_spec, residual_spec
 
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
 ENV_IDS = {"saab-93-ehb": "RegenBraking-v0", "bev-compact": "RegenBrakingBEV-v0"}
 CARS = {v: k for k, v in ENV_IDS.items()}
 # keys of a hyper-parameter entry that are not arguments of the algorithm's constructor (rl-zoo3's own)
 _ZOO_KEYS = ("n_timesteps", "policy", "n_envs", "normalize", "env_kwargs", "noise_type", "noise_std",
-             "initial_action", "residual_of", "residual_scale", "residual_mode")
+             "initial_action", "residual_of", "residual_scale", "residual_mode", "rear_cap")
 # constructor arguments of the algorithm that `train` sets itself (policy and env positionally), never a hyper-parameter
 _TRAIN_SETS = {"env": "the env is built from --env/--car and --env-kwargs", "seed": "--seed",
                "device": "training runs on the cpu", "verbose": "set by train's verbose argument",
@@ -344,9 +344,10 @@ def held_out_windows(window_s: float = HELD_OUT_WINDOW_S):
 
 
 def make_venv(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any] | None = None,
-              residual: tuple[str, float, str] | None = None):
+              residual: tuple[str, float, str] | None = None, rear_cap: float | None = None):
     """SB3 VecEnv on the native vector env (one batched core for all n_envs), symmetric actions, VecMonitor;
-    with `residual` (base strategy, scale, mode) the model's actions are residuals on that strategy's."""
+    with `residual` (base strategy, scale, mode) the model's actions are residuals on that strategy's, the sum
+    under `rear_cap` (agents.baselines.RearAdhesionLimit) where given."""
     import gymnasium as gym
     from stable_baselines3.common.vec_env import VecMonitor
 
@@ -356,7 +357,7 @@ def make_venv(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any] | 
     vec = gym.make_vec(env_id, num_envs=int(n_envs), vectorization_mode="vector_entry_point", seed=int(seed),
                        **(env_kwargs or {}))
     inner = SB3VecEnv(vec, symmetric_actions=True)
-    venv = VecMonitor(residual_actions(inner, *residual) if residual else inner)
+    venv = VecMonitor(residual_actions(inner, *residual, rear_cap=rear_cap) if residual else inner)
     venv.seed(int(seed))
     return venv
 
@@ -368,14 +369,17 @@ def _residual_wrapper_class():
     class ResidualActions(VecEnvWrapper):
         """The model's action in [-1, 1] is a residual on a base strategy's (agents.policy.residual_action),
         which sees the raw observation and is reset with each episode; the inner SB3VecEnv gets the sum in
-        its symmetric box. A fresh model starting at residual 0 drives as its base does."""
+        its symmetric box. A fresh model starting at residual 0 drives as its base does. With `rear_cap` the
+        sum passes RearAdhesionLimit, as it does when the model is deployed (agents.trained)."""
 
-        def __init__(self, venv, base: str, scale: float, mode: str = "add") -> None:
-            from agents.baselines import make_baseline
+        def __init__(self, venv, base: str, scale: float, mode: str = "add", rear_cap: float | None = None) -> None:
+            from agents.baselines import RearAdhesionLimit, make_baseline
 
             super().__init__(venv)
+            spec = venv.vector_env.unwrapped.core.spec
             self.base = make_baseline(base)
-            self.base.bind(venv.vector_env.unwrapped.core.spec, venv.num_envs)
+            self.base.bind(spec, venv.num_envs)
+            self.cap = RearAdhesionLimit(rear_cap).bind(spec, venv.num_envs) if rear_cap else None
             self.scale, self.mode = float(scale), str(mode)
             self._obs: np.ndarray | None = None
 
@@ -390,6 +394,8 @@ def _residual_wrapper_class():
 
             a = residual_action(self.base.act(self._obs), np.asarray(actions).reshape(self.num_envs, -1),
                                 self.scale, self.mode)
+            if self.cap is not None:
+                a = self.cap.limit(self._obs, a)
             self.venv.step_async(to_symmetric(a, 0.0, 1.0))
 
         def step_wait(self):
@@ -402,10 +408,10 @@ def _residual_wrapper_class():
     return ResidualActions
 
 
-def residual_actions(venv, base: str, scale: float, mode: str = "add"):
+def residual_actions(venv, base: str, scale: float, mode: str = "add", rear_cap: float | None = None):
     """`venv` (an SB3VecEnv) with its actions as residuals on the strategy `base` (ResidualActions; the class
     subclasses SB3's VecEnvWrapper, so it is built on first use: stable-baselines3 is the rl extra)."""
-    return _residual_wrapper_class()(venv, base, scale, mode)
+    return _residual_wrapper_class()(venv, base, scale, mode, rear_cap)
 
 
 @dataclass
@@ -472,6 +478,7 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
     ekw = {**env_kwargs_of(hp), **dict(env_kwargs or {})}
     check_env_kwargs(env_id, ekw)
     residual = residual_spec(hp)
+    rear_cap = rear_cap_spec(hp)
     norm = _normalize_kwargs(hp)
     if resume is not None:
         find_model_files(resume)
@@ -489,7 +496,7 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(torch_threads)
 
-    venv = make_venv(env_id, n_envs, seed, ekw, residual)
+    venv = make_venv(env_id, n_envs, seed, ekw, residual, rear_cap)
     start_steps = 0
     if resume is not None:
         model_zip, vn_path = find_model_files(resume)
@@ -524,7 +531,7 @@ def train(env_id: str = "RegenBraking-v0", algo: str = "ppo", n_timesteps: int |
 
         n_eval = int(n_eval_episodes or len(windows))
         eval_env = make_venv(env_id, max(min(len(windows), n_eval, 16), 1), seed + 10_000,
-                             {**ekw, "suite": windows, "randomisation": Randomisation.none()}, residual)
+                             {**ekw, "suite": windows, "randomisation": Randomisation.none()}, residual, rear_cap)
         if norm is not None:
             eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
                                     **{k: v for k, v in norm.items() if k not in ("norm_reward", "gamma")})

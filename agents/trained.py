@@ -63,7 +63,8 @@ class TrainedPolicy:
         meta.json) and warns when its control period does. A residual run's model (hyper-parameter
         `residual_of`) gives a residual in [-1, 1] on its base strategy's action (agents.policy.
         residual_action, the composition its training used), and the base, loaded by its name, travels inside
-        the policy; reset resets the base. A plain model is stateless (reset does nothing).
+        the policy; reset resets the base. With `rear_cap` the composed action passes the same
+        agents.baselines.RearAdhesionLimit as in training. A plain model is stateless (reset does nothing).
 
     Arguments:
         path: a run directory of `regen train` (model.zip, vecnormalize.pkl, meta.json) or a model .zip
@@ -90,14 +91,20 @@ class TrainedPolicy:
         self._low = np.asarray(box.low, dtype=np.float64)
         self._high = np.asarray(box.high, dtype=np.float64)
         self.name = name or f"sb3:{path}"
-        from agents.runfiles import residual_spec
+        from agents.runfiles import rear_cap_spec, residual_spec
 
         self.residual = residual_spec(self.meta.get("hyperparams") or {})
+        rear_cap = rear_cap_spec(self.meta.get("hyperparams") or {})
         self.base: Policy | None = None
+        self.cap = None
         if self.residual is not None:
             from agents.baselines import make_baseline
 
             self.base = make_baseline(self.residual[0])
+            if rear_cap is not None:
+                from agents.baselines import RearAdhesionLimit
+
+                self.cap = RearAdhesionLimit(rear_cap)
             if not (np.all(self._low == -1.0) and np.all(self._high == 1.0)):
                 raise ValueError(f"model {str(path)!r}: a residual model acts in [-1, 1], its box is "
                                  f"[{self._low}, {self._high}]")
@@ -134,6 +141,8 @@ class TrainedPolicy:
                           f"{spec.control_period_s} s", stacklevel=2)
         if self.base is not None:
             self.base.bind(spec, n_envs)
+        if self.cap is not None:
+            self.cap.bind(spec, n_envs)
         self.spec, self.n_envs = spec, n_envs
         return self
 
@@ -174,7 +183,8 @@ class TrainedPolicy:
         a = self._predict(self.normalize(obs))
         a = np.asarray(a, dtype=np.float64).reshape(self.n_envs, -1)
         if self.base is not None:
-            return residual_action(self.base.act(obs), np.nan_to_num(a, nan=0.0), *self.residual[1:])
+            out = residual_action(self.base.act(obs), np.nan_to_num(a, nan=0.0), *self.residual[1:])
+            return out if self.cap is None else self.cap.limit(obs, out)
         out = (a - self._low) / (self._high - self._low)
         np.nan_to_num(out, copy=False, nan=0.0)
         return np.clip(out, 0.0, 1.0, out=out)

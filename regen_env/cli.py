@@ -250,7 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true",
                    help='last line: one JSON object; for a folder {"logs": [...], "skipped": [{"file", "reason"}]}')
     r.set_defaults(func=_cmd_replay)
-    from agents.baselines import BASELINES, NEGATIVE_CONTROLS, known_names
+    from agents.baselines import BASELINES, NEGATIVE_CONTROLS, REAR_CAP_DEFAULT_UTILISATION, known_names
 
     from .core import DEFAULT_CONTROL_PERIOD_S
     from .scenarios import SUITES
@@ -265,7 +265,8 @@ def build_parser() -> argparse.ArgumentParser:
                                 + f" ({', '.join(NEGATIVE_CONTROLS)}: adversaries, built to score badly); trained "
                                 "models: sb3:RUN_DIR_OR_ZIP, zoo:NAME (regen zoo), with the same suffixes "
                                 "(+braking-only: regen only while the brake pedal is pressed, +lift-off-only: only "
-                                "while it is released)")
+                                "while it is released, +rear-cap: the rear friction and the added regen within "
+                                f"{REAR_CAP_DEFAULT_UTILISATION:g} of the rear axle's load)")
             e.add_argument("--suite", default="standard", choices=SUITES)
             e.add_argument("--car", default="saab-93-ehb", help="saab-93-ehb (EHB emulation) or bev-compact")
             add_preset_args(e, None)

@@ -19,7 +19,7 @@ from vehicle import kernels as K
 from vehicle.chain import ChainParams, EmulationChain
 from vehicle.driveline import DrivelineParams, load_driveline_preset
 from vehicle.params import PlantParams, load_preset, per_env
-from vehicle.plant import PARALLEL_MIN_ENV_STEPS, Plant
+from vehicle.plant import PARALLEL_MIN_ENV_STEPS, Plant, caliper_gain_m3
 
 from .observation import ObservationBuilder, build_observation, observe_env
 from .reward import TERMS, RewardWeights, consumed_energy_all_j, jerk_lag, reward_env, trace_band_rows
@@ -259,12 +259,21 @@ class RegenCore:
         power = float(np.max(per_env(dl.motor.power_limit_w, 1)))
         rear = ch.layout.startswith("rwd")
         radius = car.wheel.rear_rolling_radius_m if rear else car.wheel.front_rolling_radius_m
+        brake = car.oem_brake
+        gain = [float(np.max(per_env(caliper_gain_m3(lambda name: getattr(brake, name), ax), 1)))
+                for ax in ("front", "rear")]
         return ControlSpec(observation_names=self.obs.names, n_motors=self.n_motors,
                            peak_wheel_torque_nm=(peak,) * self.n_motors, peak_regen_power_w=(power,) * self.n_motors,
                            wheel_radius_m=float(np.max(per_env(radius, 1))),
                            vehicle_mass_kg=float(np.max(per_env(car.chassis.mass_kg, 1))),
                            pedal_travel_max_m=float(np.max(per_env(car.oem_brake.pedal_travel_max_m, 1))),
-                           control_period_s=self.control_period_s, car=str(car.name))
+                           control_period_s=self.control_period_s, car=str(car.name),
+                           regen_axle="rear" if rear else "front",
+                           cg_height_m=float(np.max(per_env(car.chassis.cg_height_m, 1))),
+                           wheelbase_m=float(np.max(per_env(car.chassis.wheelbase_m, 1))),
+                           front_static_load_fraction=float(np.max(per_env(car.chassis.front_static_load_fraction, 1))),
+                           oem_brake_gain_m3=(gain[0], gain[1]),
+                           gravity_mps2=float(np.max(per_env(car.chassis.gravity_mps2, 1))))
 
     def _bind(self, log: np.ndarray | None = None, log_stride: int = 0) -> None:
         """(Re)create the compiled control loop on the present arrays (they are only changed in place)."""

@@ -175,6 +175,17 @@ def reference_decel_trace(pedal_m, throttle, v, grade, propulsion_brake_n, gain,
     return out
 
 
+def _front_load_share(z, front_frac, cg_height_m, wheelbase_m):
+    """The front axle's share of the load at braking rate z = decel / g on a flat road, with the load
+    transfer h / L z (Gillespie ch. 2; UN R13-H Annex 5's psi_f); at most 1 (the rear axle lifted)."""
+    return min(front_frac + cg_height_m / wheelbase_m * z, 1.0)
+
+
+_front_load_share_nb = nb.njit(cache=True)(_front_load_share)
+front_load_share = nb.vectorize(["float64(float64, float64, float64, float64)"], cache=True)(_front_load_share)
+"""_front_load_share over arrays (the strategies' rear-axle adhesion cap, agents.baselines)."""
+
+
 @nb.vectorize(["float64(float64, float64, float64, float64, float64, float64, float64)"], cache=True)
 def rear_adhesion_excess(decel, force_front_n, force_rear_n, front_frac, cg_height_m, wheelbase_m, g):
     """The rear axle's adhesion utilisation minus the front's, where > 0 and the braking rate z = decel / g is
@@ -185,7 +196,7 @@ def rear_adhesion_excess(decel, force_front_n, force_rear_n, front_frac, cg_heig
     total = force_front_n + force_rear_n
     if z < R13_Z_MIN or z > R13_Z_MAX or total <= 0.0:
         return 0.0
-    psi_f = min(front_frac + cg_height_m / wheelbase_m * z, 1.0)
+    psi_f = _front_load_share_nb(z, front_frac, cg_height_m, wheelbase_m)
     if psi_f >= 1.0:
         return 0.0  # the rear axle has lifted: no rear adhesion to use
     f_front = z * force_front_n / total / psi_f

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -20,6 +21,8 @@ from agents import (
     Policy,
     ProportionalRegen,
     RandomToggle,
+    RearAdhesionCap,
+    RearAdhesionLimit,
     RegenUnderThrottle,
     RetarderRegen,
     SlipRampOut,
@@ -77,6 +80,14 @@ def all_policies() -> list:
         LiftOffOnly(CoastRegen()), PanicRampOut(SlipRampOut(ProportionalRegen())), RetarderRegen(),
         SpeedGainRegen(),
         make_policy("proportional-0.3+panic")]
+
+
+def rear_spec(n_motors: int = 1, **kw) -> ControlSpec:
+    """make_spec with a rear-driven chassis: h 0.5 m, L 2.5 m, half the load on the front axle at rest, the
+    rear calipers half the front's gain."""
+    return dataclasses.replace(make_spec(n_motors), **{
+        "regen_axle": "rear", "cg_height_m": 0.5, "wheelbase_m": 2.5, "front_static_load_fraction": 0.5,
+        "oem_brake_gain_m3": (5e-4, 2.5e-4), "gravity_mps2": 9.81, **kw})
 
 
 # ------------------------------------------------------------------------------------------------ protocol
@@ -408,6 +419,55 @@ def test_panic_wrapper_ramps_out_on_a_fast_pedal_and_stays_out_until_release():
     a = p.act(released)[0, 0]
     assert a == pytest.approx(0.4 * 300.0 / PEAK_NM * DT / 1.0, rel=1e-6)  # ramping back in
     assert not p.panic[0]
+
+
+def test_rear_cap_holds_the_rear_axles_utilisation_worked_by_hand():
+    """RearAdhesionLimit: 2000 Nm of OEM torque at 4 MPa on both circuits puts a third on the rear (gains
+    2.5e-4 against 5e-4); braking at 3 m/s^2 the rear carries m (g (1 - 0.5) - 3 x 0.5 / 2.5) = 8093 N. At
+    f_max 0.5 the rear may take 0.5 x 8093 N x 0.31 m = 1254.5 Nm: less the friction's 666.7 Nm, a request of
+    825 Nm is cut to 587.8 Nm, both motors alike, and one of 100 Nm passes; at f_max 0.2 the friction alone
+    uses more: nothing passes. The same pressures at rest of the accelerometer (no load transfer) leave more."""
+    n_rear_n = MASS_KG * (9.81 * 0.5 - 3.0 * 0.5 / 2.5)
+    room_nm = 0.5 * n_rear_n * RADIUS_M - 2000.0 / 3.0
+    sig = dict(oem_brake_torque_nm=2000.0, oem_pressure_front_pa=4e6, oem_pressure_rear_pa=4e6)
+    for n_motors in (1, 2):
+        spec = rear_spec(n_motors)
+        cap = RearAdhesionLimit(0.5).bind(spec, 2)
+        obs = make_obs(spec, 2, **sig, longitudinal_accel_mps2=-3.0)
+        ask = np.array([[825.0 / n_motors / PEAK_NM] * n_motors, [100.0 / n_motors / PEAK_NM] * n_motors])
+        a = cap.limit(obs, ask)
+        np.testing.assert_allclose(a[0], room_nm / n_motors / PEAK_NM, rtol=1e-5)
+        np.testing.assert_allclose(a[1], ask[1], rtol=1e-12)  # within the cap: unchanged
+        flat = cap.limit(make_obs(spec, 2, **sig, longitudinal_accel_mps2=0.0), ask)
+        np.testing.assert_allclose(flat[0], (0.5 * MASS_KG * 9.81 * 0.5 * RADIUS_M - 2000.0 / 3.0) / n_motors
+                                   / PEAK_NM, rtol=1e-5)
+        tight = RearAdhesionLimit(0.2).bind(spec, 2)
+        assert np.all(tight.limit(obs, ask) == 0.0)
+    # a front-driven car: unchanged; a spec without the chassis figures: refused, naming the field
+    front = RearAdhesionLimit(0.05).bind(rear_spec(regen_axle="front"), 2)
+    np.testing.assert_array_equal(front.limit(obs, ask), ask)
+    with pytest.raises(ValueError, match="spec.wheelbase_m"):
+        RearAdhesionLimit().bind(rear_spec(wheelbase_m=0.0), 1)
+    with pytest.raises(ValueError, match="spec.regen_axle"):
+        RearAdhesionLimit().bind(make_spec(1), 1)
+    with pytest.raises(ValueError, match="max_utilisation"):
+        RearAdhesionLimit(0.0)
+
+
+def test_rear_cap_is_a_make_policy_suffix_around_any_strategy():
+    """"+rear-cap" wraps RearAdhesionCap (default utilisation) around the strategy named before it: light
+    braking at 20 m/s leaves the rear room for less than speed-gain-0.06 asks, and the cap cuts it to that."""
+    p = make_policy("speed-gain-0.06+rear-cap")
+    assert isinstance(p, RearAdhesionCap) and isinstance(p.inner, SpeedGainRegen)
+    assert p.name == "speed-gain-0.06+rear-cap" and make_policy(p.name).name == p.name
+    spec = rear_spec()
+    p.bind(spec, 2)
+    obs = make_obs(spec, 2, vehicle_speed_mps=20.0, oem_brake_torque_nm=600.0, oem_pressure_front_pa=1e6,
+                   oem_pressure_rear_pa=1e6, longitudinal_accel_mps2=-1.0)
+    uncapped = SpeedGainRegen(0.06).bind(spec, 2).act(obs)
+    room_nm = 0.08 * MASS_KG * (9.81 * 0.5 - 1.0 * 0.5 / 2.5) * RADIUS_M - 200.0
+    assert room_nm > 0.0 and np.all(uncapped * PEAK_NM > room_nm)
+    np.testing.assert_allclose(p.act(obs), room_nm / PEAK_NM, rtol=1e-5)
 
 
 def test_wrappers_compose_and_forward_bind_and_reset():

@@ -11,6 +11,7 @@ import pytest
 
 from agents.pareto import (
     _baseline_families,
+    brakes_rear_axle,
     hypervolume,
     load_drives,
     nondominated,
@@ -161,6 +162,22 @@ def test_pareto_end_to_end_on_a_folder(tmp_path):
     assert by["coast"]["energy"] > by["coast-0.3"]["energy"] > 0.0  # half the coast deceleration: less regen ...
     assert by["coast"]["feel"] > by["coast-0.3"]["feel"]  # ... and a smaller change to the car's coast-down
     assert res.hypervolume["baselines"] > 0 and res.hypervolume["learned"] == 0.0
+
+
+def test_pareto_sweeps_the_rear_capped_speed_gain_on_a_rear_driven_car_only(tmp_path):
+    """The BEV's motor brakes the rear axle: its baselines hold speed-gain-<c>+rear-cap beside the uncapped
+    sweep, and the cap only takes regen away (no more energy, no higher peak rear slip); on the thesis car
+    (front axle, the cap passes everything) the end-to-end test above lists no capped point."""
+    assert brakes_rear_axle("bev-compact") and not brakes_rear_axle("saab-93-ehb")
+    res = run_pareto(car="bev-compact", suite=str(_trace_folder(tmp_path)), weights=[], gains=[0.4],
+                     out=tmp_path / "out", zoo=False, progress=False, coast_decels=[], retarders=[],
+                     speed_gains=[1.0], rear_capped_speed_gains=[1.0])
+    by = {p["name"]: p for p in res.points}
+    assert "speed-gain-1+rear-cap" in by and "speed-gain-1" in by
+    capped, bare = by["speed-gain-1+rear-cap"], by["speed-gain-1"]
+    assert 0.0 < capped["energy"] < bare["energy"]
+    assert capped["metrics"]["peak_rear_slip"] <= bare["metrics"]["peak_rear_slip"] + 1e-9
+    assert main(["pareto", "--rear-capped-speed-gains", "0", "--weights", "", "--out", str(tmp_path)]) == 2
 
 
 def test_pareto_cli_misuse_is_one_line_and_exit_2(tmp_path, capsys):

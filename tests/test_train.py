@@ -361,6 +361,54 @@ def test_a_gain_residual_rescales_its_base_and_adds_no_regen_where_the_base_asks
     assert idle > 0 and asked > 0  # the stretch holds both: the driver braking and not
 
 
+def test_a_rear_capped_residual_trains_and_deploys_under_the_same_cap(tmp_path):
+    """`rear_cap`: the residual's composed action passes RearAdhesionLimit, in the training env and in the
+    deployed model alike. At residual 0 the training env drives exactly as "speed-gain-0.2+rear-cap" does in
+    the plain env (the cap's per-env memory reset with the episodes); the saved model acts as
+    cap(residual_action(base, model)), and the cap cuts the request where the bare composition asks more."""
+    from agents.baselines import RearAdhesionLimit, SpeedGainRegen
+    from agents.policy import residual_action
+    from agents.runfiles import rear_cap_spec
+    from agents.train import make_venv
+    from agents.trained import TrainedPolicy
+
+    res_env = make_venv("RegenBrakingBEV-v0", 4, seed=5, residual=("speed-gain-0.2", 0.25, "gain"), rear_cap=0.08)
+    plain = make_venv("RegenBrakingBEV-v0", 4, seed=5)
+    base = make_policy("speed-gain-0.2+rear-cap").bind(plain.venv.vector_env.unwrapped.core.spec, 4)
+    obs_r, obs_p = res_env.reset(), plain.reset()
+    base.reset()
+    for _ in range(300):
+        obs_p, _, done_p, _ = plain.step(to_symmetric(base.act(obs_p), 0.0, 1.0))
+        if np.any(done_p):
+            base.reset(np.asarray(done_p, dtype=bool))
+        obs_r, _, done_r, _ = res_env.step(np.zeros((4, 1)))
+        np.testing.assert_array_equal(obs_r, obs_p)
+    res_env.close(), plain.close()
+    with pytest.raises(ValueError, match="needs residual_of"):
+        rear_cap_spec({"rear_cap": 0.08})
+    with pytest.raises(ValueError, match="rear_cap"):
+        rear_cap_spec({"residual_of": "speed-gain-0.2", "rear_cap": 1.5})
+
+    hp = {**TINY_PPO, "residual_of": "speed-gain-0.2", "residual_scale": 0.25, "residual_mode": "gain",
+          "rear_cap": 0.08}
+    run = train_run("RegenBrakingBEV-v0", "ppo", 128, 3, 4, hp, tmp_path / "cap", eval_freq=0, checkpoint_freq=0,
+                    progress=False, tensorboard=False)
+    pol = TrainedPolicy(run.out_dir)
+    env = RegenBrakingVectorEnv(num_envs=2, car="bev-compact", control_period_s=pol.meta["control_period_s"])
+    obs, _ = env.reset(seed=0)
+    pol.bind(env.control_spec, 2)
+    ref, cap = SpeedGainRegen(0.2).bind(env.control_spec, 2), RearAdhesionLimit(0.08).bind(env.control_spec, 2)
+    cut = 0
+    for _ in range(400):
+        model_a = pol.model.predict(pol.normalize(obs), deterministic=True)[0]
+        bare = residual_action(ref.act(obs), model_a, 0.25, "gain")
+        a = pol.act(obs)
+        np.testing.assert_allclose(a, cap.limit(obs, bare), atol=1e-6)
+        cut += int(np.sum(a < bare - 1e-6))
+        obs, *_ = env.step(a)
+    assert cut > 0  # the stretch holds braking the cap cuts
+
+
 def test_zoo_selection_ranks_seeds_by_their_own_reward_on_the_training_pool(ppo_run, tmp_path):
     """`regen zoo --select`: runs of one command ranked by the return under the command's reward weights (not
     the defaults) on the given suite; runs of different commands are refused."""

@@ -28,6 +28,14 @@ def _piston_area(d: np.ndarray) -> np.ndarray:
     return math.pi * d**2 / 4.0
 
 
+def caliper_gain_m3(field, axle: str):
+    """Thesis Eq 3.1's caliper gain of one wheel on `axle` ("front", "rear"), torque per pressure per unit
+    pad friction: pistons per pad x piston area x 2 pads x effective radius [m^3]. `field(name)` gives a
+    brake section's parameter (a number or a per-env array)."""
+    return (field(f"{axle}_pistons_per_pad") * _piston_area(field(f"{axle}_piston_diameter_m")) * 2.0
+            * field(f"{axle}_effective_radius_m"))
+
+
 def _ehb_params(kp: np.ndarray, p: PlantParams, E, dt: np.ndarray, gain) -> None:
     """EHB calipers (Eq 3.1 gains) and the SBC actuator (thesis 6.4)."""
     kp["ehb_gain"] = gain("ehb")
@@ -134,8 +142,7 @@ def kernel_params(p: PlantParams, n: int, road: np.ndarray, seeds: np.ndarray) -
     kp["alpha_oem"] = 1.0 - np.exp(-dt / E("oem_brake", "hydraulic_time_constant_s"))
 
     def gain(sec: str) -> np.ndarray:
-        g = [E(sec, f"{ax}_pistons_per_pad") * _piston_area(E(sec, f"{ax}_piston_diameter_m")) * 2.0
-             * E(sec, f"{ax}_effective_radius_m") for ax in ("front", "rear")]
+        g = [caliper_gain_m3(lambda name: E(sec, name), ax) for ax in ("front", "rear")]
         return np.stack([g[0], g[0], g[1], g[1]], axis=1)
 
     kp["oem_gain"] = gain("oem_brake")
