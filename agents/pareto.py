@@ -514,19 +514,21 @@ _LINE_COLOURS = ("C3", "C4", "C8", "C9", "C6", "C5")  # apart from the points' C
 
 
 def _baseline_families(points: list[dict]) -> dict[str, list[dict]]:
-    """Baselines swept over one number ("proportional-0.2", "proportional-0.4", ...) by rule, where >= 2."""
+    """Baselines swept over one number ("proportional-0.2", "proportional-0.4", ...) by rule, where >= 2; a
+    rule inside wrappers is its own family, named with the number's place ("speed-gain-<x>+rear-cap")."""
     fam: dict[str, list[dict]] = {}
     for p in points:
-        head, _, level = p["name"].rpartition("-")
-        if p["kind"] == "baseline" and p["valid"] and head and "+" not in p["name"]:
+        base, plus, wrappers = p["name"].partition("+")
+        head, _, level = base.rpartition("-")
+        if p["kind"] == "baseline" and p["valid"] and head:
             try:
                 float(level)
             except ValueError:
                 continue
-            fam.setdefault(head, []).append(p)
+            fam.setdefault(f"{head}-<x>{plus}{wrappers}", []).append(p)
     for p in points:  # a rule's default level is its bare name ("coast" is coast at 0.6 m/s^2)
-        if p["kind"] == "baseline" and p["valid"] and p["name"] in fam:
-            fam[p["name"]].append(p)
+        if p["kind"] == "baseline" and p["valid"] and p["name"] + "-<x>" in fam:
+            fam[p["name"] + "-<x>"].append(p)
     return {k: v for k, v in fam.items() if len(v) >= 2}
 
 
@@ -544,7 +546,7 @@ def plot_pareto(res: ParetoResult, path: str | Path) -> Path:
     for k, (family, members) in enumerate(sorted(families.items())):  # each swept rule as one line
         members.sort(key=lambda p: p["feel"])
         ax.plot([p["feel"] for p in members], [p["energy"] for p in members], color=_LINE_COLOURS[k % 6], lw=0.9,
-                alpha=0.7, zorder=2, label=f"{family}-<x> ({len(members)} levels)")
+                alpha=0.7, zorder=2, label=f"{family} ({len(members)} levels)")
     swept = {p["name"] for m in families.values() for p in m}
     for k, p in enumerate(res.points):
         c = colours[p["kind"]] if p["valid"] else "0.7"

@@ -151,7 +151,14 @@ def test_pareto_end_to_end_on_a_folder(tmp_path):
                      "retarder-0.02", "coast+lift-off-only", "speed-scheduled"]
     assert res.plot_path.is_file() and res.plot_path.stat().st_size > 10_000
     lines = {k: sorted(p["name"] for p in v) for k, v in _baseline_families(res.points).items()}
-    assert lines == {"proportional": ["proportional-0.2", "proportional-0.4"], "coast": ["coast", "coast-0.3"]}
+    assert lines == {"proportional-<x>": ["proportional-0.2", "proportional-0.4"], "coast-<x>": ["coast", "coast-0.3"]}
+    # a swept rule inside a wrapper is its own line; a wrapped rule at one level or without a level is none
+    pts = [{"name": n, "kind": "baseline", "valid": True} for n in
+           ("speed-gain-0.04", "speed-gain-0.06", "speed-gain-0.04+rear-cap", "speed-gain-0.06+rear-cap",
+            "proportional-0.4+slip+panic", "coast+lift-off-only")]
+    fams = {k: sorted(p["name"] for p in v) for k, v in _baseline_families(pts).items()}
+    assert fams == {"speed-gain-<x>": ["speed-gain-0.04", "speed-gain-0.06"],
+                    "speed-gain-<x>+rear-cap": ["speed-gain-0.04+rear-cap", "speed-gain-0.06+rear-cap"]}
     saved = json.loads(res.json_path.read_text())
     assert saved["feel_metric"] == "feel_deviation_mps2" and len(saved["points"]) == 9
     assert saved["energy_metric"] == "energy_saved_share"  # net of the propulsion braking causes
