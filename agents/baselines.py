@@ -751,6 +751,10 @@ class PanicRampOut(_Wrapper):
 # (train-driving, train-flat-driving; docs/training.md "A cap on the rear axle's adhesion"), where 0.08 keeps
 # speed-gain-0.06's peak rear slip below proportional-0.4's (0.0160 against 0.0170) and 0.12 does not (0.0180)
 REAR_CAP_DEFAULT_UTILISATION = 0.08
+# "+rear-cap-floor": the cap never cuts a request below what proportional-<k> would add at the same OEM torque;
+# 0.35 chosen on the same two suites (speed-gain-0.06 under it: every safety figure of proportional-0.4 kept,
+# 20 % more energy at a better feel on both; 0.4 leaves the peak rear slip within 1 % of proportional-0.4's)
+REAR_CAP_DEFAULT_FLOOR_GAIN = 0.35
 
 
 class RearAdhesionLimit:
@@ -766,14 +770,18 @@ class RearAdhesionLimit:
         nothing where the driver already brakes the rear hard and little where the rear is lightly loaded; a
         car's own one-pedal regen (not in the request, which is additive) is the car's and is not counted.
         With the motors on the front axle the request passes unchanged (front regen lowers the rear's share).
+        With `floor_gain` k > 0 the cut never goes below k x oem_brake_torque_nm (what proportional-k adds at
+        the same pedal): in hard braking the rear is braked no harder than that rule would brake it.
 
     Arguments:
         max_utilisation: the rear axle's adhesion utilisation (brake force / normal load) the driver's rear
             friction and the added regen may reach together (> 0 and <= 1).
+        floor_gain: regen per OEM brake torque the cap leaves in any case (>= 0; 0: none).
     """
 
-    def __init__(self, max_utilisation: float = REAR_CAP_DEFAULT_UTILISATION) -> None:
+    def __init__(self, max_utilisation: float = REAR_CAP_DEFAULT_UTILISATION, floor_gain: float = 0.0) -> None:
         self.max_utilisation = check_number("max_utilisation", max_utilisation, gt=0.0, le=1.0)
+        self.floor_gain = check_number("floor_gain", floor_gain, ge=0.0)
         self.spec: ControlSpec | None = None
 
     def bind(self, spec: ControlSpec, n_envs: int) -> RearAdhesionLimit:
@@ -815,7 +823,7 @@ class RearAdhesionLimit:
         z = np.maximum(-accel, 0.0) / sp.gravity_mps2
         load_n = sp.vehicle_mass_kg * sp.gravity_mps2 * (
             1.0 - front_load_share(z, sp.front_static_load_fraction, sp.cg_height_m, sp.wheelbase_m))
-        room = np.maximum(self.max_utilisation * load_n * sp.wheel_radius_m - t_rear, 0.0)
+        room = np.maximum(self.max_utilisation * load_n * sp.wheel_radius_m - t_rear, self.floor_gain * t_oem)
         asked = a @ self._peak
         scale = np.minimum(np.divide(room, asked, out=np.ones_like(asked), where=asked > 0.0), 1.0)
         return a * scale[:, None]
@@ -838,15 +846,37 @@ class RearAdhesionCap(_Wrapper):
 
     suffix = "+rear-cap"
 
-    def __init__(self, policy: Policy, max_utilisation: float = REAR_CAP_DEFAULT_UTILISATION) -> None:
+    def __init__(self, policy: Policy, max_utilisation: float = REAR_CAP_DEFAULT_UTILISATION,
+                 floor_gain: float = 0.0) -> None:
         super().__init__(policy)
-        self.cap = RearAdhesionLimit(max_utilisation)
+        self.cap = RearAdhesionLimit(max_utilisation, floor_gain)
 
     def _init_state(self) -> None:
         self.cap.bind(self.spec, self.n_envs)
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
         return self.cap.limit(obs, self.inner.act(obs))
+
+
+class RearAdhesionCapFloor(RearAdhesionCap):
+    """RearAdhesionCap that never cuts below proportional-<floor_gain>'s regen ("+rear-cap-floor").
+
+    Description:
+        The same limit with RearAdhesionLimit's floor: where the driver brakes the rear hard, the request is
+        cut to what proportional-`floor_gain` would add, not to nothing, so the rear is braked no harder
+        than that rule brakes it, and the light-braking allowance of "+rear-cap" comes on top.
+
+    Arguments:
+        policy: the inner strategy.
+        max_utilisation: as RearAdhesionCap's.
+        floor_gain: regen per OEM brake torque always left (>= 0).
+    """
+
+    suffix = "+rear-cap-floor"
+
+    def __init__(self, policy: Policy, max_utilisation: float = REAR_CAP_DEFAULT_UTILISATION,
+                 floor_gain: float = REAR_CAP_DEFAULT_FLOOR_GAIN) -> None:
+        super().__init__(policy, max_utilisation, floor_gain)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -872,7 +902,8 @@ baselines leave them out."""
 
 _WRAPPERS: dict[str, Callable[[Policy], Policy]] = {"slip": SlipRampOut, "panic": PanicRampOut,
                                                     "no-throttle": WithheldUnderThrottle, "braking-only": BrakingOnly,
-                                                    "lift-off-only": LiftOffOnly, "rear-cap": RearAdhesionCap}
+                                                    "lift-off-only": LiftOffOnly, "rear-cap": RearAdhesionCap,
+                                                    "rear-cap-floor": RearAdhesionCapFloor}
 # name patterns with one number: (pattern, class, what the number must be)
 _PARAMETRISED = ((re.compile(r"proportional-(.+)"), ProportionalRegen,
                   "the gain of 'proportional-<k>' must be a finite number >= 0"),
@@ -927,7 +958,8 @@ def make_baseline(name: str) -> Policy:
         0.6 m/s^2), "retarder-<c>" (RetarderRegen, c in 1/s), "speed-gain-<c>" (SpeedGainRegen, c in s/m),
         and the wrapper suffixes "+slip" (SlipRampOut), "+panic"
         (PanicRampOut), "+no-throttle" (WithheldUnderThrottle), "+braking-only" (BrakingOnly),
-        "+lift-off-only" (LiftOffOnly) and "+rear-cap" (RearAdhesionCap), applied
+        "+lift-off-only" (LiftOffOnly), "+rear-cap" (RearAdhesionCap) and "+rear-cap-floor"
+        (RearAdhesionCapFloor), applied
         left to right, so "proportional-0.3+slip+panic" is PanicRampOut(SlipRampOut(ProportionalRegen(0.3))).
         A policy's name given back to make_baseline builds the same strategy (with default wrapper settings).
         Trained models ("sb3:PATH", "zoo:NAME") are agents.make_policy's (agents.registry).

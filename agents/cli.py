@@ -224,8 +224,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="proportional gains per speed (s/m) of the baseline sweep ('' for none)")
     p.add_argument("--rear-capped-speed-gains",
                    default=",".join(f"{c:g}" for c in DEFAULT_REAR_CAPPED_SPEED_GAINS_S_PER_M),
-                   help="gains per speed (s/m) of the speed-gain sweep under the rear-axle cap, "
-                        "speed-gain-<c>+rear-cap, on a car whose motors brake the rear axle ('' for none)")
+                   help="gains per speed (s/m) of the speed-gain sweeps under the rear-axle cap, "
+                        "speed-gain-<c>+rear-cap and +rear-cap-floor, on a car whose motors brake the rear axle "
+                        "('' for none)")
     p.add_argument("--runs", default=None, metavar="RUN_DIR,...",
                    help="earlier `regen train` runs of --car to score beside the rest (points run:<dir name>)")
     p.add_argument("--feel-metric", default=DEFAULT_FEEL_METRIC,

@@ -238,13 +238,14 @@ def baseline_policies(gains: Sequence[float], coast_decels: Sequence[float] = DE
                       speed_gains: Sequence[float] = DEFAULT_SPEED_GAINS_S_PER_M,
                       rear_capped_speed_gains: Sequence[float] = ()) -> list[str]:
     """no-regen, the proportional sweep, the speed-gain sweep, the speed-gain sweep under the rear-axle
-    adhesion cap ("speed-gain-<c>+rear-cap"), the coast sweep ("coast" is 0.6 m/s^2), the retarder sweep, coast
-    released at the brake pedal (the trivial strategy that a feel axis blind to lift-off rated perfect) and
-    speed-scheduled."""
-    from agents.baselines import CoastRegen, RearAdhesionCap, RetarderRegen, SpeedGainRegen
+    adhesion cap, without and with its proportional floor ("speed-gain-<c>+rear-cap", "+rear-cap-floor"), the
+    coast sweep ("coast" is 0.6 m/s^2), the retarder sweep, coast released at the brake pedal (the trivial
+    strategy that a feel axis blind to lift-off rated perfect) and speed-scheduled."""
+    from agents.baselines import CoastRegen, RearAdhesionCap, RearAdhesionCapFloor, RetarderRegen, SpeedGainRegen
 
     return ["no-regen", *(f"proportional-{k:g}" for k in gains), *(SpeedGainRegen(c).name for c in speed_gains),
-            *(SpeedGainRegen(c).name + RearAdhesionCap.suffix for c in rear_capped_speed_gains),
+            *(SpeedGainRegen(c).name + w.suffix for w in (RearAdhesionCap, RearAdhesionCapFloor)
+              for c in rear_capped_speed_gains),
             *(CoastRegen(d).name for d in coast_decels), *(RetarderRegen(c).name for c in retarders),
             "coast+lift-off-only", "speed-scheduled"]
 

@@ -48,17 +48,24 @@ def residual_spec(hp: dict[str, Any]) -> tuple[str, float, str] | None:
     return str(base), scale, mode
 
 
-def rear_cap_spec(hp: dict[str, Any]) -> float | None:
-    """The rear-axle adhesion cap of a residual run's hyper-parameters (`rear_cap`: the utilisation
-    agents.baselines.RearAdhesionLimit keeps the composed action under, in training and deployment), or None."""
+def rear_cap_spec(hp: dict[str, Any]) -> tuple[float, float] | None:
+    """(max_utilisation, floor_gain) of a residual run's rear-axle cap (`rear_cap`: the utilisation
+    agents.baselines.RearAdhesionLimit keeps the composed action under, in training and deployment;
+    `rear_cap_floor_gain`: its floor, proportional-k's regen, default 0), or None without `rear_cap`."""
     cap = hp.get("rear_cap")
     if cap in (None, 0, 0.0, "", "none"):
+        if hp.get("rear_cap_floor_gain") not in (None, 0, 0.0):
+            raise ValueError(f"rear_cap_floor_gain = {hp['rear_cap_floor_gain']!r}: a floor of the rear cap needs "
+                             "rear_cap")
         return None
     if residual_spec(hp) is None:
         raise ValueError(f"rear_cap = {cap!r}: a cap on the composed action needs residual_of (a residual run)")
     if isinstance(cap, bool) or not isinstance(cap, int | float) or not (0.0 < float(cap) <= 1.0):
         raise ValueError(f"rear_cap = {cap!r}: expected a rear adhesion utilisation in (0, 1]")
-    return float(cap)
+    floor = hp.get("rear_cap_floor_gain", 0.0)
+    if isinstance(floor, bool) or not isinstance(floor, int | float) or not (math.isfinite(floor) and floor >= 0.0):
+        raise ValueError(f"rear_cap_floor_gain = {floor!r}: expected a regen per OEM brake torque >= 0")
+    return float(cap), float(floor)
 
 
 def find_model_files(path: str | Path) -> tuple[Path, Path | None]:

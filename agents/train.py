@@ -32,7 +32,8 @@ ENV_IDS = {"saab-93-ehb": "RegenBraking-v0", "bev-compact": "RegenBrakingBEV-v0"
 CARS = {v: k for k, v in ENV_IDS.items()}
 # keys of a hyper-parameter entry that are not arguments of the algorithm's constructor (rl-zoo3's own)
 _ZOO_KEYS = ("n_timesteps", "policy", "n_envs", "normalize", "env_kwargs", "noise_type", "noise_std",
-             "initial_action", "residual_of", "residual_scale", "residual_mode", "rear_cap")
+             "initial_action", "residual_of", "residual_scale", "residual_mode", "rear_cap",
+             "rear_cap_floor_gain")
 # constructor arguments of the algorithm that `train` sets itself (policy and env positionally), never a hyper-parameter
 _TRAIN_SETS = {"env": "the env is built from --env/--car and --env-kwargs", "seed": "--seed",
                "device": "training runs on the cpu", "verbose": "set by train's verbose argument",
@@ -344,10 +345,10 @@ def held_out_windows(window_s: float = HELD_OUT_WINDOW_S):
 
 
 def make_venv(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any] | None = None,
-              residual: tuple[str, float, str] | None = None, rear_cap: float | None = None):
+              residual: tuple[str, float, str] | None = None, rear_cap: tuple[float, float] | None = None):
     """SB3 VecEnv on the native vector env (one batched core for all n_envs), symmetric actions, VecMonitor;
     with `residual` (base strategy, scale, mode) the model's actions are residuals on that strategy's, the sum
-    under `rear_cap` (agents.baselines.RearAdhesionLimit) where given."""
+    under `rear_cap` ((max_utilisation, floor_gain) of agents.baselines.RearAdhesionLimit) where given."""
     import gymnasium as gym
     from stable_baselines3.common.vec_env import VecMonitor
 
@@ -372,14 +373,15 @@ def _residual_wrapper_class():
         its symmetric box. A fresh model starting at residual 0 drives as its base does. With `rear_cap` the
         sum passes RearAdhesionLimit, as it does when the model is deployed (agents.trained)."""
 
-        def __init__(self, venv, base: str, scale: float, mode: str = "add", rear_cap: float | None = None) -> None:
+        def __init__(self, venv, base: str, scale: float, mode: str = "add",
+                     rear_cap: tuple[float, float] | None = None) -> None:
             from agents.baselines import RearAdhesionLimit, make_baseline
 
             super().__init__(venv)
             spec = venv.vector_env.unwrapped.core.spec
             self.base = make_baseline(base)
             self.base.bind(spec, venv.num_envs)
-            self.cap = RearAdhesionLimit(rear_cap).bind(spec, venv.num_envs) if rear_cap else None
+            self.cap = RearAdhesionLimit(*rear_cap).bind(spec, venv.num_envs) if rear_cap else None
             self.scale, self.mode = float(scale), str(mode)
             self._obs: np.ndarray | None = None
 
@@ -408,7 +410,7 @@ def _residual_wrapper_class():
     return ResidualActions
 
 
-def residual_actions(venv, base: str, scale: float, mode: str = "add", rear_cap: float | None = None):
+def residual_actions(venv, base: str, scale: float, mode: str = "add", rear_cap: tuple[float, float] | None = None):
     """`venv` (an SB3VecEnv) with its actions as residuals on the strategy `base` (ResidualActions; the class
     subclasses SB3's VecEnvWrapper, so it is built on first use: stable-baselines3 is the rl extra)."""
     return _residual_wrapper_class()(venv, base, scale, mode, rear_cap)

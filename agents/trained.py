@@ -104,7 +104,7 @@ class TrainedPolicy:
             if rear_cap is not None:
                 from agents.baselines import RearAdhesionLimit
 
-                self.cap = RearAdhesionLimit(rear_cap)
+                self.cap = RearAdhesionLimit(*rear_cap)
             if not (np.all(self._low == -1.0) and np.all(self._high == 1.0)):
                 raise ValueError(f"model {str(path)!r}: a residual model acts in [-1, 1], its box is "
                                  f"[{self._low}, {self._high}]")

@@ -443,6 +443,10 @@ def test_rear_cap_holds_the_rear_axles_utilisation_worked_by_hand():
                                    / PEAK_NM, rtol=1e-5)
         tight = RearAdhesionLimit(0.2).bind(spec, 2)
         assert np.all(tight.limit(obs, ask) == 0.0)
+        # with a floor of proportional-0.35: 700 Nm of the 825 asked are left, the 100 Nm request untouched
+        floored = RearAdhesionLimit(0.2, floor_gain=0.35).bind(spec, 2).limit(obs, ask)
+        np.testing.assert_allclose(floored[0], 0.35 * 2000.0 / n_motors / PEAK_NM, rtol=1e-5)
+        np.testing.assert_allclose(floored[1], ask[1], rtol=1e-12)
     # a front-driven car: unchanged; a spec without the chassis figures: refused, naming the field
     front = RearAdhesionLimit(0.05).bind(rear_spec(regen_axle="front"), 2)
     np.testing.assert_array_equal(front.limit(obs, ask), ask)
@@ -452,6 +456,10 @@ def test_rear_cap_holds_the_rear_axles_utilisation_worked_by_hand():
         RearAdhesionLimit().bind(make_spec(1), 1)
     with pytest.raises(ValueError, match="max_utilisation"):
         RearAdhesionLimit(0.0)
+    with pytest.raises(ValueError, match="floor_gain"):
+        RearAdhesionLimit(0.08, floor_gain=-0.1)
+    p = make_policy("proportional-0.4+rear-cap-floor")
+    assert p.name == "proportional-0.4+rear-cap-floor" and p.cap.floor_gain == 0.35
 
 
 def test_rear_cap_is_a_make_policy_suffix_around_any_strategy():

@@ -372,7 +372,8 @@ def test_a_rear_capped_residual_trains_and_deploys_under_the_same_cap(tmp_path):
     from agents.train import make_venv
     from agents.trained import TrainedPolicy
 
-    res_env = make_venv("RegenBrakingBEV-v0", 4, seed=5, residual=("speed-gain-0.2", 0.25, "gain"), rear_cap=0.08)
+    res_env = make_venv("RegenBrakingBEV-v0", 4, seed=5, residual=("speed-gain-0.2", 0.25, "gain"),
+                        rear_cap=(0.08, 0.0))
     plain = make_venv("RegenBrakingBEV-v0", 4, seed=5)
     base = make_policy("speed-gain-0.2+rear-cap").bind(plain.venv.vector_env.unwrapped.core.spec, 4)
     obs_r, obs_p = res_env.reset(), plain.reset()
@@ -388,6 +389,12 @@ def test_a_rear_capped_residual_trains_and_deploys_under_the_same_cap(tmp_path):
         rear_cap_spec({"rear_cap": 0.08})
     with pytest.raises(ValueError, match="rear_cap"):
         rear_cap_spec({"residual_of": "speed-gain-0.2", "rear_cap": 1.5})
+    with pytest.raises(ValueError, match="needs rear_cap"):
+        rear_cap_spec({"residual_of": "speed-gain-0.2", "rear_cap_floor_gain": 0.35})
+    with pytest.raises(ValueError, match="rear_cap_floor_gain"):
+        rear_cap_spec({"residual_of": "speed-gain-0.2", "rear_cap": 0.08, "rear_cap_floor_gain": -1.0})
+    hp_floor = {"residual_of": "speed-gain-0.2", "rear_cap": 0.08, "rear_cap_floor_gain": 0.35}
+    assert rear_cap_spec(hp_floor) == (0.08, 0.35)
 
     hp = {**TINY_PPO, "residual_of": "speed-gain-0.2", "residual_scale": 0.25, "residual_mode": "gain",
           "rear_cap": 0.08}
