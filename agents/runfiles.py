@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.baselines import make_baseline
-from agents.policy import RESIDUAL_MODES
+from agents.policy import RESIDUAL_MODES, residual_action
 
 ALGOS = ("ppo", "sac", "td3", "tqc")
 DEFAULT_RESIDUAL_SCALE = 0.5  # the residual's full range, +- half of peak regen torque
@@ -66,6 +66,14 @@ def rear_cap_spec(hp: dict[str, Any]) -> tuple[float, float] | None:
     if isinstance(floor, bool) or not isinstance(floor, int | float) or not (math.isfinite(floor) and floor >= 0.0):
         raise ValueError(f"rear_cap_floor_gain = {floor!r}: expected a regen per OEM brake torque >= 0")
     return float(cap), float(floor)
+
+
+def compose_residual(obs, base_action, residual, spec: tuple[str, float, str], cap=None):
+    """A residual run's action: agents.policy.residual_action on the base's action at the run's scale and
+    mode, then the rear cap (a bound agents.baselines.RearAdhesionLimit, or None). The one composition of
+    training (agents.train.ResidualActions) and deployment (agents.trained.TrainedPolicy)."""
+    a = residual_action(base_action, residual, spec[1], spec[2])
+    return a if cap is None else cap.limit(obs, a)
 
 
 def find_model_files(path: str | Path) -> tuple[Path, Path | None]:

@@ -391,13 +391,11 @@ def _residual_wrapper_class():
             return self._obs
 
         def step_async(self, actions: np.ndarray) -> None:
-            from agents.policy import residual_action
+            from agents.runfiles import compose_residual
             from regen_env.sb3 import to_symmetric
 
-            a = residual_action(self.base.act(self._obs), np.asarray(actions).reshape(self.num_envs, -1),
-                                self.scale, self.mode)
-            if self.cap is not None:
-                a = self.cap.limit(self._obs, a)
+            a = compose_residual(self._obs, self.base.act(self._obs), np.asarray(actions).reshape(self.num_envs, -1),
+                                 (self.base.name, self.scale, self.mode), self.cap)
             self.venv.step_async(to_symmetric(a, 0.0, 1.0))
 
         def step_wait(self):

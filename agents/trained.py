@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from agents.policy import ControlSpec, Policy, check_spec, residual_action
+from agents.policy import ControlSpec, Policy, check_spec
+from agents.runfiles import compose_residual
 
 ZOO_DIR = Path(__file__).parent / "zoo"
 
@@ -61,10 +62,10 @@ class TrainedPolicy:
         affinely onto [0, 1] (for `regen train`'s models, SB3's symmetric [-1, 1]: a = (a_sb3 + 1) / 2).
         `bind` refuses an env whose observation names or motor count differ from the training env's (from
         meta.json) and warns when its control period does. A residual run's model (hyper-parameter
-        `residual_of`) gives a residual in [-1, 1] on its base strategy's action (agents.policy.
-        residual_action, the composition its training used), and the base, loaded by its name, travels inside
-        the policy; reset resets the base. With `rear_cap` the composed action passes the same
-        agents.baselines.RearAdhesionLimit as in training. A plain model is stateless (reset does nothing).
+        `residual_of`) gives a residual in [-1, 1] on its base strategy's action, composed as in
+        training (agents.runfiles.compose_residual: residual_action, then the rear cap where the run has
+        `rear_cap`), and the base, loaded by its name, travels inside the policy; reset resets the base. A
+        plain model is stateless (reset does nothing).
 
     Arguments:
         path: a run directory of `regen train` (model.zip, vecnormalize.pkl, meta.json) or a model .zip
@@ -183,8 +184,7 @@ class TrainedPolicy:
         a = self._predict(self.normalize(obs))
         a = np.asarray(a, dtype=np.float64).reshape(self.n_envs, -1)
         if self.base is not None:
-            out = residual_action(self.base.act(obs), np.nan_to_num(a, nan=0.0), *self.residual[1:])
-            return out if self.cap is None else self.cap.limit(obs, out)
+            return compose_residual(obs, self.base.act(obs), np.nan_to_num(a, nan=0.0), self.residual, self.cap)
         out = (a - self._low) / (self._high - self._low)
         np.nan_to_num(out, copy=False, nan=0.0)
         return np.clip(out, 0.0, 1.0, out=out)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .reward import LIFT_OFF_THROTTLE_MAX, TRACE_TIME_TOLERANCE_S, jerk_lag, rear_adhesion_excess
+from .reward import LIFT_OFF_THROTTLE_MAX, TRACE_TIME_TOLERANCE_S, front_load_share, jerk_lag, rear_adhesion_excess
 
 J_PER_KWH = 3.6e6
 
@@ -560,7 +560,6 @@ def _episode_parts(t: Trace, s: MetricSettings) -> dict:
     force = t.brake_force_front_n + t.brake_force_rear_n
     share_ok = (decel >= s.ideal_share_min_decel_mps2) & (force > 0.0)
     d = decel[share_ok]
-    ideal = np.clip((1.0 - t.front_static_load_fraction) - t.cg_height_m / t.wheelbase_m * d / t.gravity_mps2,
-                    0.0, 1.0)
+    ideal = 1.0 - front_load_share(d / t.gravity_mps2, t.front_static_load_fraction, t.cg_height_m, t.wheelbase_m)
     parts["share_excess"] = t.brake_force_rear_n[share_ok] / force[share_ok] - ideal
     return parts

@@ -183,7 +183,7 @@ def _front_load_share(z, front_frac, cg_height_m, wheelbase_m):
 
 _front_load_share_nb = nb.njit(cache=True)(_front_load_share)
 front_load_share = nb.vectorize(["float64(float64, float64, float64, float64)"], cache=True)(_front_load_share)
-"""_front_load_share over arrays (the strategies' rear-axle adhesion cap, agents.baselines)."""
+"""_front_load_share over arrays (the metrics' ideal brake share, the strategies' rear-axle adhesion cap)."""
 
 
 @nb.vectorize(["float64(float64, float64, float64, float64, float64, float64, float64)"], cache=True)
