@@ -841,7 +841,8 @@ class RearAdhesionCap(_Wrapper):
 
     Arguments:
         policy: the inner strategy.
-        max_utilisation: the rear axle's utilisation regen may raise it to (> 0 and <= 1).
+        max_utilisation: the rear axle's utilisation regen may raise it to (> 0 and <= 1; named "+rear-cap-<f>" when not
+            the default).
     """
 
     suffix = "+rear-cap"
@@ -850,6 +851,8 @@ class RearAdhesionCap(_Wrapper):
                  floor_gain: float = 0.0) -> None:
         super().__init__(policy)
         self.cap = RearAdhesionLimit(max_utilisation, floor_gain)
+        if type(self) is RearAdhesionCap and self.cap.max_utilisation != REAR_CAP_DEFAULT_UTILISATION:
+            self.name = f"{policy.name}+rear-cap-{self.cap.max_utilisation:g}"  # "+rear-cap-<f>" builds it again
 
     def _init_state(self) -> None:
         self.cap.bind(self.spec, self.n_envs)
@@ -904,6 +907,8 @@ _WRAPPERS: dict[str, Callable[[Policy], Policy]] = {"slip": SlipRampOut, "panic"
                                                     "no-throttle": WithheldUnderThrottle, "braking-only": BrakingOnly,
                                                     "lift-off-only": LiftOffOnly, "rear-cap": RearAdhesionCap,
                                                     "rear-cap-floor": RearAdhesionCapFloor}
+# "+rear-cap-<f>": RearAdhesionCap at the utilisation f instead of the default
+_REAR_CAP_AT = re.compile(r"rear-cap-(\d+(?:\.\d*)?|\.\d+)")
 # name patterns with one number: (pattern, class, what the number must be)
 _PARAMETRISED = ((re.compile(r"proportional-(.+)"), ProportionalRegen,
                   "the gain of 'proportional-<k>' must be a finite number >= 0"),
@@ -922,7 +927,7 @@ def known_names() -> str:
     return (f"{sorted(BASELINES) + sorted(NEGATIVE_CONTROLS)}, 'proportional-<k>', 'constant-<level>', "
             "'coast-<decel>', 'retarder-<c>', 'speed-gain-<c>', each "
             "optionally followed by "
-            f"{['+' + w for w in _WRAPPERS]} suffixes")
+            f"{['+' + w for w in _WRAPPERS]} suffixes or '+rear-cap-<utilisation>'")
 
 
 def split_wrappers(name: str) -> tuple[str, list[str]]:
@@ -931,7 +936,7 @@ def split_wrappers(name: str) -> tuple[str, list[str]]:
     path may hold "+"."""
     if name.startswith(("sb3:", "zoo:")):
         base, suffixes = name, []
-        while (cut := base.rpartition("+"))[1] and cut[2] in _WRAPPERS:
+        while (cut := base.rpartition("+"))[1] and (cut[2] in _WRAPPERS or _REAR_CAP_AT.fullmatch(cut[2])):
             base, suffixes = cut[0], [cut[2], *suffixes]
         return base, suffixes
     base, *suffixes = name.strip().split("+")
@@ -943,6 +948,13 @@ def wrap(policy: Policy, suffixes: list[str], name: str) -> Policy:
     if len(set(suffixes)) != len(suffixes):
         raise ValueError(f"name = {name!r}: a wrapper suffix is repeated; known: {known_names()}")
     for s in suffixes:
+        if (m := _REAR_CAP_AT.fullmatch(s)) is not None:
+            try:
+                policy = RearAdhesionCap(policy, float(m.group(1)))
+            except ValueError as e:
+                raise ValueError(f"name = {name!r}: the utilisation of '+rear-cap-<f>' must be a number in "
+                                 f"(0, 1] ({e})") from None
+            continue
         if s not in _WRAPPERS:
             raise ValueError(f"name = {name!r}: unknown wrapper suffix {'+' + s!r}; known: {known_names()}")
         policy = _WRAPPERS[s](policy)
@@ -958,8 +970,8 @@ def make_baseline(name: str) -> Policy:
         0.6 m/s^2), "retarder-<c>" (RetarderRegen, c in 1/s), "speed-gain-<c>" (SpeedGainRegen, c in s/m),
         and the wrapper suffixes "+slip" (SlipRampOut), "+panic"
         (PanicRampOut), "+no-throttle" (WithheldUnderThrottle), "+braking-only" (BrakingOnly),
-        "+lift-off-only" (LiftOffOnly), "+rear-cap" (RearAdhesionCap) and "+rear-cap-floor"
-        (RearAdhesionCapFloor), applied
+        "+lift-off-only" (LiftOffOnly), "+rear-cap" (RearAdhesionCap; "+rear-cap-<f>" at the utilisation f)
+        and "+rear-cap-floor" (RearAdhesionCapFloor), applied
         left to right, so "proportional-0.3+slip+panic" is PanicRampOut(SlipRampOut(ProportionalRegen(0.3))).
         A policy's name given back to make_baseline builds the same strategy (with default wrapper settings).
         Trained models ("sb3:PATH", "zoo:NAME") are agents.make_policy's (agents.registry).

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -477,6 +478,16 @@ def test_rear_cap_is_a_make_policy_suffix_around_any_strategy():
     assert room_nm > 0.0 and np.all(uncapped * PEAK_NM > room_nm)
     np.testing.assert_allclose(p.act(obs), room_nm / PEAK_NM, rtol=1e-5)
 
+    # "+rear-cap-<f>": the same cap at another utilisation; its name builds it again, a bad level is refused
+    p10 = make_policy("speed-gain-0.06+rear-cap-0.1")
+    assert p10.name == "speed-gain-0.06+rear-cap-0.1" and make_policy(p10.name).cap.max_utilisation == 0.1
+    assert make_policy("speed-gain-0.06+rear-cap-0.08").name == "speed-gain-0.06+rear-cap"
+    p10.bind(spec, 2)
+    np.testing.assert_allclose(p10.act(obs), (room_nm + 0.02 * MASS_KG * (9.81 * 0.5 - 1.0 * 0.5 / 2.5) * RADIUS_M)
+                               / PEAK_NM, rtol=1e-5)
+    for bad in ("0", "1.5"):
+        with pytest.raises(ValueError, match=rf"rear-cap-{re.escape(bad)}'.*\(0, 1\]"):
+            make_policy(f"speed-gain-0.06+rear-cap-{bad}")
 
 def test_wrappers_compose_and_forward_bind_and_reset():
     spec = make_spec(2)
