@@ -22,9 +22,9 @@ from agents.baselines import (
     WithheldUnderThrottle,
     make_baseline,
 )
-from agents.policy import ControlSpec, Policy
 from agents.registry import make_policy
 from agents.trained import TrainedPolicy
+from regen_env.policy import ControlSpec, Policy
 
 __all__ = [
     "BASELINES",

@@ -1,7 +1,7 @@
 """Hand-coded regen strategies: the baselines every learned strategy is compared with, and a negative control.
 
 Every strategy here is batched over N envs (numpy, no per-env Python loop) and implements the `Policy`
-protocol of `agents.policy`: `bind(spec, n_envs)` once (looks its observation columns up by name and sizes its
+protocol of `regen_env.policy`: `bind(spec, n_envs)` once (looks its observation columns up by name and sizes its
 state), `reset(mask)` at episode starts, `act(obs)` -> (N, n_motors) float64 in [0, 1], each entry the fraction
 of that motor's peak wheel torque requested. The emulation chain saturates a request at what the motor can
 deliver; the strategies that say so also cap it themselves at `motor{m}_regen_available_nm`.
@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.policy import ControlSpec, Policy, check_number, check_spec
+from regen_env.policy import ControlSpec, Policy, check_number, check_spec
 
 __all__ = [
     "BASELINES",

@@ -107,11 +107,11 @@ def _floats(flag: str, text: str | None) -> list[float]:
 
 def pareto_metrics() -> tuple[list[str], list[str]]:
     """(the metrics an energy axis may use, the metrics a pedal-feel axis may use), from the evaluation's
-    columns and their directions (regen_env.evaluate.COLUMN_BETTER): energy, the higher-is-better ones in an
+    columns and their directions (agents.evaluate.COLUMN_BETTER): energy, the higher-is-better ones in an
     energy unit (kWh, %, km, kWh/100 km; not the validity flag or the reward); feel, the lower-is-better ones;
     neither a context metric (regen_env.metrics.CONTEXT_METRICS), which describes the drive more than the
     strategy."""
-    from regen_env.evaluate import COLUMN_BETTER, COLUMN_UNITS
+    from agents.evaluate import COLUMN_BETTER, COLUMN_UNITS
     from regen_env.metrics import CONTEXT_METRICS
 
     usable = {k: b for k, b in COLUMN_BETTER.items() if k not in CONTEXT_METRICS}

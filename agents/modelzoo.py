@@ -60,9 +60,9 @@ def demo_models(car: str) -> list[str]:
 
 def held_out_metrics(policy: str, car: str, control_period_s: float, baseline: str = "proportional-0.4",
                      suite: str = "held-out") -> dict[str, Any]:
-    """The policy's and the baseline's suite metrics on the held-out drives (regen_env.evaluate), at the
+    """The policy's and the baseline's suite metrics on the held-out drives (agents.evaluate), at the
     policy's training control period."""
-    from regen_env.evaluate import evaluate
+    from agents.evaluate import evaluate
 
     ev = evaluate([policy, baseline], suite, car, control_period_s)
     keep = ZOO_METRICS + OPTIONAL_METRICS
@@ -78,8 +78,8 @@ def select_on_training_pool(run_dirs: list[str | Path], suite: str | list = "tra
     first. The runs must share car, control period and reward weights; choosing among seeds by held-out
     figures would choose on the test set (docs/training.md). Each row: run, seed, episode_return, rank, and
     the suite's energy_saved_share, feel_deviation_mps2 and valid for context."""
+    from agents.evaluate import evaluate
     from agents.trained import TrainedPolicy
-    from regen_env.evaluate import evaluate
     from regen_env.reward import RewardWeights
     from regen_env.scenarios import evaluation_suite, refuse_held_out
 

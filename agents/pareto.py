@@ -4,7 +4,7 @@ A sweep of pedal-feel weights is trained (each factor w scales the reward's peda
 decel_error_per_mps2_sq_s and jerk_per_mps3_sq_s), on local processes or on Ray Tune; the trained policies,
 the car's zoo models and the baselines (the proportional gain, its gain per speed, the coast deceleration and
 the retarder's deceleration per speed swept, speed-scheduled, no-regen) are then evaluated together on
-held-out drives (one batched rollout, regen_env.evaluate). Two fronts are drawn: the baselines' and the
+held-out drives (one batched rollout, agents.evaluate). Two fronts are drawn: the baselines' and the
 learned strategies' (trained and zoo); each point is marked dominated or not (against all valid points), and
 each front gets its hypervolume against one reference point.
 """
@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 FEEL_WEIGHTS = ("decel_error_per_mps2_sq_s", "jerk_per_mps3_sq_s")
-# net of the propulsion a strategy's braking causes (regen_env.evaluate.energy_saved): the recovered share
+# net of the propulsion a strategy's braking causes (agents.evaluate.energy_saved): the recovered share
 # rose for a policy that braked beyond the driver's demand and consumed more than every baseline
 DEFAULT_ENERGY_METRIC = "energy_saved_share"
 # deceleration off the car's own at the brake pedal and off both pedals (regen_env.metrics): the pedal map
@@ -209,7 +209,7 @@ class ParetoResult:
     json_path: Path | None = None
 
     def as_dict(self) -> dict[str, Any]:
-        from regen_env.evaluate import json_safe_row
+        from agents.evaluate import json_safe_row
 
         d = {k: getattr(self, k) for k in ("car", "suite", "drives", "feel_metric", "energy_metric", "hypervolume",
                                            "reference", "trained", "targets")}
@@ -381,10 +381,10 @@ def run_pareto(car: str = "saab-93-ehb", suite: str | Sequence = "held-out",
     rear-capped speed-gain sweep joins the baselines on a car whose motors brake the rear axle only (on a
     front-driven car the cap passes every request: the same points as the speed-gain sweep).
     conditions: measured logs' drives in their logged conditions (load_drives), else in the preset's."""
+    from agents.evaluate import evaluate
     from agents.modelzoo import zoo_model_for
     from agents.train import ENV_IDS
     from agents.trained import TrainedPolicy
-    from regen_env.evaluate import evaluate
 
     if car not in ENV_IDS:
         raise ValueError(f"--car {car!r}: expected one of {sorted(ENV_IDS)}")

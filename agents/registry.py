@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from agents.baselines import known_names, make_baseline, split_wrappers, wrap
-from agents.policy import Policy
+from regen_env.policy import Policy
 
 
 def make_policy(name: str) -> Policy:

@@ -7,11 +7,27 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from agents.baselines import make_baseline
-from agents.policy import RESIDUAL_MODES, residual_action
 
 ALGOS = ("ppo", "sac", "td3", "tqc")
 DEFAULT_RESIDUAL_SCALE = 0.5  # the residual's full range, +- half of peak regen torque
+RESIDUAL_MODES = ("add", "gain")
+
+
+def residual_action(base: np.ndarray, residual: np.ndarray, scale: float, mode: str = "add") -> np.ndarray:
+    """A residual policy's action (Silver et al. 2018, "Residual Policy Learning"; Johannink et al. 2019) on
+    the base strategy's action b in [0, 1], from the learned residual r in [-1, 1], clipped to [0, 1]:
+    mode "add": b + scale x r; mode "gain": b x (1 + scale x r), the base's torque rescaled by a learned,
+    state-dependent factor in [1 - scale, 1 + scale] (zero wherever the base asks for none: on a proportional
+    base it schedules the proportional gain, and adds no regen where the driver's friction brakes do not act).
+    One composition for training (agents.train.ResidualActions) and deployment (agents.trained)."""
+    if mode not in RESIDUAL_MODES:
+        raise ValueError(f"residual mode = {mode!r}: expected one of {RESIDUAL_MODES}")
+    r = float(scale) * np.clip(np.asarray(residual, dtype=np.float64), -1.0, 1.0)
+    b = np.asarray(base, dtype=np.float64)
+    return np.clip(b + r if mode == "add" else b * (1.0 + r), 0.0, 1.0)
 
 
 def algo_class(algo: str):
@@ -34,7 +50,7 @@ def algo_class(algo: str):
 
 def residual_spec(hp: dict[str, Any]) -> tuple[str, float, str] | None:
     """(base strategy, scale, mode) of a residual run's hyper-parameters (`residual_of`, `residual_scale`,
-    `residual_mode`: agents.policy.residual_action), or None."""
+    `residual_mode`: agents.runfiles.residual_action), or None."""
     base = hp.get("residual_of")
     if base in (None, "", "none"):
         return None
@@ -69,7 +85,7 @@ def rear_cap_spec(hp: dict[str, Any]) -> tuple[float, float] | None:
 
 
 def compose_residual(obs, base_action, residual, spec: tuple[str, float, str], cap=None):
-    """A residual run's action: agents.policy.residual_action on the base's action at the run's scale and
+    """A residual run's action: agents.runfiles.residual_action on the base's action at the run's scale and
     mode, then the rear cap (a bound agents.baselines.RearAdhesionLimit, or None). The one composition of
     training (agents.train.ResidualActions) and deployment (agents.trained.TrainedPolicy)."""
     a = residual_action(base_action, residual, spec[1], spec[2])

@@ -368,7 +368,7 @@ def _residual_wrapper_class():
     from stable_baselines3.common.vec_env import VecEnvWrapper
 
     class ResidualActions(VecEnvWrapper):
-        """The model's action in [-1, 1] is a residual on a base strategy's (agents.policy.residual_action),
+        """The model's action in [-1, 1] is a residual on a base strategy's (agents.runfiles.residual_action),
         which sees the raw observation and is reset with each episode; the inner SB3VecEnv gets the sum in
         its symmetric box. A fresh model starting at residual 0 drives as its base does. With `rear_cap` the
         sum passes RearAdhesionLimit, as it does when the model is deployed (agents.trained)."""

@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from agents.policy import ControlSpec, Policy, check_spec
 from agents.runfiles import compose_residual
+from regen_env.policy import ControlSpec, Policy, check_spec
 
 ZOO_DIR = Path(__file__).parent / "zoo"
 

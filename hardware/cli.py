@@ -1,4 +1,4 @@
-"""`regen sil` and `regen deploy`: the subcommands regen_env.cli adds through `add_subparsers`."""
+"""`regen sil` and `regen deploy`: the subcommands regen.cli adds through `add_subparsers`."""
 
 from __future__ import annotations
 

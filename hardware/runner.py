@@ -25,9 +25,9 @@ from pathlib import Path
 import can
 import numpy as np
 
-from agents.policy import ControlSpec, Policy
 from regen_env.core import CarSetup, RegenCore, car_setup
 from regen_env.observation import ObservationBuilder
+from regen_env.policy import ControlSpec, Policy
 from vehicle import kernels as K
 from vehicle.chain import MAX_MOTORS, EmulationChain
 from vehicle.params import per_env

@@ -4,7 +4,7 @@
 cycles, a bus monitor checks every command frame, the car takes the commands and advances one period. In lock
 step (default) the three take turns on one clock (`virtual` bus, deterministic, as fast as the machine allows);
 with realtime=True the car runs in its own thread at the period on the wall clock and the runner in its real-time
-loop. The same drive and policy then run in the env (regen_env.evaluate.rollout at the runner's period), and
+loop. The same drive and policy then run in the env (agents.evaluate.rollout at the runner's period), and
 both traces go through the same metrics (regen_env.metrics).
 """
 
@@ -24,8 +24,8 @@ import numpy as np
 from can.interfaces.virtual import VirtualBus
 from can.interfaces.virtual import channels_lock as virtual_channels_lock
 
+from agents.evaluate import _Recorder, rollout
 from regen_env.core import CarSetup, RegenCore, car_setup
-from regen_env.evaluate import _Recorder, rollout
 from regen_env.metrics import MetricSettings, episode_metrics
 from regen_env.reward import RewardWeights, trace_band_rows
 from regen_env.scenarios import Drive
@@ -175,7 +175,7 @@ class SilResult:
 
 
 class _Host:
-    """What regen_env.evaluate's trace recorder reads of an env core, for the SIL's plant and runner chain."""
+    """What agents.evaluate's trace recorder reads of an env core, for the SIL's plant and runner chain."""
 
     energy_j = RegenCore.energy_j
 

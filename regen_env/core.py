@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from agents.policy import ControlSpec
+from regen_env.policy import ControlSpec
 from vehicle import kernels as K
 from vehicle.chain import ChainParams, EmulationChain
 from vehicle.driveline import DrivelineParams, load_driveline_preset
@@ -191,7 +191,7 @@ class RegenCore:
         max_episode_steps: truncate after this many control periods (0: only at the drive's end).
         seed: seeds the plant's sensor noise and the episode draws.
         noise_index: per env, the index of the sensor-noise stream it draws (default its own index; envs given
-            one index meet the same noise, as regen_env.evaluate.rollout gives every policy on a drive).
+            one index meet the same noise, as agents.evaluate.rollout gives every policy on a drive).
     """
 
     def __init__(self, setup: CarSetup, n_envs: int = 1, control_period_s: float = DEFAULT_CONTROL_PERIOD_S,

@@ -110,7 +110,7 @@ class _Common:
 
     @property
     def control_spec(self):
-        """agents.policy.ControlSpec of this env (what strategies may know)."""
+        """regen_env.policy.ControlSpec of this env (what strategies may know)."""
         return self.core.spec
 
     @property

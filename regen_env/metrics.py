@@ -64,7 +64,7 @@ class Trace:
         booked propulsion, > 0 consumed); soc_percent: battery SOC in %.
         trace_low_mps, trace_high_mps: the drive trace's tolerance band at each sample (regen_env.reward
         .trace_band; +-1e3 where the drive has no trace to follow). braking_demand_w: braking power (>= 0)
-        the drive trace demands at the wheels at each sample (regen_env.evaluate.trace_braking_demand_w),
+        the drive trace demands at the wheels at each sample (agents.evaluate.trace_braking_demand_w),
         the same for every strategy on a drive.
 
     Scalars: front_static_load_fraction (static front axle load / weight), cg_height_m, wheelbase_m,

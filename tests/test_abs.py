@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from regen_env.evaluate import rollout
+from agents.evaluate import rollout
 from regen_env.scenarios import Drive
 from vehicle import cycles
 from vehicle.params import ParameterError, load_preset

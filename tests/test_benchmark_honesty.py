@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import regen_env  # noqa: F401  (registers the envs)
-from agents.policy import ControlSpec
-from regen_env.evaluate import evaluate
+from agents.evaluate import evaluate
 from regen_env.metrics import episode_metrics
+from regen_env.policy import ControlSpec
 from regen_env.reward import RewardWeights
 from regen_env.scenarios import Drive, Randomisation, window
 from vehicle import cycles
@@ -179,7 +179,7 @@ def test_runs_off_the_trace_are_greyed_in_the_plot(evaluation, tmp_path):
 
 
 class _SB3Policy:
-    """A trained stable-baselines3 model as an agents.policy.Policy (deterministic actions)."""
+    """A trained stable-baselines3 model as an regen_env.policy.Policy (deterministic actions)."""
 
     name = "ppo"
 

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pyarrow.parquet as pq
 
-from regen_env.cli import main
+from regen.cli import main
 
 
 def test_validate_json_rows_pass_but_the_documented_ones(capsys):

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from regen_env.cli import main
+from regen.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["train", "--car", "saab-93-ehb", "-n", "256", "--n-envs", "2", "--eval-freq", "0", "--save-freq", "0",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from regen_env.cli import main
+from regen.cli import main
 
 
 def _one_line_error(capsys, *fragments: str) -> str:
@@ -18,7 +18,7 @@ def _one_line_error(capsys, *fragments: str) -> str:
 
 
 def test_evaluate_out_that_is_a_file_is_refused_before_the_rollout(tmp_path, capsys, monkeypatch):
-    import regen_env.evaluate as E
+    import agents.evaluate as E
 
     def no_rollout(*a, **k):
         raise AssertionError("the rollout ran")
@@ -142,7 +142,7 @@ def test_a_data_warning_reads_as_one_line_without_the_projects_source(tmp_path):
     f = tmp_path / "dup.csv"
     f.write_text("Time [s];Velocity [km/h];Velocity [km/h];Battery Voltage [V];Battery Current [A]\n"
                  + "".join(f"{i / 10};{i};{i};390;{i}\n" for i in range(30)))
-    r = subprocess.run([sys.executable, "-m", "regen_env.cli", "replay", "--preset", "bev-compact", "--log", str(f),
+    r = subprocess.run([sys.executable, "-m", "regen.cli", "replay", "--preset", "bev-compact", "--log", str(f),
                         "--format", "bmw-i3", "--json"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     lines = [ln for ln in r.stderr.splitlines() if "Velocity" in ln or "read_" in ln]
@@ -159,7 +159,7 @@ def test_only_the_projects_own_warnings_are_reworded():
     from pathlib import Path
 
     import vehicle.logs
-    from regen_env.cli import _plain_warning
+    from regen.cli import _plain_warning
 
     ours = _plain_warning("bad cell", UserWarning, vehicle.logs.__file__, 10)
     theirs = _plain_warning("deprecated", UserWarning, str(Path("/opt/site-packages/gymnasium/core.py")), 10)

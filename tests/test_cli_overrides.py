@@ -6,7 +6,7 @@ import argparse
 
 import pytest
 
-from regen_env.cli import build_parser, main
+from regen.cli import build_parser, main
 from vehicle.identify.cli import parse_sets, preset_from_args
 from vehicle.params import load_preset
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agents.evaluate import rollout
 from regen_env.core import RegenCore, car_setup
-from regen_env.evaluate import rollout
 from regen_env.scenarios import Drive, Randomisation
 from vehicle import cycles
 from vehicle.params import per_env

@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
+from agents.evaluate import evaluate
 from regen_env.core import EMULATED_DRIVELINE, car_setup
-from regen_env.evaluate import evaluate
 from regen_env.reward import RewardWeights, consumed_energy_j, jerk_lag, reward_env, trace_band
 from regen_env.scenarios import Drive, window
 from vehicle import cycles

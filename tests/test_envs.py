@@ -291,7 +291,7 @@ def test_docstring_lists_every_kind_of_observation_signal(cls):
 
 def test_evaluate_help_lists_every_strategy_name_make_baseline_knows(capsys, monkeypatch):
     from agents.baselines import known_names
-    from regen_env.cli import main
+    from regen.cli import main
 
     monkeypatch.setenv("COLUMNS", "1000")  # no wrapping inside a name
     with pytest.raises(SystemExit) as e:

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from agents.baselines import ProportionalRegen, SlipRampOut
+from agents.evaluate import evaluate, rollout
 from agents.registry import make_policy
 from regen_env.core import DEFAULT_CONTROL_PERIOD_S, car_setup
-from regen_env.evaluate import evaluate, rollout
 from regen_env.metrics import episode_metrics, suite_metrics
 from regen_env.scenarios import Drive, window
 from vehicle import cycles
@@ -84,7 +84,7 @@ def test_a_rollout_too_large_for_one_batch_runs_in_chunks_with_the_same_results(
     """A plant log over the budget (a Pareto sweep over the 32 BMW i3 drives asked for 52 GiB) is run in
     chunks, by policies and then by drives; every drive meets the same sensor noise, so the figures equal the
     one-batch run's."""
-    import regen_env.evaluate as E
+    import agents.evaluate as E
 
     drives = [Drive(window(cycles.load_cycle(c), 100.0, dur)) for c, dur in (("wltc3b", 60.0), ("udds", 30.0),
                                                                           ("hwfet", 45.0))]
@@ -126,7 +126,7 @@ def test_evaluate_pools_drives_and_writes_its_outputs(tmp_path):
 
 
 def test_regen_evaluate_json_prints_one_object_per_policy(tmp_path, capsys):
-    from regen_env.cli import main
+    from regen.cli import main
 
     rc = main(["evaluate", "--suite", "low-mu", "--policies", "no-regen,proportional-0.4", "--control-period",
                "0.05", "--json", "--out", str(tmp_path)])
@@ -164,7 +164,7 @@ def test_saved_energy_is_measured_against_no_regen_run_beside_the_policies():
 
 
 def test_regen_evaluate_refuses_unknown_policies(capsys):
-    from regen_env.cli import main
+    from regen.cli import main
 
     assert main(["evaluate", "--policies", "no-such-thing", "--suite", "low-mu", "--json"]) == 2
     assert "no-such-thing" in capsys.readouterr().err

@@ -23,7 +23,7 @@ from hardware.gate import GateConfig, GateState
 from hardware.replay import read_periods, replay_log
 from hardware.runner import RunnerConfig
 from hardware.sil import PARITY_KEYS, run_sil
-from regen_env.cli import main
+from regen.cli import main
 from regen_env.core import car_setup
 from vehicle import cycles
 from vehicle.chain import ChainParams

@@ -160,7 +160,7 @@ def test_unknown_candidate_refused(bev):
 
 def test_real_excerpt_runs_through_the_cli(tmp_path):
     """The shipped i3 excerpt cut into three drives: the command runs and reports its JSON schema."""
-    from regen_env.cli import main
+    from regen.cli import main
     from vehicle.logs import read_bmw_i3
 
     src = Path(__file__).resolve().parent / "data" / "bmw_i3_excerpt.csv"

@@ -114,7 +114,7 @@ def test_real_excerpt_voltage_reads_the_ocv_curve_offset(tmp_path):
     import io
     import json
 
-    from regen_env.cli import main
+    from regen.cli import main
 
     src = Path(__file__).resolve().parent / "data" / "bmw_i3_excerpt.csv"
     lines = src.read_bytes().decode("latin-1").splitlines(keepends=True)

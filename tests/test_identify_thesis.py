@@ -258,7 +258,7 @@ def test_disc_target_runs_through_the_cli_on_a_signal_table(tmp_path, capsys, th
     the fitted disc masses, which every command accepts."""
     import json
 
-    from regen_env.cli import main
+    from regen.cli import main
 
     seed = next(s for s in range(len(DISC_EFFECTS)) if disc_effect_of_seed(s) == "disc_heat_capacity")
     logs, truth = make_disc_drives(seed, "disc_heat_capacity")

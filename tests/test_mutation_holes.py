@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from agents.evaluate import rollout
 from agents.registry import make_policy
 from regen_env.core import RegenCore, car_setup
-from regen_env.evaluate import rollout
 from regen_env.metrics import TRACE_ARRAYS, MetricSettings, Trace, episode_metrics
 from regen_env.scenarios import Drive, Randomisation
 from vehicle import cycles

@@ -20,7 +20,7 @@ from agents.pareto import (
     score,
     targets,
 )
-from regen_env.cli import main
+from regen.cli import main
 
 DATA = Path(__file__).parent / "data"
 

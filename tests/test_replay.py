@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from regen_env.cli import main
+from regen.cli import main
 from vehicle.logs import read_log
 from vehicle.params import load_preset
 from vehicle.replay import median_abs_error_percent, replay

@@ -246,7 +246,7 @@ def test_readme_training_snippet_updates_before_it_ends():
 
 
 def test_train_cli_misuse_is_one_line_and_exit_2(tmp_path, capsys):
-    from regen_env.cli import main
+    from regen.cli import main
 
     assert main(["train", "--n-timesteps", "0", "--out", str(tmp_path / "a"), "--quiet"]) == 2
     assert "n_timesteps = 0" in capsys.readouterr().err
@@ -282,7 +282,7 @@ def test_a_residual_run_drives_as_its_base_at_residual_zero_and_deploys_the_same
     the baseline does through the plain env; +-1 moves the request by the scale, clipped to [0, 1]; the
     saved model, run as a policy, composes its base and its residual as the training env did."""
     from agents.baselines import ProportionalRegen
-    from agents.policy import residual_action
+    from agents.runfiles import residual_action
     from agents.train import make_venv, residual_spec
     from agents.trained import TrainedPolicy
 
@@ -332,7 +332,7 @@ def test_a_gain_residual_rescales_its_base_and_adds_no_regen_where_the_base_asks
     schedules the proportional gain between 0 and 0.8 and, where the driver's friction brakes do not act (the
     base asks for 0), adds nothing whatever the model outputs; the deployed policy composes it the same way."""
     from agents.baselines import ProportionalRegen
-    from agents.policy import residual_action
+    from agents.runfiles import residual_action
     from agents.trained import TrainedPolicy
 
     b = np.array([[0.0], [0.2], [0.2], [0.2], [0.7]])
@@ -367,8 +367,7 @@ def test_a_rear_capped_residual_trains_and_deploys_under_the_same_cap(tmp_path):
     the plain env (the cap's per-env memory reset with the episodes); the saved model acts as
     cap(residual_action(base, model)), and the cap cuts the request where the bare composition asks more."""
     from agents.baselines import RearAdhesionLimit, SpeedGainRegen
-    from agents.policy import residual_action
-    from agents.runfiles import rear_cap_spec
+    from agents.runfiles import rear_cap_spec, residual_action
     from agents.train import make_venv
     from agents.trained import TrainedPolicy
 
@@ -419,8 +418,8 @@ def test_a_rear_capped_residual_trains_and_deploys_under_the_same_cap(tmp_path):
 def test_zoo_selection_ranks_seeds_by_their_own_reward_on_the_training_pool(ppo_run, tmp_path):
     """`regen zoo --select`: runs of one command ranked by the return under the command's reward weights (not
     the defaults) on the given suite; runs of different commands are refused."""
+    from agents.evaluate import evaluate
     from agents.modelzoo import select_on_training_pool
-    from regen_env.evaluate import evaluate
     from regen_env.reward import RewardWeights
     from regen_env.scenarios import Drive, window
     from vehicle import cycles
@@ -476,7 +475,7 @@ def test_selection_by_targets_ranks_runs_of_any_command_against_the_baseline_swe
     assert "energy" in ranked[1]["missed"]  # the plain tiny run regenerates next to nothing
     with pytest.raises(ValueError, match="held-out drives"):
         select_by_targets(runs, "held-out", out=tmp_path / "sel")
-    from regen_env.cli import main
+    from regen.cli import main
 
     for by in ("targets", "return"):  # neither way of choosing may see the held-out cycles
         assert main(["zoo", "--select", ",".join(map(str, runs)), "--by", by, "--suite", "standard"]) == 2

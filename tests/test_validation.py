@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from regen_env.cli import main
+from regen.cli import main
 from vehicle import validation as V
 from vehicle.params import load_preset
 

@@ -12,7 +12,7 @@ from agents.modelzoo import MAX_MODEL_BYTES, ZOO_FILES, zoo_entries
 from agents.registry import make_policy
 from agents.train import CARS
 from agents.trained import ZOO_DIR
-from regen_env.cli import main
+from regen.cli import main
 from regen_env.envs import RegenBrakingVectorEnv
 
 ENTRIES = zoo_entries()
@@ -70,8 +70,8 @@ def test_evaluate_takes_a_zoo_model_beside_a_baseline(capsys, tmp_path):
 
 
 def test_demo_runs_the_thesis_cars_zoo_model_beside_the_baselines(monkeypatch):
-    import regen_env.cli as cli
-    from regen_env.evaluate import DEMO_POLICIES
+    import regen.cli as cli
+    from agents.evaluate import DEMO_POLICIES
 
     seen = {}
     monkeypatch.setattr(cli, "_cmd_evaluate", lambda a: seen.update(policies=a.policies, car=a.car) or 0)

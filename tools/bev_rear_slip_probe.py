@@ -24,9 +24,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from agents.baselines import SlipRampOut, SpeedGainRegen  # noqa: E402
+from agents.evaluate import evaluate  # noqa: E402
 from agents.pareto import REAR_SHARE_FIGURES, SAFETY_FIGURES, worse_safety_figures  # noqa: E402
 from agents.registry import make_policy  # noqa: E402
-from regen_env.evaluate import evaluate  # noqa: E402
 
 
 class SlipAwareSpeedGain(SpeedGainRegen):

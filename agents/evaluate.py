@@ -18,14 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from agents.baselines import BASELINES
-from agents.policy import Policy
 from agents.registry import make_policy
-from vehicle.driveline import battery_records, pack_ocv_v
-from vehicle.params import per_env
-from vehicle.signals import LOG_INDEX
-
-from .core import DEFAULT_CONTROL_PERIOD_S, CarSetup, RegenCore, car_setup
-from .metrics import (
+from regen_env.core import DEFAULT_CONTROL_PERIOD_S, CarSetup, RegenCore, car_setup
+from regen_env.metrics import (
     CONTEXT_METRICS,
     METRIC_BETTER,
     METRIC_UNITS,
@@ -35,8 +30,12 @@ from .metrics import (
     json_safe,
     suite_metrics,
 )
-from .reward import RewardWeights, corner_brake_force_n, effective_mass_kg, reference_decel_trace
-from .scenarios import Drive, Randomisation, evaluation_suite
+from regen_env.policy import Policy
+from regen_env.reward import RewardWeights, corner_brake_force_n, effective_mass_kg, reference_decel_trace
+from regen_env.scenarios import Drive, Randomisation, evaluation_suite
+from vehicle.driveline import battery_records, pack_ocv_v
+from vehicle.params import per_env
+from vehicle.signals import LOG_INDEX
 
 DEMO_POLICIES = tuple(BASELINES)
 TABLE_COLUMNS = ("rank", "valid", "trace_violation_s", "consumption_kwh_per_100km", "energy_saved_share",

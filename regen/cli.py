@@ -162,13 +162,12 @@ def _cmd_replay(a: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(a: argparse.Namespace) -> int:
-    from .evaluate import json_safe_row
+    from agents.evaluate import json_safe_row
 
     car = a.car
     if getattr(a, "preset", None) or getattr(a, "set_values", None):
+        from regen_env.core import car_setup
         from vehicle.identify.cli import preset_from_args
-
-        from .core import car_setup
 
         a.preset = a.preset or a.car
         car = car_setup(preset_from_args(a))
@@ -186,9 +185,8 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
 
 def _evaluate(policies: list[str], suite: str, car, control_period: float, progress: bool, out: str):
     """The arguments checked (strategy names, then --out) before the rollout, then the evaluation."""
+    from agents.evaluate import evaluate
     from agents.registry import make_policy_of_flag
-
-    from .evaluate import evaluate
 
     names = [p.strip() for p in policies if p.strip()]
     if not names:
@@ -200,9 +198,8 @@ def _evaluate(policies: list[str], suite: str, car, control_period: float, progr
 
 
 def _cmd_demo(a: argparse.Namespace) -> int:
+    from agents.evaluate import DEMO_POLICIES
     from agents.modelzoo import demo_models
-
-    from .evaluate import DEMO_POLICIES
 
     zoo = demo_models("saab-93-ehb")
     a.policies, a.suite, a.car = ",".join([*DEMO_POLICIES, *zoo]), "wltc", "saab-93-ehb"
@@ -251,9 +248,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help='last line: one JSON object; for a folder {"logs": [...], "skipped": [{"file", "reason"}]}')
     r.set_defaults(func=_cmd_replay)
     from agents.baselines import BASELINES, NEGATIVE_CONTROLS, REAR_CAP_DEFAULT_UTILISATION, known_names
-
-    from .core import DEFAULT_CONTROL_PERIOD_S
-    from .scenarios import SUITES
+    from regen_env.core import DEFAULT_CONTROL_PERIOD_S
+    from regen_env.scenarios import SUITES
 
     for name, helptext in (("evaluate", "strategies over a scenario suite: metrics table, CSV, JSON, scatter plot"),
                            ("demo", "the thesis car on the WLTC with the baseline strategies (the README's job)")):

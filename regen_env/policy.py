@@ -106,7 +106,7 @@ def check_number(name: str, value, *, gt: float | None = None, ge: float | None 
 def check_spec(spec: ControlSpec, n_envs) -> int:
     """Refuse a spec or batch size no strategy here can work with; returns n_envs as an int."""
     if not isinstance(spec, ControlSpec):
-        raise TypeError(f"spec = {spec!r}: expected an agents.policy.ControlSpec")
+        raise TypeError(f"spec = {spec!r}: expected a regen_env.policy.ControlSpec")
     if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
         raise ValueError(f"n_envs = {n_envs!r}: expected an integer >= 1")
     if isinstance(spec.n_motors, bool) or not isinstance(spec.n_motors, int | np.integer) or spec.n_motors < 1:
@@ -123,20 +123,3 @@ def check_spec(spec: ControlSpec, n_envs) -> int:
     check_number("spec.vehicle_mass_kg", spec.vehicle_mass_kg, gt=0.0)
     check_number("spec.control_period_s", spec.control_period_s, gt=0.0)
     return int(n_envs)
-
-
-RESIDUAL_MODES = ("add", "gain")
-
-
-def residual_action(base: np.ndarray, residual: np.ndarray, scale: float, mode: str = "add") -> np.ndarray:
-    """A residual policy's action (Silver et al. 2018, "Residual Policy Learning"; Johannink et al. 2019) on
-    the base strategy's action b in [0, 1], from the learned residual r in [-1, 1], clipped to [0, 1]:
-    mode "add": b + scale x r; mode "gain": b x (1 + scale x r), the base's torque rescaled by a learned,
-    state-dependent factor in [1 - scale, 1 + scale] (zero wherever the base asks for none: on a proportional
-    base it schedules the proportional gain, and adds no regen where the driver's friction brakes do not act).
-    One composition for training (agents.train.ResidualActions) and deployment (agents.trained)."""
-    if mode not in RESIDUAL_MODES:
-        raise ValueError(f"residual mode = {mode!r}: expected one of {RESIDUAL_MODES}")
-    r = float(scale) * np.clip(np.asarray(residual, dtype=np.float64), -1.0, 1.0)
-    b = np.asarray(base, dtype=np.float64)
-    return np.clip(b + r if mode == "add" else b * (1.0 + r), 0.0, 1.0)
