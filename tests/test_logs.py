@@ -142,6 +142,35 @@ def test_grade_ignores_elevation_drift_at_rest():
     assert np.abs(g).max() < 0.1  # ... spread over distance, not a 5 m step
 
 
+def test_grade_relief_is_the_hill_the_elevation_misses_as_the_accelerometer_sees_it():
+    """An accelerometer reads dv/dt + g sin(grade): on a steady 1 % climb that the elevation holds, with 3 %
+    hills every 2 min (17 m high at 15 m/s) that it lacks, grade_relief() is the hills' share above a minute,
+    not the climb and not the sensor's constant bias (mounting); a log without the accelerometer is refused."""
+    t = np.arange(0.0, 1200.0, 0.1)
+    v = 15.0 + 3.0 * np.sin(2 * np.pi * t / 90.0)
+    hill = 0.03 * np.sin(2 * np.pi * t / 120.0)
+    a = np.gradient(v, t)
+    elev = 500.0 + 0.01 * np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
+    sig = {"speed_mps": v, "elevation_m": elev, "longitudinal_accel_mps2": a + 9.80665 * np.sin(np.arctan(
+        0.01 + hill)) + 0.2}
+    lg = MeasuredLog("hills", t, sig)
+    assert np.mean(lg.grade()[600:-600]) == pytest.approx(0.01, abs=5e-4)  # the climb is the elevation's
+    r = lg.grade_relief()
+    inner = slice(1200, -1200)  # a minute in from each end
+    # the 2 s smoothing passes a 2 min hill whole; the centred mean over a minute, half its period, holds
+    # sinc(1/2) = 2/pi of it, so the relief is 1 - 2/pi of the hill
+    share = float(np.polyfit(hill[inner], r[inner], 1)[0])
+    assert share == pytest.approx(1.0 - 2.0 / np.pi, abs=0.01)
+    np.testing.assert_allclose(r[inner], share * hill[inner], atol=1e-3)
+    assert abs(np.mean(r[inner])) < 1e-3  # no level, no 0.2 m/s^2 bias: those are the elevation's
+    flat = MeasuredLog("flat", t, {**sig, "longitudinal_accel_mps2": a + 9.80665 * np.sin(np.arctan(0.01)) + 0.2})
+    assert np.abs(flat.grade_relief()[inner]).max() < 1e-3
+    with pytest.raises(KeyError, match="longitudinal_accel_mps2"):
+        MeasuredLog("no accelerometer", t, {"speed_mps": v, "elevation_m": elev}).grade_relief()
+    with pytest.raises(ValueError, match="crossover_s"):
+        lg.grade_relief(crossover_s=0.0)
+
+
 def test_to_scenario(log):
     sc = log.to_scenario()
     assert isinstance(sc, Scenario) and sc.mode == "follow"

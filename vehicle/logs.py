@@ -70,6 +70,10 @@ GRADE_WINDOW_M = 75.0
 GRADE_MIN_SPEED_MPS = 1.0
 GRADE_MAX_ABS = 0.25
 GRADE_KNOT_TOL_M = 0.05
+# grade_relief(): the accelerometer's grade above this time scale, below the sensor noise's
+GRADE_RELIEF_CROSSOVER_S = 60.0
+GRADE_RELIEF_SMOOTH_S = 2.0
+GRAVITY_MPS2 = 9.80665
 
 _KMH = 1.0 / 3.6
 # read_bmw_i3: speeds down to this far below 0 are sensor noise at rest (clipped to 0), below it an error
@@ -385,6 +389,44 @@ class MeasuredLog:
         mid = 0.5 * (sg[1:] + sg[:-1])
         g = np.interp(self.distance_trace_m(), mid, slope)
         return np.clip(g, -max_abs_grade, max_abs_grade)
+
+    def grade_relief(self, crossover_s: float = GRADE_RELIEF_CROSSOVER_S, smooth_s: float = GRADE_RELIEF_SMOOTH_S,
+                     source: str = "auto") -> np.ndarray:
+        """(K,) the road relief grade(source) misses, as the longitudinal accelerometer sees it.
+
+        An accelerometer reads dv/dt + g sin(grade) (vehicle.signals), so (a_x - dv/dt) / g is the grade the
+        car feels: exact in its detail, but biased by the sensor's mounting and the body's pitch over a drive.
+        The GPS elevation holds the level (1 m steps, knots seconds apart) but not the short climbs. The
+        relief is their complementary filter's fast part (Sahlholm and Johansson, Control Eng. Practice 18
+        (2010): road grade from GPS altitude fused with vehicle sensors): (a_x - dv/dt) / g - grade(),
+        low-passed at smooth_s (sensor noise; a zero-phase second-order Butterworth filter on the log's median
+        sample period) less its centred mean over crossover_s (the elevation's own time scale). grade() + relief
+        is the fused grade. Zeros for a log of fewer than 8 samples.
+        """
+        from scipy.signal import butter, sosfiltfilt
+
+        for k, val in (("crossover_s", crossover_s), ("smooth_s", smooth_s)):
+            if not (math.isfinite(val) and val > 0):
+                raise ValueError(f"grade_relief: {k} = {val!r}, expected a finite value > 0")
+        t, v = self.time_s, self.signal("speed_mps")
+        raw = (self.signal("longitudinal_accel_mps2") - np.gradient(v, t)) / GRAVITY_MPS2 - self.grade(source)
+        dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+        if dt <= 0.0 or 2.0 * dt >= smooth_s:
+            raise ValueError(f"grade_relief: the log's sample period {dt!r} s must be below half of smooth_s "
+                             f"= {smooth_s!r} s")
+        if raw.size < 8:
+            return np.zeros_like(raw)
+        sos = butter(2, 1.0 / (2.0 * math.pi * smooth_s), fs=1.0 / dt, output="sos")
+        # mirrored ends: a drive's first samples extend no slope into the filter
+        fine = sosfiltfilt(sos, raw, padtype="even", padlen=min(raw.size - 1, int(4 * smooth_s / dt)))
+        # the slow part: the centred mean over crossover_s, over the samples there are at a drive's ends (a drive
+        # shorter than that keeps no level of its own from the accelerometer)
+        half = int(round(0.5 * crossover_s / dt))
+        i = np.arange(fine.size)
+        lo, hi = np.maximum(i - half, 0), np.minimum(i + half + 1, fine.size)
+        cum = np.concatenate([[0.0], np.cumsum(fine)])
+        slow = (cum[hi] - cum[lo]) / (hi - lo)
+        return np.clip(fine - slow, -GRADE_MAX_ABS, GRADE_MAX_ABS)
 
     # ------------------------------------------------------------------ scenario
 
