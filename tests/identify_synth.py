@@ -41,8 +41,12 @@ TRUTH = {
     "regen_limit_vs_soc": ("battery.charge_derate_start_soc_percent", 52.0, 58.0),
     "regen_limit_vs_temperature": ("battery.charge_derate_per_k", 0.04, 0.06),
     "regen_fade_speed": ("propulsion.regen_fade_speed_mps", 5.0, 7.0),
+    # added 2026-12-25 later (seed 16): a hill of this amplitude (rise over run, one sine period per drive,
+    # zero mean) that the logged grade lacks and the logged accelerometer sees; the truth is its weight, 1
+    "grade_relief": ("relief", 0.03, 0.04),
 }
-ADDED = ("regen_limit_vs_soc", "regen_limit_vs_temperature", "regen_fade_speed")
+ADDED = ("regen_limit_vs_soc", "regen_limit_vs_temperature", "regen_fade_speed", "grade_relief")
+ACCEL_NOISE_MPS2, ACCEL_STEP_MPS2 = 0.05, 0.01  # the logged accelerometer's noise and resolution
 # stop-and-go stretches for the fade speed (only a stop shows where the lift-off regen fades out): 30 s ending
 # 5 s after a stop from >= 40 km/h, found in the cycles' speed traces
 STOP_CYCLES = (("udds", 99.9), ("us06", 15.9), ("wltc3a", 960.8), ("udds", 307.9), ("nedc", 1133.9),
@@ -78,7 +82,7 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list
     truth: dict = {"effect": effect, "value": None}
     sets: dict = {}
     aux_per_k = heating_gain = current_gain = 0.0
-    grade_offset, speed_gain = 0.0, 1.0
+    grade_offset, speed_gain, relief = 0.0, 1.0, 0.0
     several = isinstance(effect, tuple)
     for eff in (effect if several else (effect,)):
         if eff not in TRUTH and eff not in ELECTRIC_TRUTH:
@@ -102,13 +106,16 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list
             grade_offset = val
         elif how == "speed_gain":
             speed_gain = val
+        elif how == "relief":
+            relief = val
+            truth["values"][eff] = truth["value"] = 1.0  # the accelerometer sees all of it
     params = base.replace(**sets) if sets else base
     # a derating shows only where it acts: a winter campaign (20 K colder) for the cold derating, drives that
     # start near full for the high-SOC one (the pipeline is not told)
     winter = 20.0 if effect == "regen_limit_vs_temperature" else 0.0
     soc_lo, soc_hi = (80.0, 94.0) if effect == "regen_limit_vs_soc" else (50.0, 90.0)
     amb = np.array(AMBIENT_C[:n_drives]) - winter + rng.uniform(-1.5, 1.5, n_drives)
-    scen, heat, ac = [], [], []
+    scen, heat, ac, hills = [], [], [], []
     for k in range(n_drives):
         name, t0 = (STOP_CYCLES if effect == "regen_fade_speed" else CYCLES)[k % len(CYCLES)]
         cyc = load_cycle(name, dt_s=0.1)
@@ -117,11 +124,13 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list
         v = cyc.target_speed_mps[i0:i0 + n]
         t = np.arange(len(v)) * 0.1
         g = np.full_like(v, float(rng.uniform(-0.01, 0.01)))
+        hill = relief * np.sin(2.0 * np.pi * t / t[-1])
+        hills.append(hill)
         h_log = np.full_like(v, 2500.0 if amb[k] < HEATING_BELOW_C else 0.0)
         a_c = np.full_like(v, 600.0 if amb[k] > AIRCON_ABOVE_C else 0.0)
         h_true = h_log * (heating_gain if heating_gain else 1.0)
         aux_extra = aux_per_k * abs(amb[k] - 20.0)  # conditioning load, V-shaped around 20 degC
-        sc = dataclasses.replace(cyc, name=f"{name}_{k}", time_s=t, target_speed_mps=v, grade=g + grade_offset,
+        sc = dataclasses.replace(cyc, name=f"{name}_{k}", time_s=t, target_speed_mps=v, grade=g + hill + grade_offset,
                                  initial_speed_mps=float(v[0]),
                                  meta={"aux_power_w": np.maximum(h_true + a_c + aux_extra, 0.0)})
         scen.append(sc)
@@ -147,8 +156,12 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list
         volt = np.round((res.signal("meas_battery_voltage_v")[k][m] + rng.normal(0, 0.2, cur.shape)) / 0.1) * 0.1
         speed = np.round(np.maximum(speed_gain * res.signal("speed_mps")[k][m] + rng.normal(0, 0.03, cur.shape), 0)
                          * 360) / 360
+        accel = res.signal("meas_longitudinal_accel_mps2")[k][m]
+        noise = np.random.default_rng([seed, 992, k]).normal(0, ACCEL_NOISE_MPS2, accel.shape)  # the others' draws kept
+        accel = np.round((accel + noise) / ACCEL_STEP_MPS2) * ACCEL_STEP_MPS2
         sig = {"speed_mps": speed, "battery_current_a": cur, "battery_voltage_v": volt,
-               "grade": scen[k].grade[: len(t)] - grade_offset,
+               "grade": scen[k].grade[: len(t)] - grade_offset - hills[k][: len(t)],
+               "longitudinal_accel_mps2": accel,
                "heating_power_w": heat[k][: len(t)], "aircon_power_w": ac[k][: len(t)],
                "ambient_temperature_c": np.full(len(t), amb[k]),
                "battery_temperature_c": np.round(res.signal("battery_temperature_c")[k][m]),

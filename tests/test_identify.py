@@ -32,7 +32,7 @@ TOLERANCE = {"auxiliary_base_load": 80.0, "auxiliary_load_vs_ambient": 10.0, "he
              "regen_charge_power_limit": 0.1, "battery_current_sensor": 0.015,
              "motor_copper_loss": 0.005, "inverter_conduction_loss": 0.5, "inverter_regen_efficiency": 0.015,
              "speed_sensor_gain": 0.01, "regen_limit_vs_soc": 2.0, "regen_limit_vs_temperature": 0.006,
-             "regen_fade_speed": 0.5}
+             "regen_fade_speed": 0.5, "grade_relief": 0.15}
 
 
 @pytest.fixture(scope="module")
@@ -306,6 +306,33 @@ def test_a_speedometer_reading_high_is_replayed_at_the_true_speed():
         np.testing.assert_allclose(eff.transform(np.array([1.05]), d, None, y), y * 1.05 if scaled else y)
     (e_energy,) = by_name(bev, "battery_energy", ["speed_sensor_gain"])
     assert e_energy.transform is None  # the measured battery energy does not depend on the speed signal
+
+
+def test_the_accelerometers_relief_is_added_to_the_grade_at_its_weight():
+    """grade_relief w: the replay's grade plus w times the log's accelerometer relief (MeasuredLog.grade_relief
+    on the scenario grid), on both road-load targets; a log without an accelerometer keeps its grade and its
+    env is the nominal one."""
+    from vehicle.identify.library import env_values
+    from vehicle.identify.replay import _scenario_for, prepare_drives
+    from vehicle.logs import read_bmw_i3
+
+    log = read_bmw_i3(Path(__file__).parent / "data" / "bmw_i3_excerpt.csv")
+    bev = load_preset("bev-compact")
+    for target in ("battery_energy", "motor_power"):
+        (eff,) = by_name(bev, target, ["grade_relief"])
+        (d,) = prepare_drives(bev, [log], target)
+        np.testing.assert_allclose(d.grade_relief, np.interp(d.scenario.time_s, log.time_s - log.time_s[0],
+                                                             log.grade_relief()))
+        assert np.abs(d.grade_relief).max() > 1e-3  # the excerpt's accelerometer sees relief
+        vals = env_values([eff], [np.array([0.5])], d, bev)
+        assert vals == {"input.grade_relief": pytest.approx(0.5)}
+        np.testing.assert_allclose(_scenario_for(d, vals).grade,
+                                   np.clip(d.scenario.grade + 0.5 * d.grade_relief, -0.5, 0.5))
+        blind = dataclasses.replace(log, signals={k: v for k, v in log.signals.items()
+                                                  if k != "longitudinal_accel_mps2"})
+        (d0,) = prepare_drives(bev, [blind], target)
+        assert d0.grade_relief is None and _scenario_for(d0, vals) is d0.scenario
+        assert F._spec(F.Model([eff], [np.array([0.5])]), d0, 0, bev).values == ()
 
 
 def test_a_result_says_when_it_rests_on_few_drives_or_does_not_carry_to_the_held_out_ones():

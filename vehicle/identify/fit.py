@@ -103,6 +103,8 @@ def _spec(model: Model, d: Drive, di: int, params: PlantParams) -> EnvSpec:
             if v != (INPUT_NOMINAL[k] if k in INPUT_NOMINAL else _nominal(params, k))}
     if d.heating_w is None or not np.any(d.heating_w):
         keep.pop("input.heating_gain", None)  # no logged heating: the gain changes nothing (one env less)
+    if d.grade_relief is None:
+        keep.pop("input.grade_relief", None)  # no accelerometer: no relief to weigh
     return EnvSpec.of(di, keep)
 
 

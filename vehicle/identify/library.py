@@ -165,7 +165,8 @@ def _bev_effects(params: PlantParams) -> list[Effect]:
                "vehicle/logs.py notes: the i3 summer logs' CAN heating power often exceeds the battery power at rest",
                (Param("heating_gain", 1.0, 0.0, 1.5, "drawn heating power / logged"),),
                deltas=lambda th, d, p: {"input.heating_gain": float(th[0]) - 1.0}, signals=BEV_SIGNALS),
-        road["mass"], road["aero_drag"], road["rolling_resistance"], road["grade_offset"], road["speed_sensor_gain"],
+        road["mass"], road["aero_drag"], road["rolling_resistance"], road["grade_offset"], road["grade_relief"],
+        road["speed_sensor_gain"],
         _absolute("inverter_efficiency", "power_electronics.efficiency", 0.80, 0.99, t,
                   "power electronics efficiency (constant-efficiency inverter)", "thesis 3.4 / 4.6.3", params,
                   BEV_SIGNALS),
@@ -197,6 +198,13 @@ def _road_load(params: PlantParams, t: str, signals: tuple[str, ...]) -> dict[st
                "GPS altitude bias over distance (elevation-derived grade, vehicle/logs.py grade())",
                (Param("grade_offset", 0.0, -0.01, 0.01, "added to the grade, rise over run"),),
                deltas=lambda th, d, p: {"input.grade_offset": float(th[0])}, signals=signals),
+        Effect("grade_relief", "input", t,
+               "road relief the GPS elevation misses: w times the longitudinal accelerometer's grade above a minute",
+               "accelerometer reads dv/dt + g sin(grade); its grade fused with GPS altitude (Sahlholm and "
+               "Johansson, Control Eng. Practice 18, 2010); vehicle/logs.py grade_relief()",
+               (Param("relief_weight", 0.0, 0.0, 1.5, "weight of the accelerometer's relief added to the grade"),),
+               deltas=lambda th, d, p: {"input.grade_relief": float(th[0])},
+               signals=(*signals, "longitudinal_accel_mps2")),
         Effect("speed_sensor_gain", "input", t,
                "the logged speed reads gain times the true speed (a speedometer or a rolling radius off its value)",
                "UN ECE R39: a speedometer may read high, never low, by up to 10 % + 4 km/h; tyre wear shrinks the "

@@ -63,9 +63,11 @@ from vehicle.signals import LOG_INDEX
 TARGETS = ("battery_energy", "torque_wheel", "motor_power", "electric_energy", "disc_temperature", "battery_voltage")
 ELECTRIC_TARGETS = ("battery_energy", "motor_power", "electric_energy", "battery_voltage")  # battery-electric car
 ENERGY_TARGETS = ("battery_energy", "electric_energy")  # scored by the drive's battery energy
+ROAD_LOAD_TARGETS = ("battery_energy", "motor_power")  # the plant follows the measured speed on the road
 BRAKE_TARGETS = ("torque_wheel", "disc_temperature")  # brake-rig logs: pedals and EHB requests replayed
 # input transforms the replay applies to a drive's measured inputs, at their no-transform value
-INPUT_NOMINAL = {"input.heating_gain": 1.0, "input.grade_offset": 0.0, "input.speed_gain": 1.0}
+INPUT_NOMINAL = {"input.heating_gain": 1.0, "input.grade_offset": 0.0, "input.speed_gain": 1.0,
+                 "input.grade_relief": 0.0}
 TORQUE_WHEEL = tuple(f"torque_wheel_{c}_nm" for c in ("fl", "fr", "rl", "rr"))
 DISC_TEMPERATURE = tuple(f"disc_temperature_{c}_c" for c in ("fl", "fr", "rl", "rr"))
 PEDALS = ("brake_pedal_travel_m", "throttle")  # a torque_wheel log with both replays them (_pedal_replay)
@@ -143,6 +145,8 @@ class Drive:
         heating_w, other_aux_w: the scenario-grid parts of the measured auxiliary load (heating, the rest).
         preset_values: dotted preset values the drive's measured conditions fix (MeasuredLog.preset_values:
             the air density, the ambient temperature); an env's own model values take precedence.
+        grade_relief: the scenario-grid road relief the log's grade misses, from its longitudinal accelerometer
+            (MeasuredLog.grade_relief), for the road-load targets; None where the log has no accelerometer.
     """
 
     name: str
@@ -158,6 +162,7 @@ class Drive:
     heating_w: np.ndarray | None = None
     other_aux_w: np.ndarray | None = None
     preset_values: dict[str, float] = field(default_factory=dict)
+    grade_relief: np.ndarray | None = None
 
     @property
     def duration_s(self) -> float:
@@ -263,10 +268,14 @@ def prepare_drives(params: PlantParams, logs: Sequence[MeasuredLog], target: str
             if h_name and h_name in lg.names:
                 heat = np.interp(sc.time_s, t_log, lg.signal(h_name))
                 other = np.maximum(sc.meta["aux_power_w"] - heat, 0.0)
+        relief = None
+        if target in ROAD_LOAD_TARGETS and "longitudinal_accel_mps2" in lg.names:
+            relief = np.interp(sc.time_s, t_log, lg.grade_relief())
         drives.append(Drive(name=lg.name, log=lg, scenario=sc, t_s=t_rec, target=target, measured=measured,
                             measured_energy_j=e_meas, signals=signals, conditions=cond, start=start,
                             heating_w=heat, other_aux_w=other,
-                            preset_values=lg.preset_values(air=air_from_log, ambient=ambient_from_log)))
+                            preset_values=lg.preset_values(air=air_from_log, ambient=ambient_from_log),
+                            grade_relief=relief))
     return drives
 
 
@@ -293,19 +302,22 @@ class EnvSpec:
 
 
 def _scenario_for(d: Drive, inputs: dict[str, float]) -> Scenario:
-    """The drive's scenario with the input transforms: grade offset, heating gain and a logged speed that reads
+    """The drive's scenario with the input transforms: grade offset, heating gain, a logged speed that reads
     speed_gain times the true one (the plant follows logged / gain; a grade from elevation over the logged
-    distance is gain times steeper)."""
+    distance is gain times steeper) and grade_relief times the accelerometer's relief added to the grade."""
     g = inputs.get("input.grade_offset", 0.0)
     h = inputs.get("input.heating_gain", 1.0)
     s = inputs.get("input.speed_gain", 1.0)
+    w = inputs.get("input.grade_relief", 0.0) if d.grade_relief is not None else 0.0
     sc = d.scenario
-    if g == 0.0 and h == 1.0 and s == 1.0:
+    if g == 0.0 and h == 1.0 and s == 1.0 and w == 0.0:
         return sc
     meta = dict(sc.meta)
     if h != 1.0 and d.heating_w is not None:
         meta["aux_power_w"] = np.maximum(d.other_aux_w + h * d.heating_w, 0.0)
     grade = sc.grade if s == 1.0 or "grade" in d.log.names else sc.grade * s
+    if w != 0.0:
+        grade = grade + w * d.grade_relief
     return dataclasses.replace(sc, grade=np.clip(grade + g, -0.5, 0.5), meta=meta,
                                target_speed_mps=sc.target_speed_mps / s, initial_speed_mps=sc.initial_speed_mps / s)
 
