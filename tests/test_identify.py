@@ -349,6 +349,14 @@ def test_a_result_says_when_it_rests_on_few_drives_or_does_not_carry_to_the_held
             final_model=None, diagnosis_before={}, diagnosis_after={}, candidates=[], split="s")
 
     assert result(FEW_DRIVES, 3.0).as_json()["warnings"] == []
+    # a finding's parameter at a bound of its range is flagged, one inside it is not
+    at_bound = result(FEW_DRIVES, 3.0)
+    at_bound.findings[0].parameters = [{"name": "current_gain", "value": 0.9, "bounds": [0.9, 1.1]},
+                                       {"name": "current_offset_a", "value": 0.66, "bounds": [-10.0, 10.0]}]
+    (b,) = at_bound.as_json()["warnings"]
+    assert b.startswith("finding mass: current_gain = 0.9 sits at its bound 0.9")
+    at_bound.findings[0].parameters[0]["value"] = 0.95
+    assert at_bound.as_json()["warnings"] == []
     few = result(FEW_DRIVES - 3, 3.0).as_json()["warnings"]
     assert len(few) == 1 and f"only {FEW_DRIVES - 3} training drives" in few[0]
     worse = result(FEW_DRIVES, 21.4)

@@ -20,6 +20,7 @@ MAX_EFFECTS = 3
 REFINE_TOP = 3  # candidates refined further after the first nonlinear (secant) iteration
 FEW_DRIVES = 6  # fewer training drives than this: findings are flagged tentative (the bootstrap over drives floors)
 COLLINEAR = 0.9  # |correlation| of prediction changes above which two candidates are not separable
+AT_BOUND = 1e-3  # a finding's parameter within this share of its range from a bound is reported as at it
 _TARGET_SIGNALS = {"battery_energy": ("battery_current_a", "battery_voltage_v", "soc_percent", "displayed_soc_percent",
                                       "min_soc_percent", "max_soc_percent"),
                    "torque_wheel": TORQUE_WHEEL, "motor_power": ("motor_torque_nm",),
@@ -67,8 +68,18 @@ class CalibrationResult:
 
     def warnings(self) -> list[str]:
         """Plain cautions about this result: a final model worse on the held-out drives than the nominal one
-        (reported, never used to change the selection), or too few training drives for the test over drives."""
+        (reported, never used to change the selection), too few training drives for the test over drives, or
+        a finding's parameter at a bound of its range (the data push it further: a stand-in, not an estimate)."""
         out = []
+        for f in self.findings:
+            for p in f.parameters:
+                lo, hi = p["bounds"]
+                at = lo if p["value"] <= lo + AT_BOUND * (hi - lo) else hi if p["value"] >= hi - AT_BOUND * (hi - lo) \
+                    else None
+                if at is not None:
+                    out.append(f"finding {f.effect}: {p['name']} = {p['value']:.4g} sits at its bound {at:g}: the "
+                               "data push it beyond the library's range, so read it as a stand-in for something "
+                               "the library lacks, not as an estimate")
         if len(self.drives) < FEW_DRIVES:
             out.append(f"only {len(self.drives)} training drives: the paired bootstrap over so few drives is "
                        "optimistic (its p reaches its floor whenever every drive improves); treat any finding as "
