@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from regen_env.policy import ControlSpec, Policy, check_number, check_spec
+from regen_env.reward import front_load_share
 
 __all__ = [
     "BASELINES",
@@ -807,8 +808,6 @@ class RearAdhesionLimit:
     def limit(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         """(n_envs, n_motors) actions in [0, 1] of peak torque, scaled down where the rear friction and they
         would use more than max_utilisation of the rear axle's load (a new array)."""
-        from regen_env.reward import front_load_share
-
         if self.spec is None:
             raise RuntimeError("RearAdhesionLimit.limit() before bind(spec, n_envs)")
         a = _finish(np.array(action, dtype=np.float64).reshape(self.n_envs, -1))

@@ -254,7 +254,7 @@ def brakes_rear_axle(car: str) -> bool:
     """Whether the car's motors brake the rear axle (its chain layout rwd1 / rwd2, thesis 4.8)."""
     from regen_env.core import car_setup
 
-    return car_setup(car).chain.layout.startswith("rwd")
+    return car_setup(car).regen_axle == "rear"
 
 
 def score(summary: list[dict], kinds: dict[str, str], feel_metric: str, energy_metric: str) -> tuple[list, dict, dict]:

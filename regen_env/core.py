@@ -48,6 +48,11 @@ class CarSetup:
     def is_bev(self) -> bool:
         return self.car.propulsion_kind == "motor"
 
+    @property
+    def regen_axle(self) -> str:
+        """The axle the emulated motors brake, "front" or "rear" (the chain's layout, thesis 4.8)."""
+        return "rear" if self.chain.layout.startswith("rwd") else "front"
+
 
 def car_setup(car: str | PlantParams = "saab-93-ehb", driveline: str | DrivelineParams | None = None,
               chain: ChainParams | None = None, layout: str | None = None) -> CarSetup:
@@ -257,7 +262,7 @@ class RegenCore:
         peak = float(np.max(per_env(dl.motor.torque_constant_nm_per_a, 1) * per_env(dl.motor.rated_current_a, 1)
                             * per_env(ch.motor_gear_ratio, 1)))
         power = float(np.max(per_env(dl.motor.power_limit_w, 1)))
-        rear = ch.layout.startswith("rwd")
+        rear = self.setup.regen_axle == "rear"
         radius = car.wheel.rear_rolling_radius_m if rear else car.wheel.front_rolling_radius_m
         brake = car.oem_brake
         gain = [float(np.max(per_env(caliper_gain_m3(lambda name: getattr(brake, name), ax), 1)))
@@ -268,7 +273,7 @@ class RegenCore:
                            vehicle_mass_kg=float(np.max(per_env(car.chassis.mass_kg, 1))),
                            pedal_travel_max_m=float(np.max(per_env(car.oem_brake.pedal_travel_max_m, 1))),
                            control_period_s=self.control_period_s, car=str(car.name),
-                           regen_axle="rear" if rear else "front",
+                           regen_axle=self.setup.regen_axle,
                            cg_height_m=float(np.max(per_env(car.chassis.cg_height_m, 1))),
                            wheelbase_m=float(np.max(per_env(car.chassis.wheelbase_m, 1))),
                            front_static_load_fraction=float(np.max(per_env(car.chassis.front_static_load_fraction, 1))),

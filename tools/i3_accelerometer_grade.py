@@ -19,27 +19,11 @@ import argparse
 import dataclasses
 
 import numpy as np
-from scipy.signal import butter, sosfiltfilt
 
 from vehicle.identify import fit as F
 from vehicle.identify.replay import EnvSpec, prepare_drives, run_envs
-from vehicle.logs import read_logs
+from vehicle.logs import low_pass, read_logs
 from vehicle.params import load_preset
-
-G_MPS2 = 9.80665
-
-
-def low_pass(x: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:
-    """Zero-phase second-order Butterworth low-pass at 1 / (2 pi tau_s)."""
-    sos = butter(2, 1.0 / (2.0 * np.pi * tau_s), fs=1.0 / dt_s, output="sos")
-    return sosfiltfilt(sos, x)
-
-
-def accelerometer_grade(log, smooth_s: float = 2.0) -> np.ndarray:
-    """(a_x - dv/dt) / g on the log's samples, low-passed at smooth_s (rise over run for small angles)."""
-    t, v = log.time_s, log.signal("speed_mps")
-    dt = float(np.median(np.diff(t)))
-    return low_pass((log.signal("longitudinal_accel_mps2") - np.gradient(v, t)) / G_MPS2, dt, smooth_s)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     for lg in logs:
         dt = float(np.median(np.diff(lg.time_s)))
         ge = low_pass(lg.grade(), dt, 10.0 / (2 * np.pi))
-        ga = low_pass(accelerometer_grade(lg), dt, 10.0 / (2 * np.pi))
+        ga = low_pass(lg.accelerometer_grade(), dt, 10.0 / (2 * np.pi))
         ok = low_pass(lg.signal("speed_mps"), dt, 10.0 / (2 * np.pi)) > 5.0
         x, y = ge[ok], ga[ok]
         if x.std() < 1e-4:

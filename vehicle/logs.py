@@ -124,6 +124,30 @@ _BMW_REQUIRED = ("time_s", "speed_mps")
 # --------------------------------------------------------------------------------------------- the log
 
 
+def low_pass(x: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:
+    """x low-passed at 1 / (2 pi tau_s): a zero-phase second-order Butterworth filter (scipy sosfiltfilt) on
+    samples dt_s apart, with mirrored ends, so that a signal's first and last samples extend no slope into it."""
+    from scipy.signal import butter, sosfiltfilt
+
+    if not (math.isfinite(tau_s) and tau_s > 0):
+        raise ValueError(f"low_pass: tau_s = {tau_s!r}, expected a finite value > 0")
+    x = np.asarray(x, dtype=np.float64)
+    if x.size < 8:
+        return x.copy()
+    sos = butter(2, 1.0 / (2.0 * math.pi * tau_s), fs=1.0 / dt_s, output="sos")
+    return sosfiltfilt(sos, x, padtype="even", padlen=min(x.size - 1, int(4 * tau_s / dt_s)))
+
+
+def _sample_period_s(t: np.ndarray, smooth_s: float, what: str) -> float:
+    """A log's median sample period, refused (naming the caller `what`) unless below half of smooth_s."""
+    if not (math.isfinite(smooth_s) and smooth_s > 0):
+        raise ValueError(f"{what}: smooth_s = {smooth_s!r}, expected a finite value > 0")
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    if dt <= 0.0 or 2.0 * dt >= smooth_s:
+        raise ValueError(f"{what}: the log's sample period {dt!r} s must be below half of smooth_s = {smooth_s!r} s")
+    return dt
+
+
 @dataclass
 class MeasuredLog:
     """A measured drive: signals over one time axis.
@@ -390,35 +414,33 @@ class MeasuredLog:
         g = np.interp(self.distance_trace_m(), mid, slope)
         return np.clip(g, -max_abs_grade, max_abs_grade)
 
+    def accelerometer_grade(self, smooth_s: float = GRADE_RELIEF_SMOOTH_S) -> np.ndarray:
+        """(K,) the grade the longitudinal accelerometer feels, (a_x - dv/dt) / g, low-passed at smooth_s.
+
+        An accelerometer reads dv/dt + g sin(grade) (vehicle.signals): exact in its detail, but biased by the
+        sensor's mounting and the body's pitch over a drive (rise over run for small angles)."""
+        t = self.time_s
+        raw = (self.signal("longitudinal_accel_mps2") - np.gradient(self.signal("speed_mps"), t)) / GRAVITY_MPS2
+        return low_pass(raw, _sample_period_s(t, smooth_s, "accelerometer_grade"), smooth_s)
+
     def grade_relief(self, crossover_s: float = GRADE_RELIEF_CROSSOVER_S, smooth_s: float = GRADE_RELIEF_SMOOTH_S,
                      source: str = "auto") -> np.ndarray:
         """(K,) the road relief grade(source) misses, as the longitudinal accelerometer sees it.
 
-        An accelerometer reads dv/dt + g sin(grade) (vehicle.signals), so (a_x - dv/dt) / g is the grade the
-        car feels: exact in its detail, but biased by the sensor's mounting and the body's pitch over a drive.
-        The GPS elevation holds the level (1 m steps, knots seconds apart) but not the short climbs. The
-        relief is their complementary filter's fast part (Sahlholm and Johansson, Control Eng. Practice 18
-        (2010): road grade from GPS altitude fused with vehicle sensors): (a_x - dv/dt) / g - grade(),
-        low-passed at smooth_s (sensor noise; a zero-phase second-order Butterworth filter on the log's median
-        sample period) less its centred mean over crossover_s (the elevation's own time scale). grade() + relief
-        is the fused grade. Zeros for a log of fewer than 8 samples.
+        The GPS elevation holds the level (1 m steps, knots seconds apart) but not the short climbs; the
+        accelerometer (accelerometer_grade) the detail but not the level. The relief is their complementary
+        filter's fast part (Sahlholm and Johansson, Control Eng. Practice 18 (2010): road grade from GPS
+        altitude fused with vehicle sensors): (a_x - dv/dt) / g - grade(), low-passed at smooth_s (sensor
+        noise; low_pass) less its centred mean over crossover_s (the elevation's own time scale). grade() +
+        relief is the fused grade. Zeros for a log of fewer than 8 samples.
         """
-        from scipy.signal import butter, sosfiltfilt
-
-        for k, val in (("crossover_s", crossover_s), ("smooth_s", smooth_s)):
-            if not (math.isfinite(val) and val > 0):
-                raise ValueError(f"grade_relief: {k} = {val!r}, expected a finite value > 0")
-        t, v = self.time_s, self.signal("speed_mps")
-        raw = (self.signal("longitudinal_accel_mps2") - np.gradient(v, t)) / GRAVITY_MPS2 - self.grade(source)
-        dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-        if dt <= 0.0 or 2.0 * dt >= smooth_s:
-            raise ValueError(f"grade_relief: the log's sample period {dt!r} s must be below half of smooth_s "
-                             f"= {smooth_s!r} s")
-        if raw.size < 8:
-            return np.zeros_like(raw)
-        sos = butter(2, 1.0 / (2.0 * math.pi * smooth_s), fs=1.0 / dt, output="sos")
-        # mirrored ends: a drive's first samples extend no slope into the filter
-        fine = sosfiltfilt(sos, raw, padtype="even", padlen=min(raw.size - 1, int(4 * smooth_s / dt)))
+        if not (math.isfinite(crossover_s) and crossover_s > 0):
+            raise ValueError(f"grade_relief: crossover_s = {crossover_s!r}, expected a finite value > 0")
+        t = self.time_s
+        if t.size < 8:
+            return np.zeros_like(self.signal("longitudinal_accel_mps2"))
+        dt = _sample_period_s(t, smooth_s, "grade_relief")
+        fine = self.accelerometer_grade(smooth_s) - low_pass(self.grade(source), dt, smooth_s)
         # the slow part: the centred mean over crossover_s, over the samples there are at a drive's ends (a drive
         # shorter than that keeps no level of its own from the accelerometer)
         half = int(round(0.5 * crossover_s / dt))
