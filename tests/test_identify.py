@@ -238,6 +238,27 @@ def test_energy_error_is_signed_predicted_minus_measured():
     assert drive_error_percent(d, np.full(5, 1.5), pred_energy_j=1.1 * d.measured_energy_j) == pytest.approx(10.0)
 
 
+def test_motor_work_error_is_the_net_work_the_battery_sees_so_opposite_errors_do_not_cancel():
+    """Driving windows under-predicted by 10 % and regenerating ones over-predicted by 20 %: the gross work is
+    right (0.9 x 4 + 1.2 x 2 = 6, as measured), the net work the battery takes is 0.8 low, -13.3 % of the gross
+    work; windows at rest are not scored. The fit sees each direction as a row of its own."""
+    from types import SimpleNamespace
+
+    from vehicle.identify.replay import drive_error_percent, drive_total
+
+    d = SimpleNamespace(target="motor_power", measured=np.array([2.0, -1.0, 2.0, -1.0, 5.0]), t_s=np.arange(6.0),
+                        measured_energy_j=None, counted=np.array([True, True, True, True, False]))
+    w, ref, norm = drive_total(d)
+    assert ref == pytest.approx([4.0, -2.0]) and norm == pytest.approx(6.0)  # signed work per direction, gross
+    pred = np.array([1.8, -1.2, 1.8, -1.2, 0.0])
+    assert w @ pred == pytest.approx([3.6, -2.4])
+    assert drive_error_percent(d, pred) == pytest.approx(-80.0 / 6.0)
+    assert drive_error_percent(d, np.array([2.0, -1.2, 2.0, -1.2, 9.0])) == pytest.approx(-40.0 / 6.0)
+    # a regenerating window the plant drives through counts against the regenerated work
+    assert drive_error_percent(d, np.array([2.0, 0.5, 2.0, -1.0, 0.0])) == pytest.approx(25.0)
+    assert drive_error_percent(d, d.measured) == pytest.approx(0.0)
+
+
 def test_cross_validation_scores_each_drive_on_a_fit_that_never_saw_it():
     """Leave-one-drive-out on a model linear in x (y = x): the held-out error of each drive is that of the
     least-squares fit on the other drives, worked by hand (their relative-error-weighted mean)."""

@@ -89,8 +89,9 @@ class Linear:
             jr, rr = [self.jac[i][m] * w], [(y[m] - d.measured[m]) * w]
             tot = drive_total(d)
             if tot is not None:
-                jr.append((tot[0] @ self.jac[i])[None, :] / max(abs(tot[1]), 1e-9))
-                rr.append(np.array([(float(tot[0] @ y) - tot[1]) / max(abs(tot[1]), 1e-9)]))
+                w_tot, ref, norm = tot
+                jr.append((w_tot @ self.jac[i]) / norm)
+                rr.append((w_tot @ y - ref) / norm)
             self._rows[i] = (np.vstack(jr), np.concatenate(rr))
         return self._rows[i]
 
@@ -223,7 +224,8 @@ def _scale(d: Drive) -> float:
 
 def residuals(lin: Linear, x: np.ndarray, drives: Sequence[Drive], idx: Sequence[int]) -> np.ndarray:
     """Stacked fit residuals of drives idx (Linear.rows): window errors / (scale sqrt(W)), and the relative
-    error of the drive's total (replay.drive_total: energy or motor work; each drive weighs about equally)."""
+    error of each of the drive's totals (replay.drive_total: energy, or the motor's work in each direction, in
+    percent of its gross work; each drive weighs about equally)."""
     rows = [lin.rows(drives, i) for i in idx]
     return np.concatenate([r + j @ (x - lin.x0) for j, r in rows])
 
@@ -327,7 +329,7 @@ def signature(lin: Linear, x: np.ndarray, drives: Sequence[Drive], base_y: Seque
         parts.append(c[m] / (_scale(d) * math.sqrt(max(int(m.sum()), 1))))
         tot = drive_total(d)
         if tot is not None:
-            parts.append(np.array([float(tot[0] @ c) / max(abs(tot[1]), 1e-9)]))
+            parts.append((tot[0] @ c) / tot[2])
     return np.concatenate(parts)
 
 

@@ -543,8 +543,8 @@ def _gain(before: np.ndarray, after: np.ndarray) -> float:
 def _metric(target: str) -> str:
     metrics = {"battery_energy": "per-drive battery energy error, percent of the measured energy (predicted - "
                                  "measured)",
-               "motor_power": "per-drive error of the motor's shaft work in both directions (phases by the measured "
-                               "power's sign), percent of the measured work",
+               "motor_power": "per-drive error of the motor's net shaft work (driving less regenerating, phases "
+                               "by the measured power's sign), percent of the measured gross work",
                "electric_energy": "per-drive battery energy error with the motor at the logged torque and speed "
                                   "(the electric side alone), percent of the measured energy",
                "torque_wheel": "per-drive RMS torque-wheel torque error while braking, percent of the RMS measured "

@@ -23,9 +23,9 @@ Targets (what the calibration scores):
   record window the mean motor shaft power (W), from the plant's exact shaft energy account and, measured,
   the logged torque times the logged motor speed (or, where the log has none, the motor speed the logged
   speed gives through the preset's gear ratio and driven rolling radius); the per-drive error is the error
-  of the motor's work in both directions (phases by the measured power's sign; `drive_total`) in percent of
-  the measured work, over the windows in motion. The shaft power sees the mechanical side alone (road load,
-  mass, drivetrain, regen strategy), which battery energy mixes with the electric side (inverter,
+  of the motor's net work (driving less regenerating, phases by the measured power's sign; `drive_total`) in
+  percent of its measured gross work, over the windows in motion. The shaft power sees the mechanical side
+  alone (road load, mass, drivetrain, regen strategy), which battery energy mixes with the electric side (inverter,
   auxiliaries): errors of the two can cancel in a drive's energy, so a calibration can first fit the road
   load on the shaft power and then the electric side on the energy (pipeline.calibrate_stages).
 - "disc_temperature" (a brake rig whose log has disc temperatures, as the thesis's HIL rig's IR sensor gave
@@ -556,30 +556,39 @@ def _initial(plant: Plant, cols: list[int], temp0_c: list[float] | None = None) 
     return row
 
 
-def drive_total(d: Drive) -> tuple[np.ndarray, float] | None:
-    """The drive's total the per-drive error scores, as weights w on the windows' target and its measured
-    value ref = w @ measured (the total of a prediction y is w @ y): battery_energy, the energy (w = window
-    durations); motor_power, the motor's work in both directions (w = sign(measured power) x window
-    duration on the counted windows: the phases come from the measurement, so noise on a small power does
-    not add up as work). None for torque_wheel (scored by its RMS)."""
+def drive_total(d: Drive) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """The drive's totals the per-drive error scores: weight rows W (k, windows) on the windows' target, their
+    measured values ref = W @ measured (the totals of a prediction y are W @ y) and the norm the error is a
+    percentage of. battery_energy: one row, the energy (window durations), in percent of itself. motor_power:
+    two rows, the motor's signed work while driving and while regenerating (the windows of each from the
+    measured power's sign, so noise on a small power does not add up as work; a regenerating window the plant
+    drives through counts against the regenerated work), in percent of the measured gross work; the per-drive
+    error is their sum, the error of the net shaft work, which is what the battery's energy takes (driving
+    work less regenerated work, each through its efficiency): a car too heavy and too free-rolling
+    over-regenerates and under-drives, errors that cancel in the gross work but add in the net. The fit has
+    one row per direction (fit.Linear.rows), so it cannot trade one direction against the other either.
+    None for torque_wheel (scored by its RMS)."""
     if d.target in ENERGY_TARGETS:
-        return np.diff(d.t_s), float(d.measured_energy_j)
+        e = float(d.measured_energy_j)
+        return np.diff(d.t_s)[None, :], np.array([e]), max(abs(e), 1e-9)
     if d.target == "motor_power":
-        w = np.where(d.counted, np.sign(d.measured) * np.diff(d.t_s), 0.0)
-        return w, float(w @ d.measured)
+        dt = np.where(d.counted, np.diff(d.t_s), 0.0)
+        w = np.vstack([np.where(d.measured > 0, dt, 0.0), np.where(d.measured < 0, dt, 0.0)])
+        ref = w @ d.measured
+        return w, ref, max(float(np.abs(ref).sum()), 1e-9)
     return None
 
 
 def drive_error_percent(d: Drive, pred_target: np.ndarray, pred_energy_j: float | None = None) -> float:
-    """Per-drive error in percent: the battery energy error or the motor work error (signed, drive_total),
-    or the RMS error over the counted windows (torque_wheel: torque while braking, Drive.counted;
-    disc_temperature: the rise above ambient, every window)."""
+    """Per-drive error in percent: the battery energy error, or the motor's net work error in percent of its
+    gross work (signed; drive_total), or the RMS error over the counted windows (torque_wheel: torque while
+    braking, Drive.counted; disc_temperature: the rise above ambient, every window)."""
     if d.target in ENERGY_TARGETS and pred_energy_j is not None:
         return 100.0 * (pred_energy_j - d.measured_energy_j) / max(abs(d.measured_energy_j), 1e-9)
     tot = drive_total(d)
     if tot is not None:
-        w, ref = tot
-        return 100.0 * (float(w @ pred_target) - ref) / max(abs(ref), 1e-9)
+        w, ref, norm = tot
+        return 100.0 * float(np.sum(w @ pred_target - ref)) / norm
     m = d.counted
     return 100.0 * float(np.sqrt(np.mean((pred_target[m] - d.measured[m]) ** 2))
                          / max(np.sqrt(np.mean(d.measured[m] ** 2)), 1e-9))
