@@ -44,8 +44,11 @@ TRUTH = {
     # added 2026-12-25 later (seed 16): a hill of this amplitude (rise over run, one sine period per drive,
     # zero mean) that the logged grade lacks and the logged accelerometer sees; the truth is its weight, 1
     "grade_relief": ("relief", 0.03, 0.04),
+    # added 2026-12-25, evening (seed 17): the road load scaled by s as the i3's force balance has it, mass
+    # (1 + s), rolling resistance (1 + 5 s), drag area (1 - 3 s); the truth is the mass
+    "road_load": ("road_load", 0.08, 0.12),
 }
-ADDED = ("regen_limit_vs_soc", "regen_limit_vs_temperature", "regen_fade_speed", "grade_relief")
+ADDED = ("regen_limit_vs_soc", "regen_limit_vs_temperature", "regen_fade_speed", "grade_relief", "road_load")
 ACCEL_NOISE_MPS2, ACCEL_STEP_MPS2 = 0.05, 0.01  # the logged accelerometer's noise and resolution
 # stop-and-go stretches for the fade speed (only a stop shows where the lift-off regen fades out): 30 s ending
 # 5 s after a stop from >= 40 km/h, found in the cycles' speed traces
@@ -106,6 +109,12 @@ def make_drives(seed: int, effect: str | None, n_drives: int = 12) -> tuple[list
             grade_offset = val
         elif how == "speed_gain":
             speed_gain = val
+        elif how == "road_load":
+            c = base.chassis
+            sets["chassis.mass_kg"] = float(c.mass_kg) * (1.0 + val)
+            sets["chassis.rolling_resistance_coefficient"] = float(c.rolling_resistance_coefficient) * (1.0 + 5.0 * val)
+            sets["chassis.drag_area_m2"] = float(c.drag_area_m2) * (1.0 - 3.0 * val)
+            truth["values"][eff] = truth["value"] = sets["chassis.mass_kg"]
         elif how == "relief":
             relief = val
             truth["values"][eff] = truth["value"] = 1.0  # the accelerometer sees all of it

@@ -32,7 +32,8 @@ TOLERANCE = {"auxiliary_base_load": 80.0, "auxiliary_load_vs_ambient": 10.0, "he
              "regen_charge_power_limit": 0.1, "battery_current_sensor": 0.015,
              "motor_copper_loss": 0.005, "inverter_conduction_loss": 0.5, "inverter_regen_efficiency": 0.015,
              "speed_sensor_gain": 0.01, "regen_limit_vs_soc": 2.0, "regen_limit_vs_temperature": 0.006,
-             "regen_fade_speed": 0.5, "grade_relief": 0.15}
+             "regen_fade_speed": 0.5, "grade_relief": 0.15,
+             "road_load": 60.0}
 
 
 @pytest.fixture(scope="module")
@@ -108,16 +109,27 @@ def test_electric_side_alone_finds_each_of_its_effects_exactly(bev):
 def test_two_effects_at_once_found_stage_by_stage_each_on_the_signal_that_sees_it(bev):
     """A heavier car with a load that grows away from 20 degC (sizes from the generator's seed): on energy
     alone a lossier inverter stands in for both (0.80, at its bound). The motor's shaft power sees the mass
-    alone; with that mass in place the energy names the load. Each within its tolerance, the held-out energy
+    (alone, or as the road-load set with its other two terms at the preset's); with that mass in place the
+    energy names the load. Each within its tolerance, the held-out energy
     error cut by >= 60 % from the nominal preset's."""
     logs, truth = make_drives(21, ("mass", "auxiliary_load_vs_ambient"))
     j = stages_json(calibrate_stages(bev, logs, ["motor_power", "battery_energy"]))
     got = [(f["target"], f["effect"]) for f in j["findings"]]
-    assert got == [("motor_power", "mass"), ("battery_energy", "auxiliary_load_vs_ambient")], got
-    for f in j["findings"]:
-        assert abs(f["parameters"][0]["value"] - truth["values"][f["effect"]]) <= TOLERANCE[f["effect"]], (f, truth)
+    # the shaft power's finding is the mass, or the road load (mass, rolling resistance, drag area) reported not
+    # separable from it, with the others at the preset's
+    shaft = got[0][1]
+    assert got[0][0] == "motor_power" and (shaft == "mass" or ["mass"] == [n for pair in j["stages"][0]["not_separable"]
+                                           for n in pair if shaft in pair and n != shaft]), (got, j["stages"][0])
+    assert got[1:] == [("battery_energy", "auxiliary_load_vs_ambient")], got
+    fitted = {p["name"]: p["value"] for f in j["findings"] for p in f["parameters"]}
+    assert abs(fitted["chassis.mass_kg"] - truth["values"]["mass"]) <= TOLERANCE["mass"], (fitted, truth)
+    for key in ("chassis.rolling_resistance_coefficient", "chassis.drag_area_m2"):
+        assert fitted.get(key, float(np.mean(getattr(bev.chassis, key.split(".")[1])))) == pytest.approx(
+            float(np.mean(getattr(bev.chassis, key.split(".")[1]))), rel=0.03), (key, fitted)
+    assert abs(fitted["auxiliary_power_per_k_w"] - truth["values"]["auxiliary_load_vs_ambient"]) <= TOLERANCE[
+        "auxiliary_load_vs_ambient"], (fitted, truth)
     assert [s["target"] for s in j["stages"]] == ["motor_power", "battery_energy"]
-    assert j["final"]["effects"] == ["mass", "auxiliary_load_vs_ambient"]
+    assert j["final"]["effects"] == [shaft, "auxiliary_load_vs_ambient"]
     assert j["final"]["median_held_out_error"] <= 0.4 * j["baseline"]["median_held_out_error"], j["final"]
 
 

@@ -165,8 +165,8 @@ def _bev_effects(params: PlantParams) -> list[Effect]:
                "vehicle/logs.py notes: the i3 summer logs' CAN heating power often exceeds the battery power at rest",
                (Param("heating_gain", 1.0, 0.0, 1.5, "drawn heating power / logged"),),
                deltas=lambda th, d, p: {"input.heating_gain": float(th[0]) - 1.0}, signals=BEV_SIGNALS),
-        road["mass"], road["aero_drag"], road["rolling_resistance"], road["grade_offset"], road["grade_relief"],
-        road["speed_sensor_gain"],
+        road["mass"], road["aero_drag"], road["rolling_resistance"], road["road_load"], road["grade_offset"],
+        road["grade_relief"], road["speed_sensor_gain"],
         _absolute("inverter_efficiency", "power_electronics.efficiency", 0.80, 0.99, t,
                   "power electronics efficiency (constant-efficiency inverter)", "thesis 3.4 / 4.6.3", params,
                   BEV_SIGNALS),
@@ -194,6 +194,15 @@ def _road_load(params: PlantParams, t: str, signals: tuple[str, ...]) -> dict[st
                   "road load 0.5 rho CdA v^2 (Gillespie, Fundamentals of Vehicle Dynamics, ch. 4)", params, signals),
         _absolute("rolling_resistance", "chassis.rolling_resistance_coefficient", 0.004, 0.02, t,
                   "tyre rolling resistance coefficient", "road load c_rr m g (Gillespie ch. 4)", params, signals),
+        # the three together: a road load that needs all of them moved (a heavier car that rolls harder and
+        # cleaves the air better, as the i3's own force balance says) is no single effect, nor any pair
+        _preset_vector("road_load", params, t,
+                       "the road load as a coast-down measures it: the inertial mass, the constant (rolling) "
+                       "resistance and the drag area fitted as one set",
+                       "SAE J2263 / UN R154 road-load determination: f0 + f2 v^2 at the test mass, one set",
+                       (("chassis.mass_kg", 0.8 * m, 1.3 * m),
+                        ("chassis.rolling_resistance_coefficient", 0.004, 0.02),
+                        ("chassis.drag_area_m2", 0.5 * cda, 1.6 * cda)), signals),
         Effect("grade_offset", "input", t, "a constant bias of the grade derived from GPS elevation",
                "GPS altitude bias over distance (elevation-derived grade, vehicle/logs.py grade())",
                (Param("grade_offset", 0.0, -0.01, 0.01, "added to the grade, rise over run"),),
