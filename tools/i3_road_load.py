@@ -29,11 +29,12 @@ import numpy as np
 import statsmodels.api as sm
 from scipy.optimize import least_squares
 
+from regen_env.reward import effective_mass_kg
 from vehicle.identify.replay import EnvSpec, drive_total, prepare_drives, run_envs
-from vehicle.logs import low_pass, read_logs
+from vehicle.logs import GRAVITY_MPS2, low_pass, read_logs
 from vehicle.params import load_preset
-
-GRAVITY_MPS2 = 9.80665
+from vehicle.plant import kernel_params
+from vehicle.road import surface_coefficients
 
 
 def samples(logs, params, min_speed_mps: float = 3.0, min_decel_mps2: float = -1.2, every_s: float = 1.0):
@@ -68,9 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     y, x, trip = samples(logs, params)
     cols = [0, 1, 2, 3] if args.linear else [0, 1, 2]
     names = ["m_eff_kg", "F0_n", "CdA_m2", "F1_n_per_mps"][: len(cols)]
-    wheel = params.wheel
-    rot_kg = 2 * (float(wheel.front_inertia_kg_m2) / float(wheel.front_rolling_radius_m) ** 2
-                  + float(wheel.rear_inertia_kg_m2) / float(wheel.rear_rolling_radius_m) ** 2)
+    kp = kernel_params(params, 1, surface_coefficients("dry", 1), np.zeros(1, dtype=np.int64))[0]
+    rot_kg = float(effective_mass_kg(kp)) - float(kp["mass"])  # the plant's sum J / r^2
     print(f"{y.size} samples of {len(logs)} trips; the plant's wheels and rotor add {rot_kg:.0f} kg of rotating "
           f"mass to its chassis.mass_kg")
     fits = {}

@@ -187,22 +187,22 @@ def _road_load(params: PlantParams, t: str, signals: tuple[str, ...]) -> dict[st
     that battery energy and the motor torque both see."""
     m = _scalar(params, "chassis.mass_kg")
     cda = _scalar(params, "chassis.drag_area_m2")
+    mass = _absolute("mass", "chassis.mass_kg", 0.8 * m, 1.3 * m, t, "vehicle mass with occupants and load",
+                     "Newton: inertial and climbing force m (dv/dt + g sin theta)", params, signals)
+    aero = _absolute("aero_drag", "chassis.drag_area_m2", 0.5 * cda, 1.6 * cda, t, "aerodynamic drag area Cd*A",
+                     "road load 0.5 rho CdA v^2 (Gillespie, Fundamentals of Vehicle Dynamics, ch. 4)", params, signals)
+    rolling = _absolute("rolling_resistance", "chassis.rolling_resistance_coefficient", 0.004, 0.02, t,
+                        "tyre rolling resistance coefficient", "road load c_rr m g (Gillespie ch. 4)", params, signals)
     out = [
-        _absolute("mass", "chassis.mass_kg", 0.8 * m, 1.3 * m, t, "vehicle mass with occupants and load",
-                  "Newton: inertial and climbing force m (dv/dt + g sin theta)", params, signals),
-        _absolute("aero_drag", "chassis.drag_area_m2", 0.5 * cda, 1.6 * cda, t, "aerodynamic drag area Cd*A",
-                  "road load 0.5 rho CdA v^2 (Gillespie, Fundamentals of Vehicle Dynamics, ch. 4)", params, signals),
-        _absolute("rolling_resistance", "chassis.rolling_resistance_coefficient", 0.004, 0.02, t,
-                  "tyre rolling resistance coefficient", "road load c_rr m g (Gillespie ch. 4)", params, signals),
-        # the three together: a road load that needs all of them moved (a heavier car that rolls harder and
-        # cleaves the air better, as the i3's own force balance says) is no single effect, nor any pair
+        mass, aero, rolling,
+        # the three together, each in its own bounds: a road load that needs all of them moved (a heavier car
+        # that rolls harder and cleaves the air better, as the i3's own force balance says) is no single
+        # effect, nor any pair
         _preset_vector("road_load", params, t,
                        "the road load as a coast-down measures it: the inertial mass, the constant (rolling) "
                        "resistance and the drag area fitted as one set",
                        "SAE J2263 / UN R154 road-load determination: f0 + f2 v^2 at the test mass, one set",
-                       (("chassis.mass_kg", 0.8 * m, 1.3 * m),
-                        ("chassis.rolling_resistance_coefficient", 0.004, 0.02),
-                        ("chassis.drag_area_m2", 0.5 * cda, 1.6 * cda)), signals),
+                       tuple((q.name, q.lo, q.hi) for e in (mass, rolling, aero) for q in e.params), signals),
         Effect("grade_offset", "input", t, "a constant bias of the grade derived from GPS elevation",
                "GPS altitude bias over distance (elevation-derived grade, vehicle/logs.py grade())",
                (Param("grade_offset", 0.0, -0.01, 0.01, "added to the grade, rise over run"),),

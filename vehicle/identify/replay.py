@@ -566,7 +566,9 @@ def drive_total(d: Drive) -> tuple[np.ndarray, np.ndarray, float] | None:
     error is their sum, the error of the net shaft work, which is what the battery's energy takes (driving
     work less regenerated work, each through its efficiency): a car too heavy and too free-rolling
     over-regenerates and under-drives, errors that cancel in the gross work but add in the net. The fit has
-    one row per direction (fit.Linear.rows), so it cannot trade one direction against the other either.
+    one row per direction (fit.Linear.rows), so it cannot trade one direction against the other either. The
+    net is blind to the same work added in both directions (a plant that cycles more energy than the car): the
+    fit's rows see it, the per-drive score does not, and the battery energy then loses only the losses of it.
     None for torque_wheel (scored by its RMS)."""
     if d.target in ENERGY_TARGETS:
         e = float(d.measured_energy_j)
